@@ -1,0 +1,252 @@
+"""The configuration schema: vehicle, MPC, observer, disturbance, reference, simulation.
+
+Presets live in ``configs/`` (``paper.toml``, ``tuned.toml``). ``load_config(path)`` reads a
+TOML file; a file may name ``base = "tuned"`` (a preset name or a path relative to it) and
+then only override keys. Units are in the field names.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from .configio import ConfigError, field, from_dict, merge, read_toml, to_dict
+
+ZERO6 = (0.0,) * 6
+
+
+@dataclass(frozen=True, kw_only=True)
+class VehicleConfig:
+    mass_kg: float = field(doc="vehicle mass", positive=True)
+    gravity_m_s2: float = field(9.81, doc="gravitational acceleration", positive=True)
+    inertia_kg_m2: tuple[float, ...] = field(doc="principal inertia Ixx, Iyy, Izz", length=3,
+                                             positive=True)
+    drag_n_s_m: tuple[float, ...] = field(
+        doc="linear drag k_x, k_y, k_z of Eq. (3) (force per velocity; the paper leaves it unstated)",
+        length=3, min=0.0)
+    thrust_min_n: float = field(doc="actuator limit: least total thrust the rotors give")
+    thrust_max_n: float = field(doc="actuator limit: most total thrust the rotors give", positive=True)
+    torque_max_n_m: tuple[float, ...] = field(doc="actuator limit: |tau_phi|, |tau_theta|, |tau_psi|",
+                                              length=3, positive=True)
+
+    def __post_init__(self):
+        if self.thrust_max_n <= self.thrust_min_n:
+            raise ConfigError("thrust_max_n", "must exceed thrust_min_n")
+        if self.thrust_max_n <= self.mass_kg * self.gravity_m_s2:
+            raise ConfigError("thrust_max_n", f"{self.thrust_max_n} N cannot hover "
+                              f"{self.mass_kg} kg (needs > {self.mass_kg * self.gravity_m_s2:.2f} N)")
+
+    @property
+    def hover_thrust_n(self) -> float:
+        return self.mass_kg * self.gravity_m_s2
+
+
+@dataclass(frozen=True, kw_only=True)
+class OsqpConfig:
+    eps_abs: float = field(1e-6, doc="OSQP absolute tolerance", positive=True)
+    eps_rel: float = field(1e-6, doc="OSQP relative tolerance", positive=True)
+    max_iter: int = field(4000, doc="OSQP iteration limit (the anytime budget when small)", min=1)
+    polish: bool = field(True, doc="OSQP solution polishing (exact active-set refinement)")
+    rho: float = field(0.1, doc="OSQP ADMM step rho", positive=True)
+    adaptive_rho: bool = field(True, doc="OSQP adaptive rho")
+    check_termination: int = field(5, doc="OSQP: check termination every N iterations", min=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DaqpConfig:
+    primal_tol: float = field(1e-6, doc="DAQP primal feasibility tolerance", positive=True)
+    iter_limit: int = field(1000, doc="DAQP iteration limit", min=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MPCConfig:
+    ts_s: float = field(doc="control period (the paper: 0.02 s, 50 Hz)", positive=True)
+    prediction_horizon: int = field(doc="P, steps predicted", min=1)
+    control_horizon: int = field(doc="M <= P, free inputs; held constant after M", min=1)
+    q_diag: tuple[float, ...] = field(doc="diagonal of Q (12 states)", length=12, min=0.0)
+    r_diag: tuple[float, ...] = field(doc="diagonal of R (4 inputs), on u or du", length=4,
+                                      positive=True)
+    bounds_on: str = field("absolute", doc="u bounds on the absolute input or on the deviation "
+                           "from hover trim", choices=("absolute", "deviation"))
+    u_min: tuple[float, ...] = field(doc="input lower bounds [N, N m, N m, N m]", length=4)
+    u_max: tuple[float, ...] = field(doc="input upper bounds [N, N m, N m, N m]", length=4)
+    du_max: tuple[float, ...] = field(doc="|u(k) - u(k-1)| per control period", length=4,
+                                      positive=True)
+    linearize_yaw: str = field("reference", doc="yaw of the linearization: zero (the paper's "
+                               "Eq. 4), reference or measured", choices=("zero", "reference", "measured"))
+    yaw_bin_deg: float = field(5.0, doc="models are cached per yaw bin of this width", positive=True)
+    backend: str = field("daqp", doc="QP solver", choices=("osqp", "daqp"))
+    osqp: OsqpConfig = field(OsqpConfig)
+    daqp: DaqpConfig = field(DaqpConfig)
+
+    def __post_init__(self):
+        if self.control_horizon > self.prediction_horizon:
+            raise ConfigError("control_horizon", f"M = {self.control_horizon} exceeds the prediction "
+                              f"horizon P = {self.prediction_horizon} (the control horizon cannot be "
+                              "longer than the prediction horizon)")
+        for i in range(4):
+            if self.u_min[i] >= self.u_max[i]:
+                raise ConfigError(f"u_min[{i}]", f"must be below u_max[{i}]")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AstSmoConfig:
+    a: tuple[float, ...] = field(doc="tanh slope a of Eq. (21)", length=6, positive=True)
+    lam: tuple[float, ...] = field(doc="diagonal of Lambda, Eq. (20)", length=6, positive=True)
+    k1_base: tuple[float, ...] = field(doc="k1,base of Eq. (24)", length=6, positive=True)
+    k2: tuple[float, ...] = field(doc="integral gain k2 of Eq. (22)", length=6, min=0.0)
+    gamma: tuple[float, ...] = field(doc="gain adaptation gamma of Eq. (24)", length=6, min=0.0)
+    diff_tau_s: float = field(0.0, doc="time constant of the first-order smoothing of the "
+                              "differentiated velocities (0: raw finite difference)", min=0.0)
+    d_max: tuple[float, ...] = field((20.0, 20.0, 20.0, 50.0, 50.0, 50.0),
+                                     doc="estimate clamp per channel (safety)", length=6, positive=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class KalmanConfig:
+    d_random_walk: tuple[float, ...] = field(doc="disturbance random walk, std per sqrt(s)", length=6,
+                                             positive=True)
+    meas_std: tuple[float, ...] = field(doc="measurement noise std of the 12 states", length=12,
+                                        positive=True)
+    process_std: float = field(1e-3, doc="state process noise std per step", positive=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObserverConfig:
+    ast_smo: AstSmoConfig = field(doc="adaptive super-twisting sliding-mode observer gains")
+    kf: KalmanConfig = field(doc="Kalman-filter disturbance observer (comparison)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllerConfig:
+    penalize: str = field(doc="input penalty on u (Eq. 12) or du (Eq. 25)", choices=("u", "du"))
+    observer: str = field(doc="disturbance observer", choices=("none", "ast_smo", "kf"))
+    warm_start: str = field("shift", doc="QP warm start source",
+                            choices=("none", "shift", "policy", "policy_then_shift"))
+    policy_checkpoint: str = field("", doc="policy checkpoint path ('' = the shipped default)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ControllersConfig:
+    baseline: ControllerConfig = field(doc="the baseline MPC (Eq. 9-15)")
+    roam: ControllerConfig = field(doc="ROAM: observer + disturbance-aware MPC (+ warm start)")
+
+
+@dataclass(frozen=True, kw_only=True)
+class DisturbanceConfig:
+    """The sum of a sinusoid with Gaussian noise, a constant and a step gust (6 channels)."""
+    amplitude: tuple[float, ...] = field(ZERO6, doc="sinusoid amplitude A_i", length=6)
+    frequency_hz: tuple[float, ...] = field(ZERO6, doc="sinusoid frequency f_i", length=6, min=0.0)
+    phase_rad: tuple[float, ...] = field(ZERO6, doc="sinusoid phase", length=6)
+    noise_std: tuple[float, ...] = field(ZERO6, doc="Gaussian noise sigma_i, drawn once per "
+                                         "noise_hold_s and held", length=6, min=0.0)
+    noise_hold_s: float = field(0.02, doc="noise sample-and-hold period", positive=True)
+    constant: tuple[float, ...] = field(ZERO6, doc="constant part (e.g. steady wind)", length=6)
+    gust: tuple[float, ...] = field(ZERO6, doc="step gust added between gust_start_s and "
+                                    "gust_start_s + gust_duration_s", length=6)
+    gust_start_s: float = field(0.0, doc="gust start time", min=0.0)
+    gust_duration_s: float = field(0.0, doc="gust duration", min=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ReferenceConfig:
+    kind: str = field(doc="reference path", choices=("paper", "hover", "figure8"))
+    yaw_deg: float = field(45.0, doc="reference yaw (ENU, from East, counter-clockwise)")
+    # paper: x = ax sin(wx t), y = ay cos(wy t), z = vz t
+    paper_amp_m: tuple[float, ...] = field((1.0, 1.0), doc="paper path amplitudes ax, ay", length=2)
+    paper_omega_rad_s: tuple[float, ...] = field((0.035, 0.045), doc="paper path wx, wy", length=2)
+    paper_climb_m_s: float = field(0.2, doc="paper path climb rate vz")
+    # hover / figure-eight
+    center_m: tuple[float, ...] = field((0.0, 0.0, 1.0), doc="hover point / figure-eight centre",
+                                        length=3)
+    fig8_radius_m: tuple[float, ...] = field((1.0, 0.5), doc="figure-eight half-widths", length=2,
+                                             positive=True)
+    fig8_period_s: float = field(12.0, doc="figure-eight period", positive=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimConfig:
+    duration_s: float = field(30.0, doc="simulated time", positive=True)
+    substeps: int = field(10, doc="RK4 sub-steps per control period", min=1)
+    initial_state: tuple[float, ...] = field((0.0,) * 12, doc="initial 12-state (rest at the origin)",
+                                             length=12)
+    seed: int = field(0, doc="random seed", min=0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MetricsConfig:
+    converge_threshold_m: float = field(0.1, doc="converged once the error stays within this",
+                                        positive=True)
+    path_resolution_s: float = field(0.005, doc="reference path sampling for the nearest point",
+                                     positive=True)
+    observer_skip_s: float = field(2.0, doc="observer RMSE ignores the first seconds", min=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoamConfig:
+    vehicle: VehicleConfig = field(doc="vehicle parameters")
+    mpc: MPCConfig = field(doc="MPC")
+    observer: ObserverConfig = field(doc="observer gains")
+    controllers: ControllersConfig = field(doc="baseline and ROAM")
+    disturbance: DisturbanceConfig = field(DisturbanceConfig, doc="external disturbance")
+    reference: ReferenceConfig = field(doc="reference path")
+    sim: SimConfig = field(SimConfig, doc="in-process simulation")
+    metrics: MetricsConfig = field(MetricsConfig, doc="metrics")
+    name: str = field("", doc="preset name")
+    source: str = field("", doc="the file this was loaded from")
+
+    def controller(self, name: str) -> ControllerConfig:
+        if name not in ("baseline", "roam"):
+            raise ConfigError("controllers", f"unknown controller {name!r} (baseline or roam)")
+        return getattr(self.controllers, name)
+
+    def model_hash(self) -> str:
+        """Hash of what a warm-start policy depends on: vehicle, MPC and weights."""
+        blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": to_dict(self.mpc)},
+                          sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:16]
+
+
+def config_dirs() -> list[Path]:
+    dirs = []
+    if os.environ.get("ROAM_MAV_CONFIG_DIR"):
+        dirs.append(Path(os.environ["ROAM_MAV_CONFIG_DIR"]))
+    dirs.append(Path(__file__).resolve().parent.parent / "configs")
+    dirs.append(Path("/etc/roam-mav"))
+    return dirs
+
+
+def preset_path(name: str) -> Path:
+    for d in config_dirs():
+        p = d / f"{name}.toml"
+        if p.is_file():
+            return p
+    raise ConfigError("preset", f"no preset {name!r} in {', '.join(str(d) for d in config_dirs())}")
+
+
+def _load_raw(path: Path, depth: int = 0) -> dict:
+    raw = read_toml(path)
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if depth > 4:
+        raise ConfigError("base", "base chain too deep", str(path))
+    if not isinstance(base, str):
+        raise ConfigError("base", "expected a preset name or a path", str(path))
+    bp = (path.parent / base) if base.endswith(".toml") else preset_path(base)
+    return merge(_load_raw(bp, depth + 1), raw)
+
+
+def load_config(path_or_preset: str | Path, overrides: dict | None = None) -> RoamConfig:
+    """Load a preset by name (``paper``, ``tuned``) or a TOML file by path."""
+    s = str(path_or_preset)
+    path = Path(s) if (s.endswith(".toml") or os.sep in s) else preset_path(s)
+    raw = _load_raw(path)
+    if overrides:
+        raw = merge(raw, overrides)
+    raw.setdefault("name", path.stem)
+    raw["source"] = str(path)
+    return from_dict(RoamConfig, raw, file=str(path))

@@ -1,0 +1,153 @@
+"""Typed, validated configuration from TOML.
+
+Every section is a frozen dataclass. Fields carry their unit and meaning in
+``metadata["doc"]``. Loading rejects unknown keys, wrong types, wrong vector lengths and
+out-of-range values with a :class:`ConfigError` that names the file and the dotted key.
+This module is generic; the schema itself lives in :mod:`roam_mav.config`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from pathlib import Path
+from typing import Any
+
+
+class ConfigError(ValueError):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+    def __init__(self, key: str, message: str, file: str | None = None):
+        self.key = key
+        self.file = file
+        self.message = message
+        where = f"{file}: " if file else ""
+        super().__init__(f"{where}{key}: {message}")
+
+
+def field(default: Any = dataclasses.MISSING, doc: str = "", *, length: int | None = None,
+          min: float | None = None, max: float | None = None, positive: bool = False,
+          choices: tuple[str, ...] | None = None) -> Any:
+    """A dataclass field with documentation and validation metadata."""
+    meta = {"doc": doc, "length": length, "min": min, "max": max, "positive": positive,
+            "choices": choices}
+    if isinstance(default, list | dict):
+        d = default
+        return dataclasses.field(default_factory=lambda: type(d)(d), metadata=meta)
+    if dataclasses.is_dataclass(default) and isinstance(default, type):
+        return dataclasses.field(default_factory=default, metadata=meta)
+    return dataclasses.field(default=default, metadata=meta)
+
+
+def _is_dataclass_type(tp: Any) -> bool:
+    return isinstance(tp, type) and dataclasses.is_dataclass(tp)
+
+
+def _check_number(value: Any, key: str, meta: dict, file: str | None) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(key, f"expected a number, got {type(value).__name__} {value!r}", file)
+    v = float(value)
+    if not math.isfinite(v):
+        raise ConfigError(key, f"must be finite, got {value!r}", file)
+    if meta.get("positive") and not v > 0:
+        raise ConfigError(key, f"must be > 0, got {value!r}", file)
+    if meta.get("min") is not None and v < meta["min"]:
+        raise ConfigError(key, f"must be >= {meta['min']}, got {value!r}", file)
+    if meta.get("max") is not None and v > meta["max"]:
+        raise ConfigError(key, f"must be <= {meta['max']}, got {value!r}", file)
+    return v
+
+
+def _convert(tp: Any, value: Any, key: str, meta: dict, file: str | None) -> Any:
+    origin = typing.get_origin(tp)
+    if _is_dataclass_type(tp):
+        if not isinstance(value, dict):
+            raise ConfigError(key, f"expected a table, got {type(value).__name__}", file)
+        return from_dict(tp, value, prefix=key, file=file)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(tp) if a is not type(None)]
+        if value is None:
+            return None
+        return _convert(args[0], value, key, meta, file)
+    if tp is float:
+        return _check_number(value, key, meta, file)
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f"expected an integer, got {type(value).__name__} {value!r}", file)
+        _check_number(value, key, meta, file)
+        return int(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f"expected true or false, got {value!r}", file)
+        return value
+    if tp is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f"expected a string, got {type(value).__name__} {value!r}", file)
+        if meta.get("choices") and value not in meta["choices"]:
+            raise ConfigError(key, f"must be one of {', '.join(meta['choices'])}; got {value!r}", file)
+        return value
+    if origin is tuple:
+        (inner, *_rest) = typing.get_args(tp)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(key, f"expected a list, got {type(value).__name__} {value!r}", file)
+        n = meta.get("length")
+        if n is not None and len(value) != n:
+            raise ConfigError(key, f"expected {n} values, got {len(value)}", file)
+        return tuple(_convert(inner, v, f"{key}[{i}]", meta, file) for i, v in enumerate(value))
+    raise TypeError(f"unsupported config type {tp!r} at {key}")
+
+
+def from_dict(cls: type, data: dict, prefix: str = "", file: str | None = None) -> Any:
+    """Build dataclass ``cls`` from ``data``; unknown keys and bad values raise ConfigError."""
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for k in data:
+        if k not in fields:
+            known = ", ".join(sorted(fields))
+            raise ConfigError(f"{prefix}.{k}" if prefix else k, f"unknown key (known: {known})", file)
+    kwargs = {}
+    for name, f in fields.items():
+        key = f"{prefix}.{name}" if prefix else name
+        if name in data:
+            kwargs[name] = _convert(hints[name], data[name], key, dict(f.metadata), file)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise ConfigError(key, "required key is missing", file)
+    try:
+        obj = cls(**kwargs)
+    except ConfigError as e:
+        raise ConfigError(f"{prefix}.{e.key}" if prefix else e.key, e.message, file) from None
+    return obj
+
+
+def to_dict(obj: Any) -> Any:
+    """Plain-data view of a config object (for hashing, JSON and checkpoints)."""
+    if dataclasses.is_dataclass(obj):
+        return {f.name: to_dict(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, tuple | list):
+        return [to_dict(v) for v in obj]
+    return obj
+
+
+def merge(base: dict, override: dict) -> dict:
+    """Deep-merge two TOML tables (override wins)."""
+    out = dict(base)
+    for k, v in override.items():
+        if isinstance(v, dict) and isinstance(out.get(k), dict):
+            out[k] = merge(out[k], v)
+        else:
+            out[k] = v
+    return out
+
+
+def read_toml(path: str | Path) -> dict:
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except FileNotFoundError:
+        raise ConfigError("<file>", "config file not found", str(p)) from None
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError("<syntax>", f"not valid TOML: {e}", str(p)) from None

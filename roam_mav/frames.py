@@ -1,0 +1,111 @@
+"""The one place where MAVLink's frames (local NED, body FRD) meet the controller's (ENU, FLU).
+
+NED -> ENU swaps the first two axes and flips the third; FRD -> FLU flips y and z.
+ZYX Euler angles: roll_flu = roll_frd, pitch_flu = -pitch_frd, yaw_enu = pi/2 - yaw_ned
+(pinned against the rotation-matrix definition in tests/test_frames.py).
+Quaternions are (w, x, y, z); MAVLink's rotates LOCAL_NED into BODY_FRD (i.e. maps body
+vectors to NED: v_ned = R(q) v_frd).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+NED_TO_ENU = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+FRD_TO_FLU = np.diag([1.0, -1.0, -1.0])
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def ned_to_enu(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    return np.array([v[1], v[0], -v[2]])
+
+
+enu_to_ned = ned_to_enu  # the map is its own inverse
+
+
+def frd_to_flu(v) -> np.ndarray:
+    v = np.asarray(v, float)
+    return np.array([v[0], -v[1], -v[2]])
+
+
+flu_to_frd = frd_to_flu
+
+
+def euler_ned_to_enu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    return roll, -pitch, wrap_pi(math.pi / 2 - yaw)
+
+
+def euler_enu_to_ned(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
+    return roll, -pitch, wrap_pi(math.pi / 2 - yaw)
+
+
+def rot_zyx(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    """R = Rz(yaw) Ry(pitch) Rx(roll): body vectors to world vectors."""
+    cr, sr = math.cos(roll), math.sin(roll)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+def euler_from_rot(R: np.ndarray) -> tuple[float, float, float]:
+    pitch = -math.asin(max(-1.0, min(1.0, R[2, 0])))
+    roll = math.atan2(R[2, 1], R[2, 2])
+    yaw = math.atan2(R[1, 0], R[0, 0])
+    return roll, pitch, yaw
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(w, x, y, z) of Rz(yaw) Ry(pitch) Rx(roll)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy)
+
+
+def euler_from_quat(q) -> tuple[float, float, float]:
+    w, x, y, z = q
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def rot_from_quat(q) -> np.ndarray:
+    w, x, y, z = q
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def disturbance_ned_frd_to_enu_flu(d) -> np.ndarray:
+    """6-channel disturbance: linear part world NED -> ENU, angular part body FRD -> FLU."""
+    d = np.asarray(d, float)
+    return np.concatenate([ned_to_enu(d[:3]), frd_to_flu(d[3:6])])
+
+
+disturbance_enu_flu_to_ned_frd = disturbance_ned_frd_to_enu_flu
+
+
+def state_from_ned(pos_ned, vel_ned, rates_frd, roll, pitch, yaw) -> np.ndarray:
+    """The controller's 12-state from MAVLink LOCAL_POSITION_NED + ATTITUDE fields."""
+    x = np.empty(12)
+    x[0], x[1], x[2] = pos_ned[1], pos_ned[0], -pos_ned[2]
+    x[3], x[4], x[5] = vel_ned[1], vel_ned[0], -vel_ned[2]
+    x[6], x[7], x[8] = rates_frd[0], -rates_frd[1], -rates_frd[2]
+    x[9], x[10], x[11] = euler_ned_to_enu(roll, pitch, yaw)
+    return x
