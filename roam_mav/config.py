@@ -49,7 +49,9 @@ class OsqpConfig:
     eps_abs: float = field(1e-6, doc="OSQP absolute tolerance", positive=True)
     eps_rel: float = field(1e-6, doc="OSQP relative tolerance", positive=True)
     max_iter: int = field(4000, doc="OSQP iteration limit (the anytime budget when small)", min=1)
-    polish: bool = field(True, doc="OSQP solution polishing (exact active-set refinement)")
+    polish: bool = field(False, doc="OSQP solution polishing. Off: OSQP 1.x prints a line on every "
+                         "solve without active constraints whatever verbose says (osqp#785), and a "
+                         "polished answer can be far off while reported solved (osqp#790)")
     rho: float = field(0.1, doc="OSQP ADMM step rho", positive=True)
     adaptive_rho: bool = field(True, doc="OSQP adaptive rho")
     check_termination: int = field(5, doc="OSQP: check termination every N iterations", min=1)

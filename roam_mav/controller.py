@@ -1,0 +1,147 @@
+"""One control step: reference -> observer -> warm start -> MPC -> checked input.
+
+``Controller.step(t, x)`` takes the measured 12-state (ENU/FLU) at time t (seconds since the
+reference started) and returns the absolute input [T, tau_phi, tau_theta, tau_psi] with the
+step's diagnostics. The same object runs in the in-process simulation, in the benchmark and
+in the MAVLink service.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ConfigError, RoamConfig
+from .model import NU, NX, Params
+from .mpc import MPC, MPCProblem, MPCSolution, shift_plan
+from .observers import make_observer
+from .paths import Path, full_state_reference
+
+WARM_SOURCES = ("none", "shift", "policy", "policy_then_shift")
+
+
+@dataclass
+class ControlOutput:
+    u: np.ndarray            # absolute input (4,)
+    u_dev: np.ndarray        # deviation from hover trim (4,)
+    d_hat: np.ndarray | None
+    solution: MPCSolution
+    warm_source: str         # the source used this step: none / shift / policy
+    reference: np.ndarray    # (P, 12) reference over the horizon
+    inference_s: float = 0.0
+
+    @property
+    def qp(self):
+        return self.solution.qp
+
+    def predicted_next(self, x: np.ndarray) -> np.ndarray:
+        """x(k+1) predicted by the MPC's model for the chosen input (12,)."""
+        prob = self.solution.problem
+        xn = prob.F[:NX] @ x + prob.G[:NX] @ self.solution.U
+        if self.d_hat is not None:
+            xn += prob.Hd[:NX] @ self.d_hat
+        return xn
+
+
+def shift_duals(y: np.ndarray | None, n: int) -> np.ndarray | None:
+    """Shift OSQP duals [bounds (n); increments (n)] by one input block, like the plan."""
+    if y is None or len(y) != 2 * n:
+        return None
+    out = np.empty_like(y)
+    for off in (0, n):
+        blk = y[off:off + n]
+        out[off:off + n - NU] = blk[NU:]
+        out[off + n - NU:off + n] = blk[-NU:]
+    return out
+
+
+class Controller:
+    """ROAM or the baseline, as configured in ``cfg.controllers.<which>``."""
+
+    def __init__(self, cfg: RoamConfig, which: str, path: Path, backend: str | None = None,
+                 warm_start: str | None = None, policy=None, accept_inexact: bool = False,
+                 policy_steps: int | None = None):
+        ccfg = cfg.controller(which)
+        self.cfg = cfg
+        self.which = which
+        self.params = Params.from_config(cfg.vehicle)
+        self.ts = cfg.mpc.ts_s
+        self.P = cfg.mpc.prediction_horizon
+        self.M = cfg.mpc.control_horizon
+        self.mpc = MPC(self.params, cfg.mpc, ccfg.penalize, backend, accept_inexact)
+        self.observer = make_observer(ccfg.observer, cfg.observer, self.ts)
+        self.path = path
+        self.offsets = self.ts * np.arange(1, self.P + 1)
+        self.warm_mode = warm_start or ccfg.warm_start
+        if self.warm_mode not in WARM_SOURCES:
+            raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
+        self.policy = policy
+        if self.warm_mode in ("policy", "policy_then_shift") and policy is None:
+            raise ConfigError(f"controllers.{which}.warm_start",
+                              f"{self.warm_mode!r} needs a warm-start policy; none was loaded")
+        # policy_then_shift: the policy warm-starts the first steps (early stage), the shifted
+        # previous solution afterwards
+        self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
+        self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
+        self.reset()
+
+    def reset(self, x0: np.ndarray | None = None) -> None:
+        self.u_prev = np.zeros(NU)
+        self.plan: np.ndarray | None = None
+        self.dual: np.ndarray | None = None
+        self.k = 0
+        self.x0 = None if x0 is None else np.array(x0, float)
+        self._obs_model = None
+        self.observer.reset()
+
+    def reference(self, t: float, yaw_now: float) -> np.ndarray:
+        W = full_state_reference(self.path, t + self.offsets, self.params.g)
+        # the reference yaw on the branch nearest the measured yaw
+        dy = W[:, 11] - yaw_now
+        W[:, 11] = yaw_now + (dy + math.pi) % (2 * math.pi) - math.pi
+        return W
+
+    def linearization_yaw(self, x: np.ndarray, W: np.ndarray) -> float:
+        mode = self.cfg.mpc.linearize_yaw
+        if mode == "measured":
+            return float(x[11])
+        if mode == "reference":
+            return float(W[0, 11])
+        return 0.0
+
+    def _warm(self, prob: MPCProblem, x: np.ndarray, W: np.ndarray, d_hat):
+        mode = self.warm_mode
+        if mode == "policy_then_shift":
+            mode = "policy" if (self.k < self.policy_steps or self.plan is None) else "shift"
+        if mode == "none":
+            return None, "none", 0.0
+        if mode == "shift":
+            if self.plan is None:
+                return None, "none", 0.0
+            return (shift_plan(self.plan), shift_duals(self.dual, len(self.plan))), "shift", 0.0
+        import time
+        t0 = time.perf_counter()
+        U0 = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
+                                    self.u_prev)
+        return (U0, None), "policy", time.perf_counter() - t0
+
+    def step(self, t: float, x: np.ndarray) -> ControlOutput:
+        x = np.asarray(x, float)
+        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+            raise ValueError(f"state must be 12 finite values, got {x!r}")
+        if self.x0 is None:
+            self.x0 = x.copy()
+        W = self.reference(t, x[11])
+        prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
+        d_hat = self.observer.update(x, self.u_prev, self._obs_model or prob.model)
+        self._obs_model = prob.model
+        warm, source, t_inf = self._warm(prob, x, W, d_hat)
+        sol = self.mpc.solve(prob, x, W.reshape(-1), d_hat, self.u_prev, warm, self.plan)
+        self.u_prev = sol.u
+        self.plan = sol.U
+        self.dual = sol.qp.y if sol.source == "qp" else None
+        self.k += 1
+        return ControlOutput(sol.u + self.trim, sol.u, None if d_hat is None else d_hat.copy(),
+                             sol, source, W, t_inf)

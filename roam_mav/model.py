@@ -1,0 +1,168 @@
+"""The quadrotor model of the paper: nonlinear dynamics Eq. (3), linearization, discretization.
+
+State x (12) = [x y z u v w p q r phi theta psi] (world ENU position and velocity, body FLU
+rates, ZYX Euler angles); input u (4) = [T tau_phi tau_theta tau_psi]; disturbance d (6) on
+the rows u, v, w, p, q, r (E = [0; I6; 0]).
+
+The linear model is about hover at a yaw psi0: x* = (any position, 0 velocity, 0 rates,
+phi = theta = 0, psi = psi0), u* = (m g, 0, 0, 0). Inputs of the linear model are deviations
+from u*. A and B are the analytic Jacobian of Eq. (3) at that point; this gives
+du/dt = g (sin psi0 phi + cos psi0 theta), dv/dt = g (sin psi0 theta - cos psi0 phi): at
+psi0 = 0 that is +g theta and -g phi, not the -g theta that Eq. (5) prints (PAPER_NOTES 1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.linalg import expm
+
+from .config import VehicleConfig
+
+NX, NU, ND = 12, 4, 6
+POS, VEL, RATES, ANG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
+E_CONT = np.zeros((NX, ND))
+E_CONT[3:9, :] = np.eye(6)
+
+
+@dataclass(frozen=True)
+class Params:
+    m: float
+    g: float
+    Ixx: float
+    Iyy: float
+    Izz: float
+    kx: float
+    ky: float
+    kz: float
+
+    @classmethod
+    def from_config(cls, v: VehicleConfig) -> Params:
+        return cls(v.mass_kg, v.gravity_m_s2, *v.inertia_kg_m2, *v.drag_n_s_m)
+
+    @property
+    def hover_thrust(self) -> float:
+        return self.m * self.g
+
+
+def dynamics(x: np.ndarray, u: np.ndarray, p: Params, d: np.ndarray | None = None) -> np.ndarray:
+    """Eq. (3): dx/dt for state x (12,), absolute input u (4,), disturbance d (6,)."""
+    _, _, _, vx, vy, vz, pr, qr, rr, phi, th, psi = x
+    T, tp, tt, ts = u
+    cph, sph = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(th), math.sin(th)
+    cps, sps = math.cos(psi), math.sin(psi)
+    tm = T / p.m
+    f = np.empty(12)
+    f[0], f[1], f[2] = vx, vy, vz
+    f[3] = tm * (cps * sth * cph + sps * sph) - p.kx / p.m * vx
+    f[4] = tm * (sps * sth * cph - cps * sph) - p.ky / p.m * vy
+    f[5] = tm * (cth * cph) - p.g - p.kz / p.m * vz
+    f[6] = (p.Iyy - p.Izz) / p.Ixx * qr * rr + tp / p.Ixx
+    f[7] = (p.Izz - p.Ixx) / p.Iyy * pr * rr + tt / p.Iyy
+    f[8] = (p.Ixx - p.Iyy) / p.Izz * pr * qr + ts / p.Izz
+    f[9] = pr + sph * math.tan(th) * qr + cph * math.tan(th) * rr
+    f[10] = cph * qr - sph * rr
+    f[11] = (sph * qr + cph * rr) / cth
+    if d is not None:
+        f[3:9] += d
+    return f
+
+
+def jacobian(x: np.ndarray, u: np.ndarray, p: Params) -> tuple[np.ndarray, np.ndarray]:
+    """Analytic Jacobian (A, B) of Eq. (3) at any (x, u)."""
+    _, _, _, _, _, _, pr, qr, rr, phi, th, psi = x
+    T = u[0]
+    cph, sph = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(th), math.sin(th)
+    cps, sps = math.cos(psi), math.sin(psi)
+    tth = math.tan(th)
+    sec2 = 1.0 / cth**2
+    tm = T / p.m
+    A = np.zeros((12, 12))
+    B = np.zeros((12, 4))
+    A[0, 3] = A[1, 4] = A[2, 5] = 1.0
+    # translational
+    A[3, 3], A[4, 4], A[5, 5] = -p.kx / p.m, -p.ky / p.m, -p.kz / p.m
+    A[3, 9] = tm * (-cps * sth * sph + sps * cph)
+    A[3, 10] = tm * (cps * cth * cph)
+    A[3, 11] = tm * (-sps * sth * cph + cps * sph)
+    A[4, 9] = tm * (-sps * sth * sph - cps * cph)
+    A[4, 10] = tm * (sps * cth * cph)
+    A[4, 11] = tm * (cps * sth * cph + sps * sph)
+    A[5, 9] = tm * (-cth * sph)
+    A[5, 10] = tm * (-sth * cph)
+    B[3, 0] = (cps * sth * cph + sps * sph) / p.m
+    B[4, 0] = (sps * sth * cph - cps * sph) / p.m
+    B[5, 0] = cth * cph / p.m
+    # rotational
+    A[6, 7] = (p.Iyy - p.Izz) / p.Ixx * rr
+    A[6, 8] = (p.Iyy - p.Izz) / p.Ixx * qr
+    A[7, 6] = (p.Izz - p.Ixx) / p.Iyy * rr
+    A[7, 8] = (p.Izz - p.Ixx) / p.Iyy * pr
+    A[8, 6] = (p.Ixx - p.Iyy) / p.Izz * qr
+    A[8, 7] = (p.Ixx - p.Iyy) / p.Izz * pr
+    B[6, 1], B[7, 2], B[8, 3] = 1.0 / p.Ixx, 1.0 / p.Iyy, 1.0 / p.Izz
+    # Euler kinematics
+    A[9, 6] = 1.0
+    A[9, 7] = sph * tth
+    A[9, 8] = cph * tth
+    A[9, 9] = cph * tth * qr - sph * tth * rr
+    A[9, 10] = sph * sec2 * qr + cph * sec2 * rr
+    A[10, 7] = cph
+    A[10, 8] = -sph
+    A[10, 9] = -sph * qr - cph * rr
+    A[11, 7] = sph / cth
+    A[11, 8] = cph / cth
+    A[11, 9] = (cph * qr - sph * rr) / cth
+    A[11, 10] = (sph * qr + cph * rr) * sth / cth**2
+    return A, B
+
+
+def hover_point(p: Params, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    x = np.zeros(12)
+    x[11] = yaw
+    return x, np.array([p.hover_thrust, 0.0, 0.0, 0.0])
+
+
+@dataclass(frozen=True)
+class LinearModel:
+    """Continuous (Ac, Bc, Ec) and ZOH-discretized (A, B, E) model about hover at ``yaw``."""
+    Ac: np.ndarray
+    Bc: np.ndarray
+    Ec: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    E: np.ndarray
+    ts: float
+    yaw: float
+    u_trim: np.ndarray
+
+
+def discretize(Ac: np.ndarray, Bc: np.ndarray, Ec: np.ndarray, ts: float):
+    """Exact zero-order hold of [B E] via the matrix exponential of the augmented matrix."""
+    n, m = Ac.shape[0], Bc.shape[1] + Ec.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = Ac
+    M[:n, n:] = np.hstack([Bc, Ec])
+    Md = expm(M * ts)
+    A = Md[:n, :n]
+    BE = Md[:n, n:]
+    return A, BE[:, : Bc.shape[1]], BE[:, Bc.shape[1]:]
+
+
+def linearize(p: Params, yaw: float, ts: float) -> LinearModel:
+    x0, u0 = hover_point(p, yaw)
+    Ac, Bc = jacobian(x0, u0, p)
+    A, B, E = discretize(Ac, Bc, E_CONT, ts)
+    return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0)
+
+
+def rk4_step(x: np.ndarray, u: np.ndarray, p: Params, d: np.ndarray | None, dt: float) -> np.ndarray:
+    k1 = dynamics(x, u, p, d)
+    k2 = dynamics(x + 0.5 * dt * k1, u, p, d)
+    k3 = dynamics(x + 0.5 * dt * k2, u, p, d)
+    k4 = dynamics(x + dt * k3, u, p, d)
+    return x + dt / 6.0 * (k1 + 2 * k2 + 2 * k3 + k4)

@@ -1,0 +1,258 @@
+"""The condensed (lifted) linear MPC of Eq. (9)-(15) and its disturbance-aware form Eq. (25)-(27).
+
+Decision variable: U = [u(k); ...; u(k+M-1)] (4M), inputs as deviations from hover trim;
+inputs are held at u(k+M-1) from M to P-1. Prediction, Eq. (9) with Eq. (26):
+
+    X = F x(k) + G U + Hd d_hat,     X = [x(k+1); ...; x(k+P)]
+
+with d_hat held over the horizon (Hd = 0 when there is no observer). Cost over the P
+predicted states: (X - W)' Qbar (X - W) plus either U' Rbar U (baseline, Eq. 12) or
+dU' Rbar dU (Eq. 25), dU = D U - [u(k-1); 0...], u(k-1) the input actually applied last step.
+Constraints, Eq. (15): u_min <= u <= u_max on every free input and |dU| <= du_max, the first
+increment relative to u(k-1).
+
+The disturbance convention is d_hat -> d: the plant is dx/dt = f(x, u) + E d and the
+prediction adds +E d_hat (PAPER_NOTES 5; Eq. 26's minus sign belongs to the paper's other
+convention). Matrices are built once per linear model (i.e. per yaw bin), not per step.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import MPCConfig
+from .model import NU, NX, LinearModel, Params, linearize
+from .qp import QPBackend, QPResult, make_backend
+
+
+def prediction_matrices(A: np.ndarray, B: np.ndarray, E: np.ndarray, P: int, M: int):
+    """F (12P x 12), G (12P x 4M, inputs held after M), Hd (12P x 6)."""
+    n, m = B.shape
+    F = np.zeros((n * P, n))
+    G = np.zeros((n * P, m * M))
+    Hd = np.zeros((n * P, E.shape[1]))
+    Apow = [np.eye(n)]
+    for _ in range(P):
+        Apow.append(A @ Apow[-1])
+    for i in range(P):  # row block i predicts x(k+i+1)
+        F[i * n:(i + 1) * n] = Apow[i + 1]
+        acc = np.zeros((n, E.shape[1]))
+        for j in range(i + 1):
+            acc += Apow[i - j] @ E
+            col = min(j, M - 1)
+            G[i * n:(i + 1) * n, col * m:(col + 1) * m] += Apow[i - j] @ B
+        Hd[i * n:(i + 1) * n] = acc
+    return F, G, Hd
+
+
+def difference_matrix(M: int, m: int = NU) -> np.ndarray:
+    """D with D U = [u0; u1 - u0; ...]: first block is u0 (the caller subtracts u(k-1))."""
+    D = np.eye(M * m)
+    for i in range(1, M):
+        D[i * m:(i + 1) * m, (i - 1) * m:i * m] = -np.eye(m)
+    return D
+
+
+@dataclass
+class MPCProblem:
+    """Everything fixed for one linear model and one cost: built once, reused every step."""
+    model: LinearModel
+    P: int
+    M: int
+    penalize: str
+    F: np.ndarray
+    G: np.ndarray
+    Hd: np.ndarray
+    H: np.ndarray
+    H_inv: np.ndarray
+    D: np.ndarray
+    GtQ: np.ndarray
+    GtQF: np.ndarray
+    GtQHd: np.ndarray
+    DtR_first: np.ndarray  # (4M x 4): the u(k-1) term of the du cost gradient
+    lb: np.ndarray
+    ub: np.ndarray
+    du: np.ndarray
+    backend: QPBackend
+
+    def gradient(self, x: np.ndarray, W: np.ndarray, d_hat: np.ndarray | None,
+                 u_prev: np.ndarray) -> np.ndarray:
+        f = self.GtQF @ x - self.GtQ @ W
+        if d_hat is not None:
+            f += self.GtQHd @ d_hat
+        if self.penalize == "du":
+            f -= self.DtR_first @ u_prev
+        return f
+
+    def du_bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        lc = np.tile(-self.du, self.M)
+        uc = np.tile(self.du, self.M)
+        lc[:NU] += u_prev
+        uc[:NU] += u_prev
+        return lc, uc
+
+    def predict(self, x: np.ndarray, U: np.ndarray, d_hat: np.ndarray | None) -> np.ndarray:
+        X = self.F @ x + self.G @ U
+        if d_hat is not None:
+            X += self.Hd @ d_hat
+        return X.reshape(self.P, NX)
+
+
+def build_problem(model: LinearModel, cfg: MPCConfig, penalize: str, backend: str | None = None
+                  ) -> MPCProblem:
+    P, M = cfg.prediction_horizon, cfg.control_horizon
+    F, G, Hd = prediction_matrices(model.A, model.B, model.E, P, M)
+    qbar = np.tile(np.asarray(cfg.q_diag, float), P)
+    rbar = np.tile(np.asarray(cfg.r_diag, float), M)
+    D = difference_matrix(M)
+    GtQ = G.T * qbar
+    if penalize == "u":
+        Rterm = np.diag(rbar)
+    elif penalize == "du":
+        Rterm = D.T @ (rbar[:, None] * D)
+    else:
+        raise ValueError(f"penalize must be 'u' or 'du', got {penalize!r}")
+    H = GtQ @ G + Rterm
+    H = 0.5 * (H + H.T)
+    DtR_first = (D.T * rbar)[:, :NU]
+    trim = model.u_trim
+    lo = np.asarray(cfg.u_min, float)
+    hi = np.asarray(cfg.u_max, float)
+    if cfg.bounds_on == "absolute":
+        lo, hi = lo - trim, hi - trim
+    be = make_backend(backend or cfg.backend, H, D, cfg)
+    return MPCProblem(model, P, M, penalize, F, G, Hd, H, np.linalg.inv(H), D, GtQ, GtQ @ F,
+                      GtQ @ Hd, DtR_first, np.tile(lo, M), np.tile(hi, M),
+                      np.asarray(cfg.du_max, float), be)
+
+
+def project_feasible(U: np.ndarray, u_prev: np.ndarray, lb, ub, du, M: int) -> np.ndarray:
+    """Sequentially clip a plan onto the box and increment bounds (always feasible when
+    u_prev lies inside the box)."""
+    out = np.array(U, float).reshape(M, NU)
+    lo, hi = lb[:NU], ub[:NU]
+    prev = u_prev
+    for i in range(M):
+        a = np.maximum(lo, prev - du)
+        b = np.minimum(hi, prev + du)
+        b = np.maximum(a, b)  # u_prev outside the box: move towards it as fast as allowed
+        out[i] = np.clip(out[i], a, b)
+        prev = out[i]
+    return out.reshape(-1)
+
+
+def is_feasible(U, u_prev, lb, ub, du, M, tol=1e-6) -> bool:
+    if not np.all(np.isfinite(U)):
+        return False
+    if np.any(U < lb - tol) or np.any(U > ub + tol):
+        return False
+    Ur = U.reshape(M, NU)
+    inc = np.diff(np.vstack([u_prev[None, :], Ur]), axis=0)
+    return bool(np.all(np.abs(inc) <= du + tol))
+
+
+@dataclass
+class MPCStats:
+    steps: int = 0
+    solved: int = 0
+    fallback_shift: int = 0
+    fallback_unconstrained: int = 0
+    inexact: int = 0
+    status_counts: dict = field(default_factory=dict)
+
+
+@dataclass
+class MPCSolution:
+    u: np.ndarray           # first input, deviation from trim (4,)
+    U: np.ndarray           # whole plan (4M,)
+    source: str             # "qp", "qp_inexact", "fallback_shift", "fallback_unconstrained"
+    qp: QPResult
+    problem: MPCProblem
+
+
+class MPC:
+    """Linear MPC with yaw-binned models, explicit warm start and an explicit fallback.
+
+    ``solve(x, W, d_hat, u_prev, warm=None)``: x the measured state (12,), W the stacked
+    reference (12P,), d_hat the disturbance estimate (6,) or None, u_prev the input applied
+    last step (deviation from trim), warm an optional (x0, y0) warm start.
+    """
+
+    def __init__(self, params: Params, cfg: MPCConfig, penalize: str, backend: str | None = None,
+                 accept_inexact: bool = False):
+        self.params = params
+        self.cfg = cfg
+        self.penalize = penalize
+        self.backend_name = backend or cfg.backend
+        self.accept_inexact = accept_inexact
+        self._problems: dict[int, MPCProblem] = {}
+        self.stats = MPCStats()
+        self.max_iter: int | None = None
+
+    def yaw_bin(self, yaw: float) -> int:
+        w = math.radians(self.cfg.yaw_bin_deg)
+        return int(round(yaw / w))
+
+    def problem_for_yaw(self, yaw: float) -> MPCProblem:
+        if self.cfg.linearize_yaw == "zero":
+            yaw = 0.0
+        k = self.yaw_bin(yaw)
+        prob = self._problems.get(k)
+        if prob is None:
+            lin_yaw = k * math.radians(self.cfg.yaw_bin_deg)
+            prob = build_problem(linearize(self.params, lin_yaw, self.cfg.ts_s), self.cfg,
+                                 self.penalize, self.backend_name)
+            if self.max_iter is not None:
+                prob.backend.set_max_iter(self.max_iter)
+            self._problems[k] = prob
+        return prob
+
+    def set_max_iter(self, n: int) -> None:
+        """Iteration budget for every model (the anytime experiment)."""
+        self.max_iter = n
+        for p in self._problems.values():
+            p.backend.set_max_iter(n)
+
+    def solve(self, prob: MPCProblem, x, W, d_hat, u_prev, warm=None,
+              prev_plan: np.ndarray | None = None) -> MPCSolution:
+        f = prob.gradient(x, W, d_hat, u_prev)
+        lc, uc = prob.du_bounds(u_prev)
+        x0, y0 = warm if warm is not None else (None, None)
+        res = prob.backend.solve(f, prob.lb, prob.ub, lc, uc, x0, y0)
+        st = self.stats
+        st.steps += 1
+        st.status_counts[res.status] = st.status_counts.get(res.status, 0) + 1
+        M = prob.M
+        if res.ok and is_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M, tol=1e-4):
+            U = np.clip(res.x, prob.lb, prob.ub)  # solver tolerance only
+            st.solved += 1
+            return MPCSolution(U[:NU].copy(), U, "qp", res, prob)
+        if (self.accept_inexact and res.x is not None and res.status == "max_iter"
+                and np.all(np.isfinite(res.x))):
+            U = project_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M)
+            st.inexact += 1
+            return MPCSolution(U[:NU].copy(), U, "qp_inexact", res, prob)
+        if prev_plan is not None and len(prev_plan) == M * NU:
+            U = shift_plan(prev_plan)
+            if is_feasible(U, u_prev, prob.lb, prob.ub, prob.du, M):
+                st.fallback_shift += 1
+                return MPCSolution(U[:NU].copy(), U, "fallback_shift", res, prob)
+        U = project_feasible(-(prob.H_inv @ f), u_prev, prob.lb, prob.ub, prob.du, M)
+        st.fallback_unconstrained += 1
+        return MPCSolution(U[:NU].copy(), U, "fallback_unconstrained", res, prob)
+
+
+def shift_plan(U: np.ndarray) -> np.ndarray:
+    """Previous plan shifted by one step, the last input repeated."""
+    out = np.empty_like(U)
+    out[:-NU] = U[NU:]
+    out[-NU:] = U[-NU:]
+    return out
+
+
+def unconstrained_solution(prob: MPCProblem, x, W, d_hat, u_prev) -> np.ndarray:
+    """Closed form of Eq. (13) (and its du/disturbance-aware analogue): -H^-1 f."""
+    return -(prob.H_inv @ prob.gradient(x, W, d_hat, u_prev))

@@ -1,0 +1,171 @@
+"""Disturbance observers: the paper's AST-SMO (Eq. 20-24) and a Kalman-filter comparison.
+
+Convention (PAPER_NOTES 5): the plant is dx/dt = f(x, u) + E d and the estimate converges to
+d itself (d_hat -> d); the MPC adds +E d_hat to its prediction.
+
+AST-SMO, per control step k with the measured state x(k) and the input u(k-1) applied over
+the last period:
+
+* acceleration-level states x_d (Eq. 20) by numerical differentiation of the measured
+  velocities and body rates, a_meas = (v(k) - v(k-1)) / Ts;
+* their model counterpart from the same linear discrete model the MPC uses, including the
+  current estimate (Eq. 19): a_hat = (v_hat(k) - v(k-1)) / Ts,
+  v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat]_v;
+* the residual a_meas - a_hat, optionally low-pass filtered (time constant ``diff_tau_s``,
+  the "smoothed" differentiation), s = Lambda (a_meas - a_hat);
+* Eq. (22)-(24) with the sign that moves d_hat towards d:
+  k1 = k1_base (1 + gamma |s|), delta = +k1 |s|^1/2 tanh(a s) + k2 xi,
+  d_hat += delta Ts, xi += Ts tanh(a s).
+
+Because the residual is about d - d_hat, this is a super-twisting estimator of d; the paper's
+literal gains are slow for its own disturbance (PAPER_NOTES 6), see the tuned preset.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .config import AstSmoConfig, KalmanConfig
+from .model import LinearModel
+
+ACC = slice(3, 9)
+
+
+class Observer:
+    name = "none"
+
+    def reset(self) -> None:
+        pass
+
+    def update(self, x: np.ndarray, u_prev: np.ndarray, model: LinearModel) -> np.ndarray | None:
+        """Fold in the state measured now and the input applied over the last period
+        (deviation from trim); return the estimate (6,) or None when there is none."""
+        return None
+
+    @property
+    def estimate(self) -> np.ndarray:
+        return np.zeros(6)
+
+
+class NullObserver(Observer):
+    pass
+
+
+class AstSmo(Observer):
+    name = "ast_smo"
+
+    def __init__(self, cfg: AstSmoConfig, ts: float):
+        self.cfg = cfg
+        self.ts = ts
+        self.a = np.asarray(cfg.a, float)
+        self.lam = np.asarray(cfg.lam, float)
+        self.k1b = np.asarray(cfg.k1_base, float)
+        self.k2 = np.asarray(cfg.k2, float)
+        self.gamma = np.asarray(cfg.gamma, float)
+        self.dmax = np.asarray(cfg.d_max, float)
+        self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
+        self.reset()
+
+    def reset(self) -> None:
+        self.d_hat = np.zeros(6)
+        self.xi = np.zeros(6)
+        self.res_f = np.zeros(6)
+        self.x_prev: np.ndarray | None = None
+        self.s = np.zeros(6)
+        self.k1 = self.k1b.copy()
+
+    @property
+    def estimate(self) -> np.ndarray:
+        return self.d_hat
+
+    def update(self, x, u_prev, model):
+        if self.x_prev is None or not np.all(np.isfinite(x)):
+            if np.all(np.isfinite(x)):
+                self.x_prev = np.array(x, float)
+            return self.d_hat
+        xp = self.x_prev
+        ts = self.ts
+        v_hat = model.A[ACC] @ xp + model.B[ACC] @ u_prev + model.E[ACC] @ self.d_hat
+        residual = (x[ACC] - v_hat) / ts  # a_meas - a_hat
+        self.res_f += self.alpha * (residual - self.res_f)
+        s = self.lam * self.res_f
+        h = np.tanh(self.a * s)
+        abs_s = np.abs(s)
+        k1 = self.k1b * (1.0 + self.gamma * abs_s)
+        delta = k1 * np.sqrt(abs_s) * h + self.k2 * self.xi
+        self.d_hat = np.clip(self.d_hat + delta * ts, -self.dmax, self.dmax)
+        self.xi += ts * h
+        # anti-windup: the integral term alone may not push past the clamp
+        np.clip(self.xi, -self.dmax / np.maximum(self.k2, 1e-9),
+                self.dmax / np.maximum(self.k2, 1e-9), out=self.xi)
+        self.s, self.k1 = s, k1
+        self.x_prev = np.array(x, float)
+        return self.d_hat
+
+
+class KalmanDisturbanceObserver(Observer):
+    """Augmented-state Kalman filter (filterpy): x_a = [x (12); d (6)], d a random walk.
+
+    The kind of disturbance observer ETH's mav_control_rw runs beside its linear MPC.
+    """
+
+    name = "kf"
+
+    def __init__(self, cfg: KalmanConfig, ts: float):
+        self.cfg = cfg
+        self.ts = ts
+        self._model_yaw: float | None = None
+        self.reset()
+
+    def _build(self, model: LinearModel):
+        from filterpy.kalman import KalmanFilter
+
+        kf = KalmanFilter(dim_x=18, dim_z=12, dim_u=4)
+        F = np.eye(18)
+        F[:12, :12] = model.A
+        F[:12, 12:] = model.E
+        kf.F = F
+        kf.B = np.vstack([model.B, np.zeros((6, 4))])
+        kf.H = np.hstack([np.eye(12), np.zeros((12, 6))])
+        q = np.concatenate([np.full(12, self.cfg.process_std**2),
+                            np.asarray(self.cfg.d_random_walk, float) ** 2 * self.ts])
+        kf.Q = np.diag(q)
+        kf.R = np.diag(np.asarray(self.cfg.meas_std, float) ** 2)
+        kf.P = np.diag(np.concatenate([np.full(12, 1e-2), np.full(6, 1.0)]))
+        return kf
+
+    def reset(self) -> None:
+        self.kf = None
+        self._started = False
+
+    @property
+    def estimate(self) -> np.ndarray:
+        return np.zeros(6) if self.kf is None else self.kf.x[12:, 0].copy()
+
+    def update(self, x, u_prev, model):
+        if not np.all(np.isfinite(x)):
+            return self.estimate
+        if self.kf is None:
+            self.kf = self._build(model)
+            self._model_yaw = model.yaw
+            self.kf.x[:12, 0] = x
+            return self.estimate
+        if model.yaw != self._model_yaw:
+            P, xa = self.kf.P, self.kf.x
+            self.kf = self._build(model)
+            self.kf.P, self.kf.x = P, xa
+            self._model_yaw = model.yaw
+        self.kf.predict(u=np.asarray(u_prev, float).reshape(4, 1))
+        self.kf.update(np.asarray(x, float).reshape(12, 1))
+        return self.estimate
+
+
+def make_observer(kind: str, cfg, ts: float) -> Observer:
+    """``cfg`` is the ObserverConfig section."""
+    if kind == "none":
+        return NullObserver()
+    if kind == "ast_smo":
+        return AstSmo(cfg.ast_smo, ts)
+    if kind == "kf":
+        return KalmanDisturbanceObserver(cfg.kf, ts)
+    raise ValueError(f"observer: unknown kind {kind!r} (none, ast_smo or kf)")

@@ -1,0 +1,137 @@
+"""In-process closed loop: the nonlinear plant of Eq. (3) integrated with RK4 (sub-steps inside
+each control period), a controller, a disturbance, and the metrics.
+
+The plant saturates the input at the vehicle's actuator limits (``[vehicle]``); the MPC's own
+bounds are separate (``[mpc]``). The disturbance is evaluated at every RK4 sub-step (its
+noise part is held per ``noise_hold_s``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import RoamConfig
+from .controller import Controller
+from .disturbance import Disturbance
+from .metrics import PathDistance, percentile_summary, rmse, time_to_converge
+from .model import Params, rk4_step
+from .paths import make_path
+
+
+@dataclass
+class SimResult:
+    name: str
+    t: np.ndarray          # (N+1,)
+    x: np.ndarray          # (N+1, 12)
+    u: np.ndarray          # (N, 4) applied (saturated) input
+    d_true: np.ndarray     # (N+1, 6) at the sample times
+    d_hat: np.ndarray      # (N+1, 6) estimate available at the sample times (nan: none)
+    ref: np.ndarray        # (N+1, 12) time-indexed reference
+    solve_s: np.ndarray    # (N,)
+    step_s: np.ndarray     # (N,)
+    iters: np.ndarray      # (N,)
+    sources: list          # (N,) solution source per step
+    warm_sources: list     # (N,) warm-start source per step
+    inference_s: np.ndarray
+    path_vertices: np.ndarray
+    mpc_stats: dict = field(default_factory=dict)
+    wall_s: float = 0.0
+
+    def metrics(self, cfg: RoamConfig) -> dict:
+        npe = PathDistance(self.path_vertices)(self.x[:, :3])
+        ts = cfg.mpc.ts_s
+        skip = int(round(cfg.metrics.observer_skip_s / ts))
+        out = {
+            "npe_avg_m": float(np.mean(npe)),
+            "npe_terminal_m": float(npe[-1]),
+            "npe_max_m": float(np.max(npe)),
+            "rmse_m": dict(zip("xyz", map(float, rmse(self.x[:, :3], self.ref[:, :3])), strict=True)),
+            "time_to_converge_s": time_to_converge(self.t, npe, cfg.metrics.converge_threshold_m),
+            "solve_us": percentile_summary(self.solve_s, 1e6),
+            "step_us": percentile_summary(self.step_s, 1e6),
+            "solve_us_median": float(np.median(self.solve_s) * 1e6),
+            "qp_iterations_median": float(np.median(self.iters)),
+            "qp_iterations_p99": float(np.percentile(self.iters, 99)),
+            "solution_sources": {s: self.sources.count(s) for s in sorted(set(self.sources))},
+            "mpc": self.mpc_stats,
+            "wall_s": self.wall_s,
+        }
+        if np.all(np.isfinite(self.d_hat[skip:])) and len(self.d_hat) > skip:
+            err = rmse(self.d_hat[skip:], self.d_true[skip:])
+            drms = np.sqrt(np.mean(self.d_true[skip:] ** 2, axis=0))
+            out["observer_rmse"] = [float(v) for v in err]
+            out["disturbance_rms"] = [float(v) for v in drms]
+            out["observer_rmse_ratio"] = [float(e / r) if r > 0 else None for e, r in zip(err, drms,
+                                                                                        strict=True)]
+        return out
+
+
+def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
+             duration_s: float | None = None, seed: int | None = None,
+             controller: Controller | None = None, warm_start: str | None = None,
+             policy=None) -> SimResult:
+    params = Params.from_config(cfg.vehicle)
+    ts = cfg.mpc.ts_s
+    duration = cfg.sim.duration_s if duration_s is None else duration_s
+    seed = cfg.sim.seed if seed is None else seed
+    path = make_path(cfg.reference)
+    ctrl = controller or Controller(cfg, which, path, backend=backend, warm_start=warm_start,
+                                    policy=policy)
+    dist = Disturbance(cfg.disturbance, seed)
+    n = int(round(duration / ts))
+    sub = cfg.sim.substeps
+    h = ts / sub
+    v = cfg.vehicle
+    u_lo = np.array([v.thrust_min_n, -v.torque_max_n_m[0], -v.torque_max_n_m[1], -v.torque_max_n_m[2]])
+    u_hi = np.array([v.thrust_max_n, *v.torque_max_n_m])
+
+    X = np.zeros((n + 1, 12))
+    U = np.zeros((n, 4))
+    Dt = np.zeros((n + 1, 6))
+    Dh = np.full((n + 1, 6), np.nan)
+    solve_s = np.zeros(n)
+    step_s = np.zeros(n)
+    inf_s = np.zeros(n)
+    iters = np.zeros(n, dtype=int)
+    sources, warm_sources = [], []
+    x = np.array(cfg.sim.initial_state, float)
+    ctrl.reset(x)
+    wall0 = time.perf_counter()
+    for k in range(n):
+        t = k * ts
+        X[k] = x
+        Dt[k] = dist(t)
+        t0 = time.perf_counter()
+        out = ctrl.step(t, x)
+        step_s[k] = time.perf_counter() - t0
+        if out.d_hat is not None:
+            Dh[k] = out.d_hat
+        solve_s[k] = out.qp.solve_time_s
+        iters[k] = out.qp.iterations
+        inf_s[k] = out.inference_s
+        sources.append(out.solution.source)
+        warm_sources.append(out.warm_source)
+        u = np.clip(out.u, u_lo, u_hi)
+        U[k] = u
+        for i in range(sub):
+            x = rk4_step(x, u, params, dist(t + i * h), h)
+        if not np.all(np.isfinite(x)):
+            raise FloatingPointError(f"{which}: plant state diverged at t = {t:.2f} s")
+    X[n] = x
+    Dt[n] = dist(n * ts)
+    Dh[n] = Dh[n - 1]
+    wall = time.perf_counter() - wall0
+    tgrid = np.arange(n + 1) * ts
+    from .paths import full_state_reference
+
+    ref = full_state_reference(path, tgrid, params.g)
+    verts = path.sample(duration + 5.0, cfg.metrics.path_resolution_s)
+    st = ctrl.mpc.stats
+    stats = {"steps": st.steps, "solved": st.solved, "inexact": st.inexact,
+             "fallback_shift": st.fallback_shift, "fallback_unconstrained": st.fallback_unconstrained,
+             "status_counts": dict(st.status_counts)}
+    return SimResult(which, tgrid, X, U, Dt, Dh, ref, solve_s, step_s, iters, sources, warm_sources,
+                     inf_s, verts, stats, wall)
