@@ -1,0 +1,52 @@
+"""``roam-mav``: one console script, one sub-command per job.
+
+Each sub-command lives in its own module with a ``main(argv) -> int``; they are imported only
+when called, so ``roam-mav analyze`` does not pay for torch and ``roam-mav run`` does not pay
+for matplotlib.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+
+COMMANDS = {
+    "reproduce": ("roam_mav.reproduce", "the paper's experiment: Table I, Fig. 3, Fig. 4"),
+    "bench": ("roam_mav.bench", "benchmarks: observer, QP backends, controller step, warm starts"),
+    "train": ("roam_mav.warmstart.train", "train the RL warm-start policy"),
+    "run": ("roam_mav.service.run", "the companion service: fly a vehicle over MAVLink"),
+    "demo": ("roam_mav.service.demo", "SITL + service over loopback UDP, the paper's path"),
+    "analyze": ("roam_mav.analyze", "flight analysis from a tlog"),
+}
+
+
+def usage() -> str:
+    lines = ["usage: roam-mav COMMAND [ARGS...]", "", "commands:"]
+    lines += [f"  {name:<10} {doc}" for name, (_, doc) in COMMANDS.items()]
+    lines += ["", "roam-mav COMMAND --help for the options of one command."]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if not argv or argv[0] in ("-h", "--help"):
+        print(usage())
+        return 0 if argv else 2
+    if argv[0] == "--version":
+        from . import __version__
+
+        print(__version__)
+        return 0
+    name, rest = argv[0], argv[1:]
+    if name not in COMMANDS:
+        print(f"roam-mav: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
+        return 2
+    module = importlib.import_module(COMMANDS[name][0])
+    try:
+        return int(module.main(rest) or 0)
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
