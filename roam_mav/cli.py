@@ -41,9 +41,14 @@ def main(argv: list[str] | None = None) -> int:
     if name not in COMMANDS:
         print(f"roam-mav: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
+    from .configio import ConfigError
+
     module = importlib.import_module(COMMANDS[name][0])
     try:
         return int(module.main(rest) or 0)
+    except ConfigError as e:
+        print(f"roam-mav {name}: config error: {e}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         return 130
 
