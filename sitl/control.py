@@ -1,0 +1,158 @@
+"""The autopilot's own controllers: PX4-like inner loop and a simple position loop.
+
+Inner loop (as PX4's mc_att_control + mc_rate_control + control allocator):
+  attitude P on the quaternion error,  e = 2 sign(qe_w) qe_xyz with qe = q^-1 (x) q_sp (body FRD),
+  rate_sp = attitude_p * e, limited to rate_max;
+  rate PID: alpha = rate_p (rate_sp - omega) + I - rate_d d(omega)/dt, torque = J alpha;
+  thrust: normalized 0..1 -> total thrust = thrust * thrust_max_n (linear; see sitl/README.md);
+  mixing and saturation: :meth:`sitl.plant.Airframe.mix`.
+The rate integrator is held at zero while landed (PX4 resets it on the ground).
+
+Position loop (POSCTL, HOLD, takeoff, LAND and the failsafe):
+  v_sp = pos_p (p_sp - p) (+ feed-forward), limited; a_sp = vel_p (v_sp - v) + I;
+  thrust vector F = m (a_sp - g e3) in NED, tilt-limited; body z = -F/|F|, heading from yaw_sp;
+  thrust = |F| / thrust_max_n.
+"""
+
+from __future__ import annotations
+
+import math
+
+from .config import SitlConfig
+from .plant import Airframe
+
+
+def quat_conj(q):
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def quat_mul(a, b):
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw)
+
+
+def quat_from_rot(R) -> tuple[float, float, float, float]:
+    tr = R[0][0] + R[1][1] + R[2][2]
+    if tr > 0:
+        s = math.sqrt(tr + 1.0) * 2
+        q = (0.25 * s, (R[2][1] - R[1][2]) / s, (R[0][2] - R[2][0]) / s, (R[1][0] - R[0][1]) / s)
+    elif R[0][0] > R[1][1] and R[0][0] > R[2][2]:
+        s = math.sqrt(1.0 + R[0][0] - R[1][1] - R[2][2]) * 2
+        q = ((R[2][1] - R[1][2]) / s, 0.25 * s, (R[0][1] + R[1][0]) / s, (R[0][2] + R[2][0]) / s)
+    elif R[1][1] > R[2][2]:
+        s = math.sqrt(1.0 + R[1][1] - R[0][0] - R[2][2]) * 2
+        q = ((R[0][2] - R[2][0]) / s, (R[0][1] + R[1][0]) / s, 0.25 * s, (R[1][2] + R[2][1]) / s)
+    else:
+        s = math.sqrt(1.0 + R[2][2] - R[0][0] - R[1][1]) * 2
+        q = ((R[1][0] - R[0][1]) / s, (R[0][2] + R[2][0]) / s, (R[1][2] + R[2][1]) / s, 0.25 * s)
+    if q[0] < 0:
+        q = (-q[0], -q[1], -q[2], -q[3])
+    return q
+
+
+class InnerLoop:
+    """Attitude P -> rate PID -> torques -> mixer. ``update`` returns the 4 rotor commands (N)."""
+
+    def __init__(self, cfg: SitlConfig, frame: Airframe):
+        c = cfg.inner_loop
+        self.cfg = c
+        self.frame = frame
+        self.J = tuple(cfg.vehicle.inertia_kg_m2)
+        self.thrust_max = cfg.vehicle.thrust_max_n
+        self.reset()
+
+    def reset(self) -> None:
+        self.integ = [0.0, 0.0, 0.0]
+        self.w_prev = None
+        self.rate_sp = (0.0, 0.0, 0.0)
+        self.torque = (0.0, 0.0, 0.0)
+
+    def rate_setpoint(self, q, q_sp) -> tuple[float, float, float]:
+        qe = quat_mul(quat_conj(q), q_sp)
+        sgn = 1.0 if qe[0] >= 0 else -1.0
+        c = self.cfg
+        out = []
+        for i in range(3):
+            r = c.attitude_p[i] * 2.0 * sgn * qe[i + 1]
+            out.append(min(max(r, -c.rate_max_rad_s[i]), c.rate_max_rad_s[i]))
+        return tuple(out)
+
+    def update(self, dt: float, q, w, thrust_norm: float, q_sp=None, rates_sp=None,
+               landed: bool = False) -> list[float]:
+        """One inner-loop step. Either ``q_sp`` (attitude, NED->FRD) or ``rates_sp`` (FRD)."""
+        c = self.cfg
+        if q_sp is not None:
+            rs = self.rate_setpoint(q, q_sp)
+        else:
+            rs = tuple(min(max(rates_sp[i], -c.rate_max_rad_s[i]), c.rate_max_rad_s[i]) for i in range(3))
+        self.rate_sp = rs
+        wd = (0.0, 0.0, 0.0) if self.w_prev is None else tuple((w[i] - self.w_prev[i]) / dt for i in range(3))
+        self.w_prev = tuple(w)
+        tau = []
+        for i in range(3):
+            e = rs[i] - w[i]
+            if landed:
+                self.integ[i] = 0.0
+            else:
+                lim = c.rate_i_limit[i]
+                self.integ[i] = min(max(self.integ[i] + c.rate_i[i] * e * dt, -lim), lim)
+            alpha = c.rate_p[i] * e + self.integ[i] - c.rate_d[i] * wd[i]
+            tau.append(self.J[i] * alpha)
+        self.torque = tuple(tau)
+        T = min(max(thrust_norm, 0.0), 1.0) * self.thrust_max
+        return self.frame.mix(T, tau[0], tau[1], tau[2])
+
+
+class PositionLoop:
+    """Cascaded position P / velocity PI giving an attitude and thrust setpoint."""
+
+    def __init__(self, cfg: SitlConfig):
+        self.cfg = cfg.position_loop
+        self.m = cfg.vehicle.mass_kg
+        self.g = cfg.vehicle.gravity_m_s2
+        self.thrust_max = cfg.vehicle.thrust_max_n
+        self.reset()
+
+    def reset(self) -> None:
+        self.integ = [0.0, 0.0, 0.0]
+
+    def update(self, dt: float, p, v, p_sp, yaw_sp: float, vz_sp: float | None = None,
+               landed: bool = False) -> tuple[tuple[float, float, float, float], float]:
+        """Returns (q_sp NED->FRD, normalized thrust). ``vz_sp`` overrides the z position."""
+        c = self.cfg
+        vs = [c.pos_p[i] * (p_sp[i] - p[i]) for i in range(3)]
+        if vz_sp is not None:
+            vs[2] = vz_sp
+        h = math.hypot(vs[0], vs[1])
+        if h > c.vel_max_xy_m_s:
+            vs[0] *= c.vel_max_xy_m_s / h
+            vs[1] *= c.vel_max_xy_m_s / h
+        vs[2] = min(max(vs[2], -c.vel_max_up_m_s), c.vel_max_down_m_s)
+        a = []
+        for i in range(3):
+            e = vs[i] - v[i]
+            if not landed:
+                self.integ[i] = min(max(self.integ[i] + c.vel_i[i] * e * dt, -4.0), 4.0)
+            a.append(c.vel_p[i] * e + self.integ[i])
+        # thrust vector (NED), pointing up: F = m (a - g e3)
+        F = [self.m * a[0], self.m * a[1], self.m * (a[2] - self.g)]
+        F[2] = min(F[2], -0.1 * self.m * self.g)  # always some upward thrust
+        hz = math.hypot(F[0], F[1])
+        tmax = math.tan(c.tilt_max_rad)
+        if hz > -F[2] * tmax:
+            s = -F[2] * tmax / hz
+            F[0] *= s
+            F[1] *= s
+        n = math.sqrt(F[0] ** 2 + F[1] ** 2 + F[2] ** 2)
+        zb = (-F[0] / n, -F[1] / n, -F[2] / n)
+        xc = (math.cos(yaw_sp), math.sin(yaw_sp), 0.0)
+        yb = (zb[1] * xc[2] - zb[2] * xc[1], zb[2] * xc[0] - zb[0] * xc[2], zb[0] * xc[1] - zb[1] * xc[0])
+        ny = math.sqrt(yb[0] ** 2 + yb[1] ** 2 + yb[2] ** 2)
+        yb = (yb[0] / ny, yb[1] / ny, yb[2] / ny)
+        xb = (yb[1] * zb[2] - yb[2] * zb[1], yb[2] * zb[0] - yb[0] * zb[2], yb[0] * zb[1] - yb[1] * zb[0])
+        R = ((xb[0], yb[0], zb[0]), (xb[1], yb[1], zb[1]), (xb[2], yb[2], zb[2]))
+        return quat_from_rot(R), min(n / self.thrust_max, 1.0)

@@ -1,0 +1,151 @@
+"""A MAVLink link of the SITL (any pymavlink connection string) with fault injection.
+
+Faults (``[faults.link]``) act per packet in both directions, decided by a seeded generator:
+loss, duplication, reordering (a packet is held back and goes out right after the next one)
+and delay (constant + uniform jitter, in sim time, so lockstep runs stay reproducible).
+Outgoing packets are intercepted below pymavlink's packing (``mav.file``), incoming ones after
+parsing, so faults never corrupt the byte stream.
+"""
+
+from __future__ import annotations
+
+import heapq
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+from .config import LinkFaultConfig  # noqa: E402
+
+
+class _FaultyWriter:
+    """Stands in for ``mav.file``: pymavlink's ``send`` writes packed bytes here."""
+
+    def __init__(self, link: Link):
+        self.link = link
+
+    def write(self, buf: bytes) -> None:
+        self.link._out(bytes(buf))
+
+
+class Link:
+    def __init__(self, url: str, index: int, system_id: int, component_id: int,
+                 faults: LinkFaultConfig, seed: int, clock):
+        self.url = url
+        self.index = index
+        self.faults = faults
+        self.clock = clock  # () -> sim time in s
+        self.rng = np.random.default_rng([seed, 100 + index])
+        self.conn = mavutil.mavlink_connection(url, source_system=system_id,
+                                               source_component=component_id)
+        self.conn.mav.robust_parsing = True
+        self.faulty = any((faults.loss, faults.duplicate, faults.reorder, faults.delay_s, faults.jitter_s))
+        if self.faulty:
+            self.conn.mav.file = _FaultyWriter(self)
+        self._out_q: list = []     # (release_t, n, bytes)
+        self._in_q: list = []      # (release_t, n, msg)
+        self._held_out: bytes | None = None
+        self._held_in = None
+        self._n = 0
+        self.stats = {"sent": 0, "received": 0, "dropped_out": 0, "dropped_in": 0, "bad_data": 0}
+        self.peers: set[tuple[int, int]] = set()
+
+    @property
+    def mav(self):
+        return self.conn.mav
+
+    def fileno(self):
+        port = getattr(self.conn, "port", None)
+        if port is not None and hasattr(port, "fileno"):
+            return port.fileno()
+        return self.conn.fd
+
+    # ------------------------------------------------------------------ faults
+    def _delay(self) -> float:
+        f = self.faults
+        return f.delay_s + (self.rng.uniform(0.0, f.jitter_s) if f.jitter_s else 0.0)
+
+    def _write(self, buf: bytes) -> None:
+        self.stats["sent"] += 1
+        try:
+            self.conn.write(buf)
+        except OSError:
+            pass  # the peer is not listening (yet); UDP is fire-and-forget
+
+    def _out(self, buf: bytes) -> None:
+        f = self.faults
+        r = self.rng.random(3)
+        if r[0] < f.loss:
+            self.stats["dropped_out"] += 1
+            return
+        copies = 2 if r[1] < f.duplicate else 1
+        if self._held_out is None and r[2] < f.reorder:
+            self._held_out = buf
+            return
+        d = self._delay()
+        for _ in range(copies):
+            self._emit(buf, d)
+        if self._held_out is not None:
+            held, self._held_out = self._held_out, None
+            self._emit(held, d)
+
+    def _emit(self, buf: bytes, delay: float) -> None:
+        if delay > 0:
+            self._n += 1
+            heapq.heappush(self._out_q, (self.clock() + delay, self._n, buf))
+        else:
+            self._write(buf)
+
+    def flush(self) -> None:
+        """Send the delayed packets that are due."""
+        now = self.clock()
+        while self._out_q and self._out_q[0][0] <= now:
+            self._write(heapq.heappop(self._out_q)[2])
+
+    # ------------------------------------------------------------------ receive
+    def _recv_raw(self):
+        try:
+            return self.conn.recv_msg()
+        except Exception:  # noqa: BLE001 - garbage on a link must never stop the vehicle
+            self.stats["bad_data"] += 1
+            return None
+
+    def recv(self):
+        """The next incoming message after faults, or None. BAD_DATA is counted and dropped."""
+        while True:
+            now = self.clock()
+            if self._in_q and self._in_q[0][0] <= now:
+                return heapq.heappop(self._in_q)[2]
+            msg = self._recv_raw()
+            if msg is None:
+                return None
+            if msg.get_type() == "BAD_DATA":
+                self.stats["bad_data"] += 1
+                continue
+            self.stats["received"] += 1
+            if not self.faulty:
+                return msg
+            f = self.faults
+            r = self.rng.random(3)
+            if r[0] < f.loss:
+                self.stats["dropped_in"] += 1
+                continue
+            if self._held_in is None and r[2] < f.reorder:
+                self._held_in = msg
+                continue
+            d = self._delay()
+            items = [msg] * (2 if r[1] < f.duplicate else 1)
+            if self._held_in is not None:
+                items.append(self._held_in)
+                self._held_in = None
+            for m in items:
+                self._n += 1
+                heapq.heappush(self._in_q, (now + d, self._n, m))
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,0 +1,171 @@
+"""Telemetry of the SITL: what PX4 would stream, plus simulation-only ground truth.
+
+Rates are per link and in sim time; SET_MESSAGE_INTERVAL (511) changes them on the link the
+command came from. Within one sim instant messages go out in the fixed order of ``STREAMS``
+(HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+GLOBAL_POSITION_INT, ODOMETRY, ATTITUDE_TARGET, HOME_POSITION, DEBUG_VECT). All timestamps
+are sim time: time_boot_ms = t_us // 1000, time_usec = t_us.
+
+Ground truth (SIMULATION ONLY, no real autopilot sends these): DEBUG_VECT "DTRU_LIN" (x, y, z =
+the true linear disturbance, world ENU, m/s^2) and "DTRU_ANG" (angular, body FLU, rad/s^2),
+time_usec = sim time, at ``telemetry.ground_truth_hz``; names from :mod:`roam_mav.telemetry`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+
+from roam_mav import telemetry as names  # noqa: E402
+
+from .config import TelemetryConfig  # noqa: E402
+
+M = mavlink
+HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE = 0, 1, 245
+ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 30, 31, 32, 33
+ODOMETRY, ATTITUDE_TARGET, HOME_POSITION, DEBUG_VECT, AUTOPILOT_VERSION = 331, 83, 242, 250, 148
+
+# message id -> TelemetryConfig field with its default rate, in sending order
+STREAMS = {
+    HEARTBEAT: "heartbeat_hz",
+    SYS_STATUS: "sys_status_hz",
+    EXTENDED_SYS_STATE: "extended_sys_state_hz",
+    ATTITUDE: "attitude_hz",
+    ATTITUDE_QUATERNION: "attitude_quaternion_hz",
+    LOCAL_POSITION_NED: "local_position_ned_hz",
+    GLOBAL_POSITION_INT: "global_position_int_hz",
+    ODOMETRY: "odometry_hz",
+    ATTITUDE_TARGET: "attitude_target_hz",
+    HOME_POSITION: "home_position_hz",
+    DEBUG_VECT: "ground_truth_hz",
+}
+# one-shot messages that REQUEST_MESSAGE (512) can ask for besides the streams
+ON_REQUEST = (AUTOPILOT_VERSION,)
+
+SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+           | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+           | M.MAV_SYS_STATUS_SENSOR_GPS | M.MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION | M.MAV_SYS_STATUS_SENSOR_YAW_POSITION
+           | M.MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL | M.MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+           | M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | M.MAV_SYS_STATUS_AHRS
+           | M.MAV_SYS_STATUS_SENSOR_BATTERY)
+CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT)
+# PX4 v1.16.0 release: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL
+FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255
+EARTH_R = 6378137.0
+NAN_COV = [math.nan] + [0.0] * 20
+
+
+class Streams:
+    """Per-link stream intervals (us, 0 = off) and due times (sim us)."""
+
+    def __init__(self, cfg: TelemetryConfig):
+        self.cfg = cfg
+        self.interval_us: dict[int, int] = {}
+        self.next_due: dict[int, int] = {}
+        for mid, name in STREAMS.items():
+            self.interval_us[mid] = self.default_interval(mid)
+            self.next_due[mid] = 0
+
+    def default_interval(self, mid: int) -> int:
+        hz = getattr(self.cfg, STREAMS[mid])
+        return int(round(1e6 / hz)) if hz > 0 else 0
+
+    def set_interval(self, mid: int, interval_us: float, now_us: int) -> bool:
+        """SET_MESSAGE_INTERVAL semantics: -1 off, 0 default, > 0 interval. False: unknown id."""
+        if mid not in STREAMS:
+            return False
+        if interval_us == -1:
+            self.interval_us[mid] = 0
+        elif interval_us == 0:
+            self.interval_us[mid] = self.default_interval(mid)
+        else:
+            self.interval_us[mid] = max(1, int(round(interval_us)))
+        self.next_due[mid] = now_us
+        return True
+
+    def due(self, now_us: int) -> list[int]:
+        out = []
+        for mid in STREAMS:
+            iv = self.interval_us[mid]
+            if iv and now_us >= self.next_due[mid]:
+                out.append(mid)
+                nd = self.next_due[mid] + iv
+                self.next_due[mid] = nd if nd > now_us else now_us + iv
+        return out
+
+
+def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
+    """Send message ``mid`` describing vehicle ``v`` now. False: this id is not produced."""
+    t_us = v.t_us
+    tb = t_us // 1000
+    ap = v.cfg.autopilot
+    if mid == HEARTBEAT:
+        mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, v.base_mode(),
+                           v.mode.custom_mode, v.system_status())
+        return True
+    s = v.measured() if mid in (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
+                                GLOBAL_POSITION_INT, ODOMETRY) else None
+    if mid == ATTITUDE:
+        r = s["rates"]
+        mav.attitude_send(tb, s["rpy"][0], s["rpy"][1], s["rpy"][2], r[0], r[1], r[2])
+    elif mid == ATTITUDE_QUATERNION:
+        q, r = s["q"], s["rates"]
+        mav.attitude_quaternion_send(tb, q[0], q[1], q[2], q[3], r[0], r[1], r[2])
+    elif mid == LOCAL_POSITION_NED:
+        p, u = s["pos"], s["vel"]
+        mav.local_position_ned_send(tb, p[0], p[1], p[2], u[0], u[1], u[2])
+    elif mid == GLOBAL_POSITION_INT:
+        p, u = s["pos"], s["vel"]
+        lat = ap.home_lat_deg + math.degrees(p[0] / EARTH_R)
+        lon = ap.home_lon_deg + math.degrees(p[1] / (EARTH_R * math.cos(math.radians(ap.home_lat_deg))))
+        hdg = int(round(math.degrees(s["rpy"][2]) * 100)) % 36000
+        mav.global_position_int_send(tb, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                                     int(round((ap.home_alt_m - p[2]) * 1000)), int(round(-p[2] * 1000)),
+                                     _i16(u[0] * 100), _i16(u[1] * 100), _i16(u[2] * 100), hdg)
+    elif mid == ODOMETRY:
+        p, u, q, r = s["pos"], s["vel"], s["q"], s["rates"]
+        # PX4 streams ODOMETRY with the velocity in the child frame (body FRD)
+        w, x, y, z = q
+        bx = (1 - 2 * (y * y + z * z)) * u[0] + 2 * (x * y + w * z) * u[1] + 2 * (x * z - w * y) * u[2]
+        by = 2 * (x * y - w * z) * u[0] + (1 - 2 * (x * x + z * z)) * u[1] + 2 * (y * z + w * x) * u[2]
+        bz = 2 * (x * z + w * y) * u[0] + 2 * (y * z - w * x) * u[1] + (1 - 2 * (x * x + y * y)) * u[2]
+        mav.odometry_send(t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], list(q),
+                          bx, by, bz, r[0], r[1], r[2], NAN_COV, NAN_COV, 0,
+                          M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+    elif mid == SYS_STATUS:
+        scale = v.plant.thrust_scale()
+        volt = int(ap.battery_cells * 4.0 * min(1.05, scale) * 1000)
+        remaining = max(0, min(100, int(round(100 - v.t / 12.0))))
+        current = int(sum(v.plant.f) * 50) if v.armed else 0  # cA, about 0.5 A per N
+        mav.sys_status_send(SENSORS, SENSORS, SENSORS, 100, volt, current, remaining, 0, 0, 0, 0, 0, 0)
+    elif mid == EXTENDED_SYS_STATE:
+        mav.extended_sys_state_send(M.MAV_VTOL_STATE_MC, v.landed_state())
+    elif mid == ATTITUDE_TARGET:
+        q = v.att_sp_q
+        r = v.inner.rate_sp
+        mav.attitude_target_send(tb, 0, list(q), r[0], r[1], r[2], v.att_sp_thrust)
+    elif mid == HOME_POSITION:
+        h = v.home_ned
+        mav.home_position_send(int(round(ap.home_lat_deg * 1e7)), int(round(ap.home_lon_deg * 1e7)),
+                               int(round(ap.home_alt_m * 1000)), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
+                               0.0, 0.0, 0.0, t_us)
+    elif mid == DEBUG_VECT:
+        d = v.plant.d_enu_flu
+        mav.debug_vect_send(names.DTRU_LIN.encode(), t_us, float(d[0]), float(d[1]), float(d[2]))
+        mav.debug_vect_send(names.DTRU_ANG.encode(), t_us, float(d[3]), float(d[4]), float(d[5]))
+    elif mid == AUTOPILOT_VERSION:
+        mav.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+                                   0, 0, 0x524F414D2D53 + sysid)  # uid: "ROAM-S" + sysid
+    else:
+        return False
+    return True
+
+
+def _i16(x: float) -> int:
+    return int(max(-32768, min(32767, round(x))))
