@@ -1,0 +1,677 @@
+"""Flight analysis of a tlog: the metrics, as a library call.
+
+Definitions (the service's live figure uses the same ones, through :func:`npe_from_samples`):
+
+* **Engaged samples**: the LOCAL_POSITION_NED samples (from the autopilot, system 1 component
+  1 unless the log says otherwise) taken while the controller was engaged - the last RM_FS
+  value of the step the sample triggered (the first RM_FS logged after the sample and before
+  the next sample; else the last RM_FS before it) equals ``FAILSAFE_CODES["engaged"]``; when the log has
+  no RM_FS, while the autopilot's heartbeat reports OFFBOARD (PX4 main mode 6; GUIDED on
+  ArduPilot); when it has neither, all samples (and the report says so).
+* **Nearest-point error (NPE)**: for each engaged sample, the distance to the reference
+  polyline, whose vertices are the REF_NED points recorded over the whole flight, in log order
+  (``roam_mav.metrics.PathDistance``). ``npe_avg_m`` is the mean over the engaged samples,
+  ``npe_terminal_m`` the error of the last engaged sample.
+* **Per-axis RMSE** (N, E, D): RMS of position minus the reference interpolated at the
+  sample's log time (REF_NED is logged when the setpoint is sent), engaged samples inside the
+  reference's time span.
+* **Time to converge**: seconds from the first engaged sample until the NPE stays within the
+  threshold (``roam_mav.metrics.time_to_converge``); null if it never settles.
+* **Setpoints**: the SET_ATTITUDE_TARGET / SET_POSITION_TARGET_* / SET_ACTUATOR_CONTROL_TARGET
+  messages in the log; rate = (n - 1) / span; a gap is an interval over 1.5x the median
+  interval (the 20 largest are listed); jitter = standard deviation of the intervals.
+* **Latency**: for each setpoint, the age of the newest logged state (LOCAL_POSITION_NED)
+  at the moment it was logged - meaningful when both ends are logged by the same writer, as
+  our service does; RM_STEPUS is the service's own measure of the same thing.
+* **Observer RMSE**: DHAT_LIN/DHAT_ANG minus DTRU_LIN/DTRU_ANG (SITL only), the truth
+  interpolated at the estimate's vehicle time (DEBUG_VECT time_usec), per channel.
+
+Times in the output are seconds since the first good record of the tlog.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from roam_mav import metrics as rm_metrics
+from roam_mav import telemetry as tm
+
+from .extract import Streams, extract
+from .reader import ScanReport
+
+ENGAGED = tm.FAILSAFE_CODES["engaged"]
+FS_NAMES = {v: k for k, v in tm.FAILSAFE_CODES.items()}
+WS_NAMES = {v: k for k, v in tm.WARM_START_CODES.items()}
+QP_NAMES = {v: k for k, v in tm.QP_STATUS_CODES.items()}
+FS_FAILSAFE = {tm.FAILSAFE_CODES["stale_state"], tm.FAILSAFE_CODES["pilot_override"]}
+
+PX4_MAIN = {
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+    9: "SIMPLE",
+    10: "TERMINATION",
+}
+PX4_AUTO = {
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+    10: "VTOL_TAKEOFF",
+}
+MAV_AUTOPILOT_ARDUPILOTMEGA = 3
+MAV_AUTOPILOT_INVALID = 8
+NON_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}  # GCS, onboard controller, gimbal, ADSB, camera...
+STATE_NAMES = {
+    0: "UNINIT",
+    1: "BOOT",
+    2: "CALIBRATING",
+    3: "STANDBY",
+    4: "ACTIVE",
+    5: "CRITICAL",
+    6: "EMERGENCY",
+    7: "POWEROFF",
+    8: "FLIGHT_TERMINATION",
+}
+SEVERITY = ["EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG"]
+EARTH_R = 6378137.0
+DEFAULT_CONVERGE_M = 0.1
+
+
+# ------------------------------------------------------------------------------------------
+# the shared NPE definition
+@dataclass
+class NpeResult:
+    errors: np.ndarray  # per sample (m)
+    avg_m: float | None
+    terminal_m: float | None
+
+
+def npe_from_samples(positions, ref_points) -> NpeResult:
+    """Nearest-point error of ``positions`` (N, 3) against the polyline through ``ref_points``
+    (M, 3), in order - the definition shared by ``roam-mav analyze`` and the live figure.
+
+    Both in the same frame (local NED for the service). Empty input gives ``None`` figures.
+    """
+    p = np.asarray(positions, float).reshape(-1, 3)
+    r = np.asarray(ref_points, float).reshape(-1, 3)
+    ok = np.all(np.isfinite(p), axis=1)
+    p = p[ok]
+    r = r[np.all(np.isfinite(r), axis=1)]
+    if len(p) == 0 or len(r) == 0:
+        return NpeResult(np.zeros(0), None, None)
+    e = rm_metrics.PathDistance(r)(p)
+    return NpeResult(e, float(np.mean(e)), float(e[-1]))
+
+
+# ------------------------------------------------------------------------------------------
+@dataclass
+class FlightSeries:
+    """Arrays kept for the plots (times in s since the first record)."""
+
+    t_pos: np.ndarray
+    pos: np.ndarray  # N, 3 local NED
+    engaged: np.ndarray  # bool per position sample
+    t_ref: np.ndarray
+    ref: np.ndarray  # M, 3 local NED
+    t_npe: np.ndarray
+    npe: np.ndarray
+    axis_err: np.ndarray  # engaged samples within ref span: pos - ref(t), (K, 3)
+    t_axis_err: np.ndarray
+    t_setpoints: np.ndarray
+    solve_us: np.ndarray
+    dhat: dict  # "lin"/"ang" -> (t, values (K, 3))
+    dtru: dict
+
+
+@dataclass
+class FlightAnalysis:
+    path: str
+    file_bytes: int
+    records: int
+    message_counts: dict
+    skipped: list
+    skipped_regions: int
+    skipped_bytes: int
+    timestamp_repairs: list
+    start_utc: str | None
+    duration_s: float | None
+    vehicle: dict
+    service_present: bool
+    sitl_truth_present: bool
+    position_source: str | None
+    position_samples: int
+    engaged_source: str | None
+    engaged_s: float | None
+    engaged_samples: int
+    reference_points: int
+    npe_avg_m: float | None
+    npe_terminal_m: float | None
+    npe_summary_m: dict | None
+    rmse_m: dict | None
+    converge_threshold_m: float
+    time_to_converge_s: float | None
+    live_npe_m: float | None
+    setpoints: int
+    setpoint_types: dict
+    setpoint_rate_hz: float | None
+    setpoint_max_gap_ms: float | None
+    setpoint_jitter_ms: float | None
+    setpoint_interval_ms: dict | None
+    setpoint_gaps: list
+    latency_ms: dict | None
+    step_latency_us: dict | None
+    solve_us: dict | None
+    iterations: dict | None
+    warm_start: dict | None
+    qp_status: dict | None
+    observer_rmse: dict | None
+    clock_ratio: float | None
+    attitude_samples: int
+    events: list
+    unavailable: dict
+    notes: list = field(default_factory=list)
+    series: FlightSeries | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict:
+        d = {k: v for k, v in asdict(self).items() if k != "series"}
+        return _clean(d)
+
+    def to_json(self, indent: int | None = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent, allow_nan=False)
+
+
+def _clean(o):
+    if isinstance(o, dict):
+        return {str(k): _clean(v) for k, v in o.items()}
+    if isinstance(o, list | tuple):
+        return [_clean(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return _clean(o.tolist())
+    if isinstance(o, np.integer | np.bool_):
+        return o.item()
+    if isinstance(o, float | np.floating):
+        f = float(o)
+        return f if math.isfinite(f) else None
+    return o
+
+
+def _ps(values, scale=1.0):
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return rm_metrics.percentile_summary(v, scale) if v.size else None
+
+
+def _src_str(src) -> str:
+    s = int(src)
+    return f"{s >> 8}:{s & 0xFF}"
+
+
+def mode_name(custom_mode: int, autopilot: int, vtype: int = 2) -> str:
+    cm = int(custom_mode)
+    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        from pymavlink import mavutil
+
+        mapping = mavutil.mode_mapping_bynumber(vtype) or {}
+        return mapping.get(cm, f"MODE_{cm}")
+    main = (cm >> 16) & 0xFF
+    sub = (cm >> 24) & 0xFF
+    name = PX4_MAIN.get(main, f"MODE_{main}")
+    if main == 4 and sub:
+        name += "." + PX4_AUTO.get(sub, str(sub))
+    return name
+
+
+def _is_engaged_mode(custom_mode: int, autopilot: int, vtype: int) -> bool:
+    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return mode_name(custom_mode, autopilot, vtype) == "GUIDED"
+    return ((int(custom_mode) >> 16) & 0xFF) == 6
+
+
+def _step_lookup(t_knots, values, tq, default=np.nan):
+    """Value of the step function (last knot at or before tq)."""
+    if len(t_knots) == 0:
+        return np.full(len(tq), default)
+    idx = np.searchsorted(t_knots, tq, side="right") - 1
+    out = np.where(idx >= 0, np.asarray(values)[np.clip(idx, 0, None)], default)
+    return out
+
+
+def _fs_per_sample(t_fs, v_fs, t_pos):
+    """RM_FS of the step each position sample triggered: the first RM_FS logged after the
+    sample and before the next one; failing that (RM_FS logged on change only), the last RM_FS
+    logged before it; -1 before the first RM_FS."""
+    out = _step_lookup(t_fs, v_fs, t_pos, -1.0)
+    if len(t_fs) and len(t_pos):
+        j = np.searchsorted(t_fs, t_pos, side="left")
+        t_next = np.append(t_pos[1:], np.inf)
+        ok = j < len(t_fs)
+        jj = np.clip(j, 0, len(t_fs) - 1)
+        ok &= t_fs[jj] < t_next
+        out = np.where(ok, v_fs[jj], out)
+    return out
+
+
+def _sorted(a: np.ndarray) -> np.ndarray:
+    """Rows sorted by column 0 (tlogs are in time order; repaired ones might not be)."""
+    if len(a) > 1 and np.any(np.diff(a[:, 0]) < 0):
+        return a[np.argsort(a[:, 0], kind="stable")]
+    return a
+
+
+# ------------------------------------------------------------------------------------------
+def analyze_tlog(
+    path,
+    converge_threshold_m: float = DEFAULT_CONVERGE_M,
+    progress: bool | None = None,
+    keep_series: bool = True,
+) -> FlightAnalysis:
+    """Analyse one tlog. ``progress``: True/False, or None = a bar for files over 20 MB on a
+    terminal. Raises :class:`roam_mav.analyze.TlogError` if the file is not a tlog."""
+    path = os.fspath(path)
+    size = os.path.getsize(path)
+    bar = None
+    cb = None
+    if progress or (progress is None and size > 20_000_000):
+        from tqdm import tqdm
+
+        bar = tqdm(
+            total=size,
+            unit="B",
+            unit_scale=True,
+            desc=os.path.basename(path),
+            disable=None if progress is None else False,
+            leave=False,
+        )
+        cb = bar.update
+    try:
+        streams, rep = extract(path, progress=cb)
+    finally:
+        if bar is not None:
+            bar.close()
+    return analyze_streams(streams, rep, converge_threshold_m, keep_series)
+
+
+def analyze_streams(
+    s: Streams, rep: ScanReport, converge_threshold_m: float = DEFAULT_CONVERGE_M, keep_series: bool = True
+) -> FlightAnalysis:
+    t0 = float(rep.first_t_us)
+    us = 1e-6
+    unavailable: dict[str, str] = {}
+    notes: list[str] = []
+
+    def rel(t):
+        return (np.asarray(t, float) - t0) * us
+
+    # ---- vehicle: the autopilot's heartbeats ---------------------------------------------
+    hb = _sorted(s.heartbeats)
+    vehicle = {"autopilot_source": None, "autopilot": None, "type": None}
+    ap_src = None
+    ap_hb = np.zeros((0, 7))
+    if len(hb):
+        cand = hb[(hb[:, 4] != MAV_AUTOPILOT_INVALID) & ~np.isin(hb[:, 3], list(NON_VEHICLE_TYPES))]
+        if len(cand):
+            srcs, cnt = np.unique(cand[:, 1], return_counts=True)
+            ap_src = 0x0101 if 0x0101 in srcs else srcs[np.argmax(cnt)]
+            ap_hb = cand[cand[:, 1] == ap_src]
+            vehicle = {
+                "autopilot_source": _src_str(ap_src),
+                "autopilot": int(ap_hb[0, 4]),
+                "type": int(ap_hb[0, 3]),
+            }
+    service_hb = bool(len(hb) and np.any(hb[:, 3] == 18))
+
+    # ---- positions ------------------------------------------------------------------------
+    lpn = _sorted(s.lpn)
+    position_source = None
+    if len(lpn):
+        srcs, cnt = np.unique(lpn[:, 1], return_counts=True)
+        src = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
+        if len(srcs) > 1:
+            notes.append(f"LOCAL_POSITION_NED from {len(srcs)} sources; using {_src_str(src)}")
+        lpn = lpn[lpn[:, 1] == src]
+        t_pos_us = lpn[:, 0]
+        pos = lpn[:, 3:6].copy()
+        boot_ms = lpn[:, 2]
+        position_source = f"LOCAL_POSITION_NED from {_src_str(src)}"
+    elif len(s.gpi):
+        g = _sorted(s.gpi)
+        srcs, cnt = np.unique(g[:, 1], return_counts=True)
+        src = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
+        g = g[g[:, 1] == src]
+        lat0, lon0 = g[0, 3] * 1e-7, g[0, 4] * 1e-7
+        n_ = np.radians(g[:, 3] * 1e-7 - lat0) * EARTH_R
+        e_ = np.radians(g[:, 4] * 1e-7 - lon0) * EARTH_R * math.cos(math.radians(lat0))
+        pos = np.column_stack([n_, e_, -g[:, 6] * 1e-3])
+        t_pos_us = g[:, 0]
+        boot_ms = g[:, 2]
+        position_source = f"GLOBAL_POSITION_INT from {_src_str(src)} (flat-earth about the first fix)"
+        notes.append(
+            "no LOCAL_POSITION_NED: trajectory from GLOBAL_POSITION_INT; a REF_NED "
+            "reference would be in a different frame, so no NPE against it"
+        )
+    else:
+        t_pos_us = np.zeros(0)
+        pos = np.zeros((0, 3))
+        boot_ms = np.zeros(0)
+        unavailable["trajectory"] = "no LOCAL_POSITION_NED or GLOBAL_POSITION_INT in the log"
+
+    clock_ratio = None
+    if len(t_pos_us) > 10 and np.all(np.diff(boot_ms) >= 0) and t_pos_us[-1] > t_pos_us[0]:
+        clock_ratio = float((boot_ms[-1] - boot_ms[0]) * 1e3 / (t_pos_us[-1] - t_pos_us[0]))
+        if abs(clock_ratio - 1) > 0.05:
+            notes.append(
+                f"vehicle clock ran at {clock_ratio:.2f}x the log clock (lockstep simulation?); "
+                "rates and durations are in log time"
+            )
+
+    # ---- engagement -----------------------------------------------------------------------
+    fs = _sorted(s.nvf[tm.FAILSAFE])
+    if len(fs):
+        engaged = _fs_per_sample(fs[:, 0], fs[:, 3], t_pos_us) == ENGAGED
+        engaged_source = "RM_FS == engaged"
+    elif len(ap_hb):
+        em = np.array([_is_engaged_mode(cm, ap, ty) for cm, ap, ty in ap_hb[:, [2, 4, 3]]], bool)
+        engaged = _step_lookup(ap_hb[:, 0], em.astype(float), t_pos_us, 0.0) > 0.5
+        engaged_source = "autopilot mode OFFBOARD/GUIDED (no RM_FS in the log)"
+    else:
+        engaged = np.ones(len(t_pos_us), bool)
+        engaged_source = "all samples (no RM_FS and no autopilot heartbeat in the log)"
+    n_eng = int(engaged.sum())
+    engaged_s = None
+    if len(t_pos_us) > 1:
+        both = engaged[:-1] & engaged[1:]
+        engaged_s = float(np.sum(np.diff(t_pos_us)[both]) * us)
+    if len(t_pos_us) and n_eng == 0:
+        notes.append(f"the controller was never engaged ({engaged_source})")
+
+    # ---- reference, NPE, RMSE, convergence ----------------------------------------------------
+    ref = _sorted(s.dv[tm.REF_NED])
+    ref_pts = ref[:, 3:6]
+    npe_avg = npe_term = npe_sum = rmse = ttc = None
+    t_npe = np.zeros(0)
+    npe = np.zeros(0)
+    axis_err = np.zeros((0, 3))
+    t_axis = np.zeros(0)
+    if not len(ref):
+        unavailable["npe"] = "no REF_NED reference in the log"
+    elif position_source is None or not position_source.startswith("LOCAL_POSITION_NED"):
+        unavailable["npe"] = "no LOCAL_POSITION_NED (REF_NED is in local NED)"
+    elif n_eng == 0:
+        unavailable["npe"] = f"no position samples while engaged ({engaged_source})"
+    else:
+        r = npe_from_samples(pos[engaged], ref_pts)
+        npe = r.errors
+        t_npe = rel(t_pos_us[engaged])
+        npe_avg, npe_term = r.avg_m, r.terminal_m
+        npe_sum = _ps(npe)
+        ttc = rm_metrics.time_to_converge(t_npe - t_npe[0], npe, converge_threshold_m)
+        if ttc is None:
+            unavailable["time_to_converge"] = f"the error never stayed within {converge_threshold_m} m"
+        tr = ref[:, 0]
+        te = t_pos_us[engaged]
+        inside = (te >= tr[0]) & (te <= tr[-1])
+        if inside.sum() and len(ref) > 1:
+            pe = pos[engaged][inside]
+            rt = np.column_stack([np.interp(te[inside], tr, ref_pts[:, k]) for k in range(3)])
+            axis_err = pe - rt
+            t_axis = rel(te[inside])
+            v = rm_metrics.rmse(pe, rt)
+            rmse = {
+                "n": float(v[0]),
+                "e": float(v[1]),
+                "d": float(v[2]),
+                "total": float(np.sqrt(np.mean(np.sum(axis_err**2, axis=1)))),
+            }
+        else:
+            unavailable["rmse"] = "no engaged sample inside the reference's time span"
+    if npe_avg is None:
+        unavailable.setdefault("time_to_converge", "no NPE")
+        unavailable.setdefault("rmse", unavailable.get("npe", "no NPE"))
+
+    live = s.nvf[tm.NPE]
+    live_npe = float(live[-1, 3]) if len(live) else None
+    if live_npe is None:
+        unavailable["live_npe"] = "no RM_NPE in the log"
+
+    # ---- setpoints ---------------------------------------------------------------------------
+    sp = _sorted(s.setpoints)
+    t_sp_us = sp[:, 0]
+    sp_types = {}
+    names = {
+        82: "SET_ATTITUDE_TARGET",
+        84: "SET_POSITION_TARGET_LOCAL_NED",
+        86: "SET_POSITION_TARGET_GLOBAL_INT",
+        139: "SET_ACTUATOR_CONTROL_TARGET",
+    }
+    for mid in np.unique(sp[:, 2]) if len(sp) else []:
+        sp_types[names[int(mid)]] = int(np.sum(sp[:, 2] == mid))
+    rate = max_gap = jitter = interval = None
+    gaps: list = []
+    if len(sp) >= 2 and t_sp_us[-1] > t_sp_us[0]:
+        dt = np.diff(t_sp_us) * us
+        rate = float((len(sp) - 1) / ((t_sp_us[-1] - t_sp_us[0]) * us))
+        max_gap = float(dt.max() * 1e3)
+        jitter = float(np.std(dt) * 1e3)
+        interval = _ps(dt, 1e3)
+        med = float(np.median(dt))
+        big = np.nonzero(dt > 1.5 * med)[0]
+        order = big[np.argsort(-dt[big])][:20]
+        gaps = [{"t_s": float(rel(t_sp_us[k])), "gap_ms": float(dt[k] * 1e3)} for k in sorted(order)]
+        if len(big) > 20:
+            notes.append(
+                f"{len(big)} setpoint gaps over {1.5 * med * 1e3:.0f} ms; 20 largest listed"
+            )
+    else:
+        unavailable["setpoint_rate"] = "fewer than two setpoint messages in the log"
+
+    latency = None
+    if len(sp) and len(t_pos_us) and position_source and position_source.startswith("LOCAL"):
+        idx = np.searchsorted(t_pos_us, t_sp_us, side="right") - 1
+        ok = idx >= 0
+        if ok.any():
+            latency = _ps((t_sp_us[ok] - t_pos_us[idx[ok]]), 1e-3)
+    if latency is None:
+        unavailable["latency"] = "needs both LOCAL_POSITION_NED and setpoints in the log"
+
+    # ---- service internals ----------------------------------------------------------------------
+    def nv(name):
+        return _sorted(s.nvf[name])[:, 3]
+
+    def counts(name, table):
+        v = nv(name)
+        if not len(v):
+            return None
+        vals, cnt = np.unique(v, return_counts=True)
+        return {table.get(int(x), f"code_{x:g}"): int(c) for x, c in zip(vals, cnt, strict=True)}
+
+    step_us = _ps(nv(tm.STEP_US))
+    solve = _ps(nv(tm.SOLVE_US))
+    iters = _ps(nv(tm.ITERS))
+    ws = counts(tm.WARM_START, WS_NAMES)
+    qp = counts(tm.QP_STATUS, QP_NAMES)
+    for key, val, name in (
+        ("step_latency", step_us, tm.STEP_US),
+        ("solve_time", solve, tm.SOLVE_US),
+        ("iterations", iters, tm.ITERS),
+        ("warm_start", ws, tm.WARM_START),
+        ("qp_status", qp, tm.QP_STATUS),
+    ):
+        if val is None:
+            unavailable[key] = f"no {name} in the log"
+    service_present = service_hb or any(len(s.nvf[n]) for n in s.nvf) or len(ref) > 0
+
+    # ---- observer ----------------------------------------------------------------------------------
+    obs = {}
+    dhat_series, dtru_series = {}, {}
+    truth_present = bool(len(s.dv[tm.DTRU_LIN]) or len(s.dv[tm.DTRU_ANG]))
+    for ch, hn, tn in (("lin", tm.DHAT_LIN, tm.DTRU_LIN), ("ang", tm.DHAT_ANG, tm.DTRU_ANG)):
+        h = _sorted(s.dv[hn])
+        tr_ = s.dv[tn]
+        if len(h):
+            dhat_series[ch] = (rel(h[:, 0]), h[:, 3:6])
+        if len(tr_):
+            trs = tr_[np.argsort(tr_[:, 2], kind="stable")]
+            dtru_series[ch] = (rel(tr_[:, 0]), tr_[:, 3:6])
+        if len(h) and len(tr_) > 1:
+            tv = trs[:, 2]
+            hv = h[:, 2]
+            inside = (hv >= tv[0]) & (hv <= tv[-1])
+            if inside.any():
+                truth_at = np.column_stack([np.interp(hv[inside], tv, trs[:, 3 + k]) for k in range(3)])
+                v = rm_metrics.rmse(h[inside, 3:6], truth_at)
+                obs[ch] = {
+                    "per_channel": [float(x) for x in v],
+                    "total": float(np.sqrt(np.mean((h[inside, 3:6] - truth_at) ** 2))),
+                    "n": int(inside.sum()),
+                }
+    observer = obs or None
+    if observer is None:
+        unavailable["observer_rmse"] = (
+            "no DHAT_* estimate in the log"
+            if not dhat_series
+            else "no DTRU_* ground truth in the log (SITL only)"
+        )
+
+    # ---- events ------------------------------------------------------------------------------------
+    events = []
+
+    def ev(t_us, kind, text, src=None, **extra):
+        e = {"t_s": float(rel(t_us)), "type": kind, "text": text}
+        if src is not None:
+            e["source"] = _src_str(src)
+        e.update(extra)
+        events.append(e)
+
+    prev_mode = prev_arm = prev_state = None
+    for row in ap_hb:
+        t, src, cm, ty, ap, bm, st = row
+        name = mode_name(cm, int(ap), int(ty))
+        armed = bool(int(bm) & 128)
+        if name != prev_mode:
+            ev(t, "mode", name if prev_mode is None else f"{prev_mode} -> {name}", src, mode=name)
+        if armed != prev_arm:
+            if prev_arm is not None or armed:
+                ev(t, "arming", "armed" if armed else "disarmed", src)
+        if st != prev_state and prev_state is not None:
+            kind = "failsafe" if st >= 5 else "status"
+            ev(
+                t,
+                kind,
+                f"system status {STATE_NAMES.get(int(prev_state), prev_state)} -> "
+                f"{STATE_NAMES.get(int(st), st)}",
+                src,
+            )
+        prev_mode, prev_arm, prev_state = name, armed, st
+    prev = None
+    for t, src, _tb, v in fs:
+        if v != prev:
+            name = FS_NAMES.get(int(v), f"code_{v:g}")
+            kind = "failsafe" if int(v) in FS_FAILSAFE else "service"
+            ev(
+                t,
+                kind,
+                f"service: {name}" if prev is None else f"service: {FS_NAMES.get(int(prev), prev)} -> {name}",
+                src,
+            )
+            prev = v
+    for t, src, sev, text in s.statustext:
+        ev(t, "statustext", text, src, severity=SEVERITY[sev] if 0 <= sev < 8 else str(sev))
+    if s.statustext_dropped:
+        notes.append(f"{s.statustext_dropped} further STATUSTEXT messages not listed")
+    events.sort(key=lambda e: e["t_s"])
+
+    # ---- read report --------------------------------------------------------------------------------
+    if rep.skipped_regions:
+        notes.append(f"skipped {rep.skipped_bytes} damaged bytes in {rep.skipped_regions} region(s)")
+    if rep.timestamp_repairs:
+        notes.append(
+            f"{len(rep.timestamp_repairs)} record(s) with a damaged timestamp kept with the previous one"
+        )
+    if rep.unknown_ids:
+        notes.append(f"message ids unknown to the dialect: {sorted(rep.unknown_ids)}")
+    start = (
+        _dt.datetime.fromtimestamp(t0 * us, _dt.UTC).isoformat().replace("+00:00", "Z")
+        if 0 <= t0 * us < 4e9
+        else None
+    )
+    series = None
+    if keep_series:
+        series = FlightSeries(
+            t_pos=rel(t_pos_us),
+            pos=pos,
+            engaged=engaged,
+            t_ref=rel(ref[:, 0]),
+            ref=ref_pts,
+            t_npe=t_npe,
+            npe=npe,
+            axis_err=axis_err,
+            t_axis_err=t_axis,
+            t_setpoints=rel(t_sp_us),
+            solve_us=nv(tm.SOLVE_US),
+            dhat=dhat_series,
+            dtru=dtru_series,
+        )
+    return FlightAnalysis(
+        path=rep.path,
+        file_bytes=rep.file_bytes,
+        records=rep.records,
+        message_counts=rep.message_counts(),
+        skipped=[k.to_dict() for k in rep.skipped],
+        skipped_regions=rep.skipped_regions,
+        skipped_bytes=rep.skipped_bytes,
+        timestamp_repairs=rep.timestamp_repairs,
+        start_utc=start,
+        duration_s=float((rep.last_t_us - rep.first_t_us) * us),
+        vehicle=vehicle,
+        service_present=bool(service_present),
+        sitl_truth_present=truth_present,
+        position_source=position_source,
+        position_samples=len(t_pos_us),
+        engaged_source=engaged_source,
+        engaged_s=engaged_s,
+        engaged_samples=n_eng,
+        reference_points=len(ref),
+        npe_avg_m=npe_avg,
+        npe_terminal_m=npe_term,
+        npe_summary_m=npe_sum,
+        rmse_m=rmse,
+        converge_threshold_m=converge_threshold_m,
+        time_to_converge_s=ttc,
+        live_npe_m=live_npe,
+        setpoints=len(sp),
+        setpoint_types=sp_types,
+        setpoint_rate_hz=rate,
+        setpoint_max_gap_ms=max_gap,
+        setpoint_jitter_ms=jitter,
+        setpoint_interval_ms=interval,
+        setpoint_gaps=gaps,
+        latency_ms=latency,
+        step_latency_us=step_us,
+        solve_us=solve,
+        iterations=iters,
+        warm_start=ws,
+        qp_status=qp,
+        observer_rmse=observer,
+        clock_ratio=clock_ratio,
+        attitude_samples=len(s.att),
+        events=events,
+        unavailable=unavailable,
+        notes=notes,
+        series=series,
+    )

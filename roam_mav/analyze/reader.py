@@ -1,0 +1,261 @@
+"""One-pass, damage-tolerant tlog record scanner.
+
+A tlog is a sequence of records ``[8-byte big-endian us since epoch][MAVLink v1 or v2 frame]``.
+pymavlink's reader resynchronises silently; this scanner walks the records itself so that it
+can say exactly which bytes it had to skip and why, and so that it only pays for decoding the
+message ids the analysis wants:
+
+* every frame of a message id the dialect knows is CRC-checked (CRC-16/MCRF4XX over the header
+  and payload plus the message's CRC_EXTRA, with pymavlink's own fastcrc function); a frame of
+  an id the dialect does not know is accepted when the next record starts where it should;
+* on a bad record the scanner skips forward to the next position holding a magic byte whose
+  frame checks out (and whose timestamp is within 3 days of the last good one), and reports
+  the skipped span as ``Skip(offset, length, reason)``;
+* a frame that checks out but whose timestamp jumps by more than 10 minutes while the next
+  record's does not is a damaged timestamp: the record is kept with the previous timestamp and
+  reported in ``ScanReport.timestamp_repairs``;
+* payloads of MAVLink 2 frames (trailing zeros trimmed) are zero-padded to the full length
+  before they are handed to a handler, so handlers can ``struct.unpack`` them directly.
+
+The file is read in 1 MiB chunks; nothing but the handlers' own arrays grows with the file.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from dataclasses import dataclass, field
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+from pymavlink.generator.mavcrc import mcrf4xx as _fast_crc  # noqa: E402
+
+_ml = mavutil.mavlink
+
+if _fast_crc is None:  # pragma: no cover - fastcrc is a dependency; keep working without it
+
+    def _fast_crc(data: bytes, crc: int = 0xFFFF) -> int:
+        c = _ml.x25crc()
+        c.crc = crc
+        c.accumulate(data)
+        return c.crc
+
+
+MAGIC_V1 = 0xFE
+MAGIC_V2 = 0xFD
+MAX_RECORD = 8 + 10 + 255 + 2 + 13
+CHUNK = 1 << 20
+TS_JUMP_US = 600 * 1_000_000  # a timestamp jump this large is suspicious
+TS_RESYNC_WINDOW_US = 3 * 86400 * 1_000_000  # resync candidates must be this close in time
+MAX_SKIPS_LISTED = 1000
+
+
+class TlogError(ValueError):
+    """The file is not a tlog (or is empty); the message says what was found where."""
+
+
+@dataclass
+class Skip:
+    offset: int
+    length: int
+    reason: str
+
+    def to_dict(self) -> dict:
+        return {"offset": self.offset, "length": self.length, "reason": self.reason}
+
+
+@dataclass
+class ScanReport:
+    path: str
+    file_bytes: int = 0
+    records: int = 0
+    good_bytes: int = 0
+    skipped: list[Skip] = field(default_factory=list)
+    skipped_regions: int = 0  # may exceed len(skipped) (list is capped)
+    skipped_bytes: int = 0
+    timestamp_repairs: list[dict] = field(default_factory=list)
+    unknown_ids: dict[int, int] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    first_t_us: int | None = None
+    last_t_us: int | None = None
+
+    def message_counts(self) -> dict[str, int]:
+        out = {}
+        for mid, n in sorted(self.counts.items()):
+            cls = _ml.mavlink_map.get(mid)
+            out[cls.msgname if cls is not None else f"MSGID_{mid}"] = n
+        return out
+
+
+def _tables():
+    extra, flen = {}, {}
+    for mid, cls in _ml.mavlink_map.items():
+        extra[mid] = bytes((cls.crc_extra,))
+        flen[mid] = cls.unpacker.size
+    return extra, flen
+
+
+_EXTRA, _FLEN = _tables()
+
+
+def _sniff(head: bytes) -> str:
+    if not head:
+        return "the file is empty"
+    if head[:2] == b"\xa3\x95":
+        return "it starts like an ArduPilot DataFlash (.bin) log, not a tlog"
+    if head[:1] in (b"\xfe", b"\xfd"):
+        return "it starts with a MAVLink magic byte: a raw MAVLink stream without tlog timestamps?"
+    if head[:4] == b"\x89PNG" or head[:5] == b"%PDF-" or head[:2] == b"PK":
+        return "it is an image/document/archive"
+    try:
+        head[:256].decode("utf-8")
+        return "it is text"
+    except UnicodeDecodeError:
+        return "no record of 8-byte timestamp + MAVLink frame found"
+
+
+def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) -> ScanReport:
+    """Walk every record of ``path`` once, calling ``handlers[msgid](t_us, src, payload)``.
+
+    ``src`` is ``sysid << 8 | compid``; ``payload`` is zero-padded to the message's full
+    length. ``progress`` is a callable taking the number of bytes consumed, or None.
+    Raises :class:`TlogError` when not a single valid record is found.
+    """
+    rep = report or ScanReport(path=str(path))
+    file_bytes = os.path.getsize(path)
+    rep.file_bytes = file_bytes
+    extra_of = _EXTRA.get
+    flen_of = _FLEN.get
+    handler_of = handlers.get
+    counts = rep.counts
+    ts_unpack = struct.Struct(">Q").unpack_from
+    crc = _fast_crc
+
+    last_t = None
+    bad_start = None  # file offset where the current damaged span began
+    bad_reason = ""
+    records = 0
+    good_bytes = 0
+    head = b""
+
+    def close_bad(end_off):
+        nonlocal bad_start
+        rep.skipped_regions += 1
+        rep.skipped_bytes += end_off - bad_start
+        if len(rep.skipped) < MAX_SKIPS_LISTED:
+            rep.skipped.append(Skip(bad_start, end_off - bad_start, bad_reason))
+        bad_start = None
+
+    with open(path, "rb") as f:
+        buf = f.read(CHUNK)
+        head = buf[:512]
+        base = 0  # file offset of buf[0]
+        eof = len(buf) < CHUNK
+        i = 0
+        while True:
+            n = len(buf)
+            if not eof and n - i < MAX_RECORD:
+                more = f.read(CHUNK)
+                if progress is not None:
+                    progress(len(more))
+                if len(more) < CHUNK:
+                    eof = True
+                buf = buf[i:] + more
+                base += i
+                i = 0
+                continue
+            if i >= n:
+                break
+            # ---- try to parse one record at i ------------------------------------------
+            reason = None
+            if n - i < 16:
+                reason = "truncated record at end of file"
+            else:
+                m = buf[i + 8]
+                if m == MAGIC_V2:
+                    plen = buf[i + 9]
+                    inc = buf[i + 10]
+                    mid = buf[i + 15] | (buf[i + 16] << 8) | (buf[i + 17] << 16)
+                    p0 = i + 18
+                    so = i + 13
+                    end = p0 + plen + 2 + (13 if inc & 1 else 0)
+                    if inc & 0xFE:
+                        reason = f"unsupported MAVLink 2 incompat flags 0x{inc:02x}"
+                elif m == MAGIC_V1:
+                    plen = buf[i + 9]
+                    mid = buf[i + 13]
+                    p0 = i + 14
+                    so = i + 11
+                    end = p0 + plen + 2
+                else:
+                    reason = f"no MAVLink magic after the timestamp (0x{m:02x})"
+                if reason is None:
+                    pend = p0 + plen
+                    if end > n:
+                        reason = "truncated record at end of file"
+                    else:
+                        ex = extra_of(mid)
+                        if ex is not None:
+                            if crc(ex, crc(buf[i + 9 : pend])) != (buf[pend] | (buf[pend + 1] << 8)):
+                                reason = f"bad CRC (msgid {mid})"
+                            elif plen > flen_of(mid):
+                                reason = f"payload too long for msgid {mid}"
+                        elif bad_start is not None:
+                            reason = f"unknown msgid {mid} while resynchronising"
+                        elif not (end == n or (end + 8 < n and buf[end + 8] in (MAGIC_V1, MAGIC_V2))):
+                            reason = f"unknown msgid {mid} not followed by a record"
+            if reason is None:
+                t = ts_unpack(buf, i)[0]
+                if last_t is not None and abs(t - last_t) > TS_JUMP_US:
+                    if bad_start is not None and abs(t - last_t) > TS_RESYNC_WINDOW_US:
+                        reason = "implausible timestamp while resynchronising"
+                    elif end + 8 <= n:
+                        t_next = ts_unpack(buf, end)[0]
+                        if abs(t_next - t) > TS_JUMP_US:  # an outlier, not a clock jump
+                            rep.timestamp_repairs.append({"offset": base + i, "t_us": t})
+                            t = last_t
+            if reason is not None:
+                # ---- damaged: start or continue a skipped span, look for the next magic --
+                if bad_start is None:
+                    bad_start = base + i
+                    bad_reason = reason
+                a = buf.find(b"\xfd", i + 9)
+                b = buf.find(b"\xfe", i + 9)
+                k = a if b < 0 else (b if a < 0 else min(a, b))
+                if k < 0:
+                    if eof:
+                        close_bad(base + n)
+                        break
+                    i = max(i + 1, n - 8)
+                    continue
+                i = k - 8
+                continue
+            # ---- good record ---------------------------------------------------------------
+            if bad_start is not None:
+                close_bad(base + i)
+            last_t = t
+            if rep.first_t_us is None:
+                rep.first_t_us = t
+            records += 1
+            good_bytes += end - i
+            counts[mid] = counts.get(mid, 0) + 1
+            h = handler_of(mid)
+            if h is not None:
+                payload = buf[p0:pend]
+                fl = flen_of(mid)
+                if plen < fl:
+                    payload += bytes(fl - plen)
+                h(t, (buf[so] << 8) | buf[so + 1], payload)
+            i = end
+    rep.records += records
+    rep.good_bytes += good_bytes
+    rep.last_t_us = last_t
+    for mid in list(counts):
+        if mid not in _EXTRA:
+            rep.unknown_ids[mid] = counts[mid]
+    if records == 0:
+        raise TlogError(
+            f"{path}: not a tlog ({_sniff(head)}); {file_bytes} bytes, "
+            f"no valid record from offset 0 to {file_bytes}"
+        )
+    return rep

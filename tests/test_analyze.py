@@ -1,0 +1,215 @@
+"""roam-mav analyze against hand-made tlogs whose errors are known by construction."""
+
+import json
+import math
+import os
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+from pymavlink import mavutil  # noqa: E402
+
+from roam_mav import telemetry as tm  # noqa: E402
+from roam_mav.analyze import analyze_tlog, main, npe_from_samples  # noqa: E402
+from roam_mav.analyze.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL, FlightLog, circle_flight  # noqa: E402
+from roam_mav.metrics import PathDistance  # noqa: E402
+
+FS = tm.FAILSAFE_CODES
+WARNING = mavutil.mavlink.MAV_SEVERITY_WARNING
+
+# engaged samples k = 0..9 at t = 0.3 + 0.1 k; reference (0.5 k, 0, -2) logged with each sample
+ENGAGED_POS = [(0.0, 0.3, -2.0), (0.5, -0.4, -2.0), (1.0, 0.3, -2.4), (1.5, 0.0, -2.0),
+               (2.0, 0.1, -2.0), (2.5, 0.1, -2.0), (3.0, 0.1, -2.0), (3.5, 0.1, -2.0),
+               (4.0, 0.1, -2.0), (4.5, 0.0, -1.8)]
+ENGAGED_NPE = [0.3, 0.4, 0.5, 0.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.2]
+
+
+def known_flight(tmp_path, mavlink1=False, with_fs=True):
+    """3 priming samples far off the path, 10 engaged samples with known errors, 2 tail samples
+    far off; the reference polyline also runs on to N = 10 after the engaged part."""
+    fl = FlightLog(tmp_path, prefix="known", mavlink1=mavlink1)
+    fl.heartbeat_ap(0.0, PX4_POSCTL, ARMED)
+    t = 0.0
+    samples = [("priming", (0.0, 5.0, -2.0), (0.0, 0.0, -2.0))] * 3
+    samples += [("engaged", p, (0.5 * k, 0.0, -2.0)) for k, p in enumerate(ENGAGED_POS)]
+    samples += [("stopped", (20.0, 20.0, 0.0), (5.0 + k, 0.0, -2.0)) for k in range(2)]
+    for i, (phase, pos, ref) in enumerate(samples):
+        t = 0.1 * i
+        if i == 3:
+            fl.heartbeat_ap(t - 0.01, PX4_OFFBOARD, ARMED)
+        if i == 13:
+            fl.heartbeat_ap(t - 0.01, PX4_POSCTL, ARMED)
+        fl.lpn(t, pos)
+        fl.debug_vect(t, tm.REF_NED, ref)  # same log time as the sample
+        if with_fs:
+            fl.nvf(t + 0.001, tm.FAILSAFE, FS[phase])
+        if i != 8:  # one setpoint missing -> a 200 ms gap
+            fl.set_attitude_target(t + 0.002)
+        if i == 5:
+            fl.statustext(t + 0.003, "hello from the autopilot", severity=WARNING)
+    for k in range(6, 11):  # the reference continues to N = 10
+        fl.debug_vect(t + 0.01 * k, tm.REF_NED, (float(k), 0.0, -2.0))
+    fl.heartbeat_ap(1.45, PX4_POSCTL, DISARMED)
+    return fl.close()
+
+
+def test_known_positions_give_known_errors(tmp_path):
+    fa = analyze_tlog(known_flight(tmp_path), converge_threshold_m=0.25)
+    assert fa.engaged_source.startswith("RM_FS")
+    assert fa.engaged_samples == 10 and fa.position_samples == 15
+    assert fa.series.npe == pytest.approx(ENGAGED_NPE, abs=2e-6)
+    assert fa.npe_avg_m == pytest.approx(0.19, abs=2e-6)
+    assert fa.npe_terminal_m == pytest.approx(0.2, abs=2e-6)
+    assert fa.npe_summary_m["max"] == pytest.approx(0.5, abs=2e-6)
+    # per-axis RMSE against the reference at the sample's time
+    assert fa.rmse_m["n"] == pytest.approx(0.0, abs=2e-6)
+    assert fa.rmse_m["e"] == pytest.approx(math.sqrt(0.39 / 10), abs=2e-6)
+    assert fa.rmse_m["d"] == pytest.approx(math.sqrt(0.20 / 10), abs=2e-6)
+    # above 0.25 m at k = 0, 1, 2 only -> converged at k = 3, 0.3 s after engagement
+    assert fa.time_to_converge_s == pytest.approx(0.3, abs=1e-9)
+    assert fa.reference_points == 3 + 10 + 2 + 5
+    # setpoints: 14 over 0.002 .. 1.402 s, one 200 ms gap, 2 ms after each state
+    assert fa.setpoints == 14
+    assert fa.setpoint_rate_hz == pytest.approx(13 / 1.4, rel=1e-9)
+    assert fa.setpoint_max_gap_ms == pytest.approx(200.0, abs=1e-6)
+    assert [g["gap_ms"] for g in fa.setpoint_gaps] == pytest.approx([200.0])
+    assert fa.latency_ms["median"] == pytest.approx(2.0, abs=1e-6)
+    assert fa.latency_ms["max"] == pytest.approx(2.0, abs=1e-6)
+    assert fa.duration_s == pytest.approx(1.45, abs=1e-9)
+
+
+def test_events_modes_arming_service_statustext(tmp_path):
+    fa = analyze_tlog(known_flight(tmp_path))
+    got = [(round(e["t_s"], 3), e["type"], e["text"]) for e in fa.events]
+    assert got == [
+        (0.0, "mode", "POSCTL"), (0.0, "arming", "armed"), (0.001, "service", "service: priming"),
+        (0.29, "mode", "POSCTL -> OFFBOARD"), (0.301, "service", "service: priming -> engaged"),
+        (0.503, "statustext", "hello from the autopilot"),
+        (1.29, "mode", "OFFBOARD -> POSCTL"), (1.301, "service", "service: engaged -> stopped"),
+        (1.45, "arming", "disarmed")]
+    st = [e for e in fa.events if e["type"] == "statustext"][0]
+    assert st["severity"] == "WARNING" and st["source"] == "1:1"
+
+
+def test_without_rm_fs_the_offboard_mode_decides(tmp_path):
+    fa = analyze_tlog(known_flight(tmp_path, with_fs=False), converge_threshold_m=0.25)
+    assert fa.engaged_source.startswith("autopilot mode")
+    # OFFBOARD from t = 0.29 to 1.29: samples 3..12, the same ten samples
+    assert fa.engaged_samples == 10
+    assert fa.npe_avg_m == pytest.approx(0.19, abs=2e-6)
+
+
+def test_mavlink1_frames(tmp_path):
+    fa = analyze_tlog(known_flight(tmp_path, mavlink1=True), converge_threshold_m=0.25)
+    assert fa.npe_avg_m == pytest.approx(0.19, abs=2e-6)
+    assert fa.skipped_regions == 0
+
+
+def test_decoding_agrees_with_pymavlink(tmp_path):
+    path = circle_flight(tmp_path, duration_s=3.0)
+    fa = analyze_tlog(path)
+    conn = mavutil.mavlink_connection(str(path))
+    ts, xs, n = [], [], 0
+    while (m := conn.recv_match()) is not None:
+        n += 1
+        if m.get_type() == "LOCAL_POSITION_NED":
+            ts.append(m._timestamp)
+            xs.append((m.x, m.y, m.z))
+    conn.close()
+    assert fa.records == n
+    assert fa.series.pos == pytest.approx(np.array(xs), abs=0)
+    with open(path, "rb") as f:
+        t0 = int.from_bytes(f.read(8), "big") * 1e-6
+    assert fa.series.t_pos == pytest.approx(np.array(ts) - t0, abs=1e-6)
+
+
+def test_npe_from_samples_is_the_metrics_path_distance():
+    rng = np.random.default_rng(1)
+    ref = np.cumsum(rng.normal(size=(50, 3)), axis=0)
+    pos = ref[::2] + rng.normal(scale=0.3, size=(25, 3))
+    r = npe_from_samples(pos, ref)
+    e = PathDistance(ref)(pos)
+    assert r.errors == pytest.approx(e)
+    assert r.avg_m == pytest.approx(float(e.mean()))
+    assert r.terminal_m == pytest.approx(float(e[-1]))
+    # straight line: distance is the perpendicular offset
+    line = np.array([[0, 0, 0], [10, 0, 0]], float)
+    r = npe_from_samples([[1, 0.3, 0], [5, 0, -0.4], [12, 0, 0]], line)
+    assert r.errors == pytest.approx([0.3, 0.4, 2.0])
+    empty = npe_from_samples(np.zeros((0, 3)), line)
+    assert empty.avg_m is None and empty.terminal_m is None
+
+
+def test_sitl_flight_observer_and_solver(tmp_path):
+    path = circle_flight(tmp_path, duration_s=10.0, offset_e=0.25)
+    fa = analyze_tlog(path)
+    assert fa.npe_avg_m == pytest.approx(0.25, abs=1e-5)
+    assert fa.live_npe_m == pytest.approx(0.25, abs=1e-6)
+    assert abs(fa.npe_avg_m - fa.live_npe_m) / fa.live_npe_m < 0.05
+    assert fa.setpoint_rate_hz == pytest.approx(50.0, rel=1e-6)
+    assert fa.solve_us["max"] <= 1000.0 + 1e-3 and fa.solve_us["median"] > 600
+    assert fa.iterations["median"] == pytest.approx(6.5)
+    assert set(fa.warm_start) == {"policy", "shift"} and fa.qp_status == {"solved": 600}
+    assert fa.step_latency_us["median"] == pytest.approx(1200.0)
+    # the estimate equals the truth except the 0.05 sin(7 a) ripple on the u channel
+    lin = fa.observer_rmse["lin"]["per_channel"]
+    assert lin[0] == pytest.approx(0.05 / math.sqrt(2), rel=0.05)
+    assert lin[1] == pytest.approx(0.0, abs=1e-6)
+    assert fa.observer_rmse["ang"]["per_channel"][1] == pytest.approx(0.002, abs=1e-6)
+    assert fa.sitl_truth_present and fa.service_present
+
+
+def test_standard_messages_only(tmp_path):
+    path = circle_flight(tmp_path, duration_s=5.0, standard_only=True)
+    fa = analyze_tlog(path)
+    assert not fa.service_present and not fa.sitl_truth_present
+    assert fa.position_samples == 350 and fa.engaged_source.startswith("autopilot mode")
+    assert fa.npe_avg_m is None and fa.npe_terminal_m is None
+    for key in ("npe", "observer_rmse", "solve_time", "live_npe"):
+        assert key in fa.unavailable
+    assert fa.setpoint_rate_hz == pytest.approx(50.0, rel=1e-6)
+    assert [e["text"] for e in fa.events if e["type"] == "mode"] == ["POSCTL", "POSCTL -> OFFBOARD",
+                                                                     "OFFBOARD -> POSCTL"]
+    d = json.loads(fa.to_json())
+    assert d["npe_avg_m"] is None and d["observer_rmse"] is None
+    assert d["setpoint_rate_hz"] == pytest.approx(50.0)
+
+
+def test_cli_json_plots_report_and_compare(tmp_path, capsys):
+    a = circle_flight(tmp_path / "a", duration_s=4.0, offset_e=0.1)
+    b = circle_flight(tmp_path / "b", duration_s=4.0, offset_e=0.3)
+    c = circle_flight(tmp_path / "c", duration_s=4.0, standard_only=True)
+    out = tmp_path / "out"
+    js = tmp_path / "a.json"
+    rc = main([str(a), "--out", str(out), "--json", str(js), "--compare", str(b), str(c), "--no-progress"])
+    assert rc == 0
+    text = capsys.readouterr().out
+    assert "NPE avg 0.1000 m" in text and "comparison:" in text
+    d = json.loads(js.read_text())
+    for key in ("npe_avg_m", "npe_terminal_m", "setpoint_rate_hz", "setpoint_max_gap_ms", "duration_s",
+                "events"):
+        assert key in d
+    assert d["npe_avg_m"] == pytest.approx(0.1, abs=1e-5)
+    assert [x["npe_avg_m"] for x in d["compare"]] == [pytest.approx(0.3, abs=1e-5), None]
+    for name in ("trajectory_3d", "error", "disturbance", "solve_time", "setpoint_rate"):
+        png = out / f"{name}.png"
+        assert png.read_bytes()[:4] == b"\x89PNG"
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 5
+    md = (out / "report.md").read_text()
+    assert "![3-D trajectory against the reference](trajectory_3d.png)" in md and "## Comparison" in md
+
+
+def test_cli_standard_only_reports_missing_figures(tmp_path, capsys):
+    c = circle_flight(tmp_path, duration_s=2.0, standard_only=True)
+    out = tmp_path / "out"
+    assert main([str(c), "--out", str(out), "--json", "-", "--no-progress"]) == 0
+    cap = capsys.readouterr()
+    d = json.loads(cap.out)  # stdout is only the JSON with --json -
+    assert d["npe_avg_m"] is None and "npe" in d["unavailable"]
+    assert "tracking: unavailable" in cap.err
+    assert (out / "trajectory_3d.png").exists() and (out / "setpoint_rate.png").exists()
+    assert not (out / "disturbance.png").exists() and not (out / "solve_time.png").exists()
+    md = (out / "report.md").read_text()
+    assert "Disturbance estimate against truth: unavailable" in md
