@@ -72,7 +72,9 @@ class Controller:
         self.M = cfg.mpc.control_horizon
         self.mpc = MPC(self.params, cfg.mpc, ccfg.penalize, backend, accept_inexact)
         self.observer = make_observer(ccfg.observer, cfg.observer, self.ts)
-        self.path = path
+        self._path = path
+        self._ref_block: np.ndarray | None = None
+        self._ref_k0 = 0
         self.offsets = self.ts * np.arange(1, self.P + 1)
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
@@ -84,6 +86,7 @@ class Controller:
         # policy_then_shift: the policy warm-starts the first steps (early stage), the shifted
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
+        self._uses_duals = self.mpc.backend_name == "osqp"
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
         self.reset()
 
@@ -96,8 +99,33 @@ class Controller:
         self._obs_model = None
         self.observer.reset()
 
+    @property
+    def path(self) -> Path:
+        return self._path
+
+    @path.setter
+    def path(self, p: Path) -> None:
+        self._path = p
+        self._ref_block = None
+
+    REF_BLOCK = 500
+
     def reference(self, t: float, yaw_now: float) -> np.ndarray:
-        W = full_state_reference(self.path, t + self.offsets, self.params.g)
+        """(P, 12) reference at t + Ts, ..., t + P Ts. On the control grid (t = k Ts, as in the
+        simulation and in lockstep) rows come from a block evaluated once per REF_BLOCK steps;
+        elsewhere the path is evaluated at the exact times."""
+        k = int(round(t / self.ts))
+        if k >= 0 and abs(t - k * self.ts) < 1e-9:
+            i = k + 1 - self._ref_k0
+            blk = self._ref_block
+            if blk is None or i < 0 or i + self.P > len(blk):
+                self._ref_k0 = k + 1
+                ks = np.arange(k + 1, k + 1 + self.REF_BLOCK + self.P)
+                self._ref_block = blk = full_state_reference(self._path, ks * self.ts, self.params.g)
+                i = 0
+            W = blk[i:i + self.P].copy()
+        else:
+            W = full_state_reference(self._path, t + self.offsets, self.params.g)
         # the reference yaw on the branch nearest the measured yaw
         dy = W[:, 11] - yaw_now
         W[:, 11] = yaw_now + (dy + math.pi) % (2 * math.pi) - math.pi
@@ -120,7 +148,8 @@ class Controller:
         if mode == "shift":
             if self.plan is None:
                 return None, "none", 0.0
-            return (shift_plan(self.plan), shift_duals(self.dual, len(self.plan))), "shift", 0.0
+            duals = shift_duals(self.dual, len(self.plan)) if self._uses_duals else None
+            return (shift_plan(self.plan), duals), "shift", 0.0
         import time
         t0 = time.perf_counter()
         U0 = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,

@@ -77,6 +77,11 @@ class MPCProblem:
     ub: np.ndarray
     du: np.ndarray
     backend: QPBackend
+    du_tiled: np.ndarray  # du repeated over the M inputs
+
+    def __post_init__(self):
+        self._lc0 = -self.du_tiled.copy()
+        self._uc0 = self.du_tiled.copy()
 
     def gradient(self, x: np.ndarray, W: np.ndarray, d_hat: np.ndarray | None,
                  u_prev: np.ndarray) -> np.ndarray:
@@ -88,8 +93,8 @@ class MPCProblem:
         return f
 
     def du_bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        lc = np.tile(-self.du, self.M)
-        uc = np.tile(self.du, self.M)
+        lc = self._lc0.copy()
+        uc = self._uc0.copy()
         lc[:NU] += u_prev
         uc[:NU] += u_prev
         return lc, uc
@@ -126,7 +131,7 @@ def build_problem(model: LinearModel, cfg: MPCConfig, penalize: str, backend: st
     be = make_backend(backend or cfg.backend, H, D, cfg)
     return MPCProblem(model, P, M, penalize, F, G, Hd, H, np.linalg.inv(H), D, GtQ, GtQ @ F,
                       GtQ @ Hd, DtR_first, np.tile(lo, M), np.tile(hi, M),
-                      np.asarray(cfg.du_max, float), be)
+                      np.asarray(cfg.du_max, float), be, np.tile(np.asarray(cfg.du_max, float), M))
 
 
 def project_feasible(U: np.ndarray, u_prev: np.ndarray, lb, ub, du, M: int) -> np.ndarray:
@@ -145,13 +150,13 @@ def project_feasible(U: np.ndarray, u_prev: np.ndarray, lb, ub, du, M: int) -> n
 
 
 def is_feasible(U, u_prev, lb, ub, du, M, tol=1e-6) -> bool:
-    if not np.all(np.isfinite(U)):
-        return False
-    if np.any(U < lb - tol) or np.any(U > ub + tol):
-        return False
-    Ur = U.reshape(M, NU)
-    inc = np.diff(np.vstack([u_prev[None, :], Ur]), axis=0)
-    return bool(np.all(np.abs(inc) <= du + tol))
+    """All bounds and increment bounds hold within ``tol`` (False for NaN/Inf)."""
+    inc = np.empty_like(U)
+    inc[:NU] = U[:NU] - u_prev
+    inc[NU:] = U[NU:] - U[:-NU]
+    dut = np.tile(du, M) if len(du) != len(U) else du
+    worst = max(np.maximum(lb - U, U - ub).max(), (np.abs(inc) - dut).max())
+    return bool(worst <= tol)  # NaN compares False
 
 
 @dataclass
@@ -224,12 +229,13 @@ class MPC:
         res = prob.backend.solve(f, prob.lb, prob.ub, lc, uc, x0, y0)
         st = self.stats
         st.steps += 1
-        st.status_counts[res.status] = st.status_counts.get(res.status, 0) + 1
+        sc = st.status_counts
+        sc[res.status] = sc.get(res.status, 0) + 1
         M = prob.M
-        if res.ok and is_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M, tol=1e-4):
-            U = np.clip(res.x, prob.lb, prob.ub)  # solver tolerance only
+        if res.ok and is_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du_tiled, M, tol=1e-4):
+            U = np.minimum(np.maximum(res.x, prob.lb), prob.ub)  # solver tolerance only
             st.solved += 1
-            return MPCSolution(U[:NU].copy(), U, "qp", res, prob)
+            return MPCSolution(U[:NU], U, "qp", res, prob)
         if (self.accept_inexact and res.x is not None and res.status == "max_iter"
                 and np.all(np.isfinite(res.x))):
             U = project_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M)
@@ -237,7 +243,7 @@ class MPC:
             return MPCSolution(U[:NU].copy(), U, "qp_inexact", res, prob)
         if prev_plan is not None and len(prev_plan) == M * NU:
             U = shift_plan(prev_plan)
-            if is_feasible(U, u_prev, prob.lb, prob.ub, prob.du, M):
+            if is_feasible(U, u_prev, prob.lb, prob.ub, prob.du_tiled, M):
                 st.fallback_shift += 1
                 return MPCSolution(U[:NU].copy(), U, "fallback_shift", res, prob)
         U = project_feasible(-(prob.H_inv @ f), u_prev, prob.lb, prob.ub, prob.du, M)

@@ -63,6 +63,11 @@ class AstSmo(Observer):
         self.k2 = np.asarray(cfg.k2, float)
         self.gamma = np.asarray(cfg.gamma, float)
         self.dmax = np.asarray(cfg.d_max, float)
+        self._xi_max = self.dmax / np.maximum(self.k2, 1e-9)
+        self._nxi_max = -self._xi_max
+        self._ndmax = -self.dmax
+        self._k1g = self.k1b * self.gamma
+        self._model = None
         self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
         self.reset()
 
@@ -79,25 +84,29 @@ class AstSmo(Observer):
         return self.d_hat
 
     def update(self, x, u_prev, model):
-        if self.x_prev is None or not np.all(np.isfinite(x)):
-            if np.all(np.isfinite(x)):
-                self.x_prev = np.array(x, float)
-            return self.d_hat
+        """``x`` must be finite (the controller checks it before calling)."""
         xp = self.x_prev
+        if xp is None:
+            self.x_prev = np.array(x, float)
+            return self.d_hat
         ts = self.ts
-        v_hat = model.A[ACC] @ xp + model.B[ACC] @ u_prev + model.E[ACC] @ self.d_hat
+        if model is not self._model:
+            self._model = model
+            self._A, self._B, self._E = model.A[ACC], model.B[ACC], model.E[ACC]
+        v_hat = self._A @ xp + self._B @ u_prev + self._E @ self.d_hat
         residual = (x[ACC] - v_hat) / ts  # a_meas - a_hat
-        self.res_f += self.alpha * (residual - self.res_f)
+        if self.alpha < 1.0:
+            self.res_f += self.alpha * (residual - self.res_f)
+        else:
+            self.res_f = residual
         s = self.lam * self.res_f
         h = np.tanh(self.a * s)
         abs_s = np.abs(s)
-        k1 = self.k1b * (1.0 + self.gamma * abs_s)
-        delta = k1 * np.sqrt(abs_s) * h + self.k2 * self.xi
-        self.d_hat = np.clip(self.d_hat + delta * ts, -self.dmax, self.dmax)
-        self.xi += ts * h
+        k1 = self.k1b + self._k1g * abs_s  # Eq. (24)
+        d = self.d_hat + (k1 * np.sqrt(abs_s) * h + self.k2 * self.xi) * ts  # Eq. (22), (23)
+        self.d_hat = np.minimum(np.maximum(d, self._ndmax), self.dmax)
         # anti-windup: the integral term alone may not push past the clamp
-        np.clip(self.xi, -self.dmax / np.maximum(self.k2, 1e-9),
-                self.dmax / np.maximum(self.k2, 1e-9), out=self.xi)
+        self.xi = np.minimum(np.maximum(self.xi + ts * h, self._nxi_max), self._xi_max)
         self.s, self.k1 = s, k1
         self.x_prev = np.array(x, float)
         return self.d_hat

@@ -1,0 +1,96 @@
+"""The model against references that can be audited: finite differences of Eq. (3) and a fine
+RK4 integration of the continuous linear model."""
+
+import math
+
+import numpy as np
+import pytest
+
+from roam_mav.config import load_config
+from roam_mav.model import E_CONT, Params, discretize, dynamics, hover_point, jacobian, linearize
+
+
+@pytest.fixture(scope="module")
+def params():
+    return Params.from_config(load_config("paper").vehicle)
+
+
+def fd_jacobian(x, u, p, eps=1e-6):
+    A = np.zeros((12, 12))
+    B = np.zeros((12, 4))
+    for i in range(12):
+        dx = np.zeros(12)
+        dx[i] = eps
+        A[:, i] = (dynamics(x + dx, u, p) - dynamics(x - dx, u, p)) / (2 * eps)
+    for i in range(4):
+        du = np.zeros(4)
+        du[i] = eps
+        B[:, i] = (dynamics(x, u + du, p) - dynamics(x, u - du, p)) / (2 * eps)
+    return A, B
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.radians(45), -2.0])
+def test_jacobian_at_hover_matches_finite_differences(params, yaw):
+    x, u = hover_point(params, yaw)
+    A, B = jacobian(x, u, params)
+    Af, Bf = fd_jacobian(x, u, params)
+    np.testing.assert_allclose(A, Af, atol=1e-6)
+    np.testing.assert_allclose(B, Bf, atol=1e-6)
+
+
+def test_jacobian_away_from_hover_matches_finite_differences(params):
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x = rng.normal(0, 0.3, 12)
+        u = np.array([7.0, 0.01, -0.02, 0.005])
+        A, B = jacobian(x, u, params)
+        Af, Bf = fd_jacobian(x, u, params)
+        np.testing.assert_allclose(A, Af, atol=1e-5)
+        np.testing.assert_allclose(B, Bf, atol=1e-6)
+
+
+def test_hover_signs_follow_eq3_not_eq5(params):
+    """PAPER_NOTES 1: at psi = 0, du/dt = +g theta and dv/dt = -g phi."""
+    A, _ = jacobian(*hover_point(params, 0.0), params)
+    assert A[3, 10] == pytest.approx(params.g)
+    assert A[4, 9] == pytest.approx(-params.g)
+    # the nonlinear model agrees: positive pitch (about FLU y, nose down) tilts thrust to +x
+    x = np.zeros(12)
+    x[10] = 0.01
+    f = dynamics(x, np.array([params.hover_thrust, 0, 0, 0]), params)
+    assert f[3] > 0
+
+
+def test_hover_is_an_equilibrium(params):
+    x, u = hover_point(params, 0.7)
+    np.testing.assert_allclose(dynamics(x, u, params), 0.0, atol=1e-12)
+
+
+def test_zoh_discretization_matches_fine_rk4(params):
+    lin = linearize(params, math.radians(30), 0.02)
+    rng = np.random.default_rng(0)
+    x0 = rng.normal(0, 0.2, 12)
+    u = rng.normal(0, 0.5, 4)
+    d = rng.normal(0, 0.5, 6)
+
+    def f(x):
+        return lin.Ac @ x + lin.Bc @ u + lin.Ec @ d
+
+    x = x0.copy()
+    n = 2000
+    h = 0.02 / n
+    for _ in range(n):
+        k1 = f(x)
+        k2 = f(x + h / 2 * k1)
+        k3 = f(x + h / 2 * k2)
+        k4 = f(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    np.testing.assert_allclose(lin.A @ x0 + lin.B @ u + lin.E @ d, x, atol=1e-11)
+
+
+def test_disturbance_matrix_acts_on_the_six_acceleration_rows(params):
+    assert E_CONT.shape == (12, 6)
+    np.testing.assert_array_equal(E_CONT[3:9], np.eye(6))
+    assert not E_CONT[:3].any() and not E_CONT[9:].any()
+    A, B, E = discretize(np.zeros((12, 12)), np.zeros((12, 4)), E_CONT, 0.1)
+    np.testing.assert_allclose(E[3:9], 0.1 * np.eye(6))

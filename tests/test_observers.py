@@ -1,0 +1,70 @@
+"""Observers: convergence on a constant disturbance, tracking of the paper's sinusoid, the sign
+convention d_hat -> d (PAPER_NOTES 5)."""
+
+import numpy as np
+import pytest
+
+from roam_mav.config import load_config
+from roam_mav.model import Params, linearize
+from roam_mav.observers import AstSmo, KalmanDisturbanceObserver
+from roam_mav.sim import simulate
+
+CONST = np.array([0.6, -0.4, 0.3, 0.2, -0.3, 0.1])
+
+
+def linear_plant_estimates(obs, cfg, d_of_t, seconds):
+    """The observer's own (linear, discrete) model as the plant, open loop: the estimate must
+    converge to the disturbance itself (d_hat -> d, not -d)."""
+    lin = linearize(Params.from_config(cfg.vehicle), 0.0, cfg.mpc.ts_s)
+    x = np.zeros(12)
+    u_dev = np.array([0.1, 0.0, 0.0, 0.0])
+    est = []
+    for k in range(int(seconds / cfg.mpc.ts_s)):
+        est.append(np.array(obs.update(x, u_dev, lin)))
+        x = lin.A @ x + lin.B @ u_dev + lin.E @ d_of_t(k * cfg.mpc.ts_s)
+    return np.array(est)
+
+
+@pytest.mark.parametrize("preset", ["tuned", "paper"])
+def test_ast_smo_converges_to_a_constant_disturbance_with_the_right_sign(preset):
+    cfg = load_config(preset)
+    obs = AstSmo(cfg.observer.ast_smo, cfg.mpc.ts_s)
+    seconds = 5.0 if preset == "tuned" else 60.0  # the literal gains are slow (PAPER_NOTES 6)
+    est = linear_plant_estimates(obs, cfg, lambda t: CONST, seconds)
+    final = est[-int(1.0 / cfg.mpc.ts_s):].mean(axis=0)
+    np.testing.assert_allclose(final, CONST, atol=0.02)
+
+
+def test_kalman_observer_converges_to_a_constant_disturbance():
+    cfg = load_config("tuned")
+    obs = KalmanDisturbanceObserver(cfg.observer.kf, cfg.mpc.ts_s)
+    est = linear_plant_estimates(obs, cfg, lambda t: CONST, 4.0)
+    np.testing.assert_allclose(est[-25:].mean(axis=0), CONST, atol=0.02)
+
+
+@pytest.mark.parametrize("observer", ["ast_smo", "kf"])
+def test_observers_converge_on_a_constant_disturbance_in_closed_loop(observer):
+    """Nonlinear plant, ROAM flying the paper path: the lumped estimate settles on the true
+    constant disturbance (the model mismatch it also absorbs is small at these tilts)."""
+    cfg = load_config("tuned", {"disturbance": {"amplitude": [0.0] * 6, "noise_std": [0.0] * 6,
+                                                "constant": list(CONST)},
+                                "controllers": {"roam": {"observer": observer}}})
+    r = simulate(cfg, "roam", duration_s=8.0)
+    final = r.d_hat[-50:].mean(axis=0)
+    np.testing.assert_allclose(final, CONST, atol=0.05)
+
+
+def test_tuned_ast_smo_tracks_the_paper_sinusoid_in_closed_loop():
+    cfg = load_config("tuned")
+    m = simulate(cfg, "roam", duration_s=12.0).metrics(cfg)
+    ratios = np.array(m["observer_rmse_ratio"])
+    assert np.all(ratios <= 0.25), ratios
+
+
+def test_observer_reset_forgets():
+    cfg = load_config("tuned")
+    obs = AstSmo(cfg.observer.ast_smo, cfg.mpc.ts_s)
+    linear_plant_estimates(obs, cfg, lambda t: CONST, 1.0)
+    assert np.abs(obs.estimate).max() > 0.1
+    obs.reset()
+    assert not obs.estimate.any()
