@@ -7,7 +7,8 @@ message ids the analysis wants:
 
 * every frame of a message id the dialect knows is CRC-checked (CRC-16/MCRF4XX over the header
   and payload plus the message's CRC_EXTRA, with pymavlink's own fastcrc function); a frame of
-  an id the dialect does not know is accepted when the next record starts where it should;
+  an id the dialect does not know (below 65536) is accepted when the next record starts where
+  it should;
 * on a bad record the scanner skips forward to the next position holding a magic byte whose
   frame checks out (and whose timestamp is within 3 days of the last good one), and reports
   the skipped span as ``Skip(offset, length, reason)``;
@@ -48,6 +49,7 @@ CHUNK = 1 << 20
 TS_JUMP_US = 600 * 1_000_000  # a timestamp jump this large is suspicious
 TS_RESYNC_WINDOW_US = 3 * 86400 * 1_000_000  # resync candidates must be this close in time
 MAX_SKIPS_LISTED = 1000
+MAX_UNKNOWN_ID = 0xFFFF  # ids beyond 16 bits are unassigned: such a frame is damaged
 
 
 class TlogError(ValueError):
@@ -114,6 +116,22 @@ def _sniff(head: bytes) -> str:
         return "no record of 8-byte timestamp + MAVLink frame found"
 
 
+def _frame_at(buf: bytes, i: int) -> bool:
+    """A CRC-valid MAVLink frame (of a known id) starts at buf[i]?"""
+    if len(buf) - i < 8 or buf[i] not in (MAGIC_V1, MAGIC_V2):
+        return False
+    plen = buf[i + 1]
+    if buf[i] == MAGIC_V2:
+        mid, p0 = buf[i + 7] | (buf[i + 8] << 8) | (buf[i + 9] << 16), i + 10
+    else:
+        mid, p0 = buf[i + 5], i + 6
+    ex = _EXTRA.get(mid)
+    pend = p0 + plen
+    if ex is None or pend + 2 > len(buf):
+        return False
+    return _fast_crc(ex, _fast_crc(buf[i + 1:pend])) == (buf[pend] | (buf[pend + 1] << 8))
+
+
 def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) -> ScanReport:
     """Walk every record of ``path`` once, calling ``handlers[msgid](t_us, src, payload)``.
 
@@ -172,7 +190,9 @@ def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) 
                 reason = "truncated record at end of file"
             else:
                 m = buf[i + 8]
-                if m == MAGIC_V2:
+                if m == MAGIC_V2 and n - i < 20:
+                    reason = "truncated record at end of file"
+                elif m == MAGIC_V2:
                     plen = buf[i + 9]
                     inc = buf[i + 10]
                     mid = buf[i + 15] | (buf[i + 16] << 8) | (buf[i + 17] << 16)
@@ -202,6 +222,8 @@ def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) 
                                 reason = f"payload too long for msgid {mid}"
                         elif bad_start is not None:
                             reason = f"unknown msgid {mid} while resynchronising"
+                        elif mid > MAX_UNKNOWN_ID:
+                            reason = f"implausible msgid {mid}"
                         elif not (end == n or (end + 8 < n and buf[end + 8] in (MAGIC_V1, MAGIC_V2))):
                             reason = f"unknown msgid {mid} not followed by a record"
             if reason is None:
@@ -215,6 +237,9 @@ def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) 
                             rep.timestamp_repairs.append({"offset": base + i, "t_us": t})
                             t = last_t
             if reason is not None:
+                if records == 0 and base + i == 0 and _frame_at(buf, 0):
+                    raise TlogError(f"{path}: not a tlog: it starts with a MAVLink frame at offset 0, "
+                                    "a raw MAVLink stream without tlog timestamps")
                 # ---- damaged: start or continue a skipped span, look for the next magic --
                 if bad_start is None:
                     bad_start = base + i
