@@ -113,6 +113,8 @@ def npe_from_samples(positions, ref_points) -> NpeResult:
     ok = np.all(np.isfinite(p), axis=1)
     p = p[ok]
     r = r[np.all(np.isfinite(r), axis=1)]
+    if len(r) > 1:  # repeated points (hover) add nothing to the polyline but zero-length segments
+        r = r[np.r_[True, np.any(np.diff(r, axis=0) != 0, axis=1)]]
     if len(p) == 0 or len(r) == 0:
         return NpeResult(np.zeros(0), None, None)
     e = rm_metrics.PathDistance(r)(p)
@@ -579,7 +581,8 @@ def analyze_streams(
             )
         prev_mode, prev_arm, prev_state = name, armed, st
     prev = None
-    for t, src, _tb, v in fs:
+    change = np.nonzero(np.diff(fs[:, 3], prepend=np.nan) != 0)[0] if len(fs) else []
+    for t, src, _tb, v in fs[change]:
         if v != prev:
             name = FS_NAMES.get(int(v), f"code_{v:g}")
             kind = "failsafe" if int(v) in FS_FAILSAFE else "service"
