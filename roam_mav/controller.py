@@ -50,10 +50,10 @@ def shift_duals(y: np.ndarray | None, n: int) -> np.ndarray | None:
     if y is None or len(y) != 2 * n:
         return None
     out = np.empty_like(y)
-    for off in (0, n):
-        blk = y[off:off + n]
-        out[off:off + n - NU] = blk[NU:]
-        out[off + n - NU:off + n] = blk[-NU:]
+    out[:n - NU] = y[NU:n]
+    out[n - NU:n] = y[n - NU:n]
+    out[n:2 * n - NU] = y[n + NU:]
+    out[2 * n - NU:] = y[2 * n - NU:]
     return out
 
 
@@ -81,8 +81,11 @@ class Controller:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
         self.policy = policy
         if self.warm_mode in ("policy", "policy_then_shift") and policy is None:
-            raise ConfigError(f"controllers.{which}.warm_start",
-                              f"{self.warm_mode!r} needs a warm-start policy; none was loaded")
+            # ccfg.policy_checkpoint or the shipped default, refused if trained for another
+            # config (or a warning and "shift" where configured): roam_mav.warmstart
+            from .warmstart import policy_for_controller
+
+            self.policy, self.warm_mode = policy_for_controller(cfg, which, self.warm_mode)
         # policy_then_shift: the policy warm-starts the first steps (early stage), the shifted
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
@@ -121,14 +124,18 @@ class Controller:
             if blk is None or i < 0 or i + self.P > len(blk):
                 self._ref_k0 = k + 1
                 ks = np.arange(k + 1, k + 1 + self.REF_BLOCK + self.P)
-                self._ref_block = blk = full_state_reference(self._path, ks * self.ts, self.params.g)
+                blk = full_state_reference(self._path, ks * self.ts, self.params.g)
+                blk[:, 11] = np.unwrap(blk[:, 11])
+                self._ref_block = blk
                 i = 0
             W = blk[i:i + self.P].copy()
         else:
             W = full_state_reference(self._path, t + self.offsets, self.params.g)
-        # the reference yaw on the branch nearest the measured yaw
-        dy = W[:, 11] - yaw_now
-        W[:, 11] = yaw_now + (dy + math.pi) % (2 * math.pi) - math.pi
+            W[:, 11] = np.unwrap(W[:, 11])
+        # the (continuous) reference yaw on the branch nearest the measured yaw
+        n = round((W[0, 11] - yaw_now) / (2 * math.pi))
+        if n:
+            W[:, 11] -= 2 * math.pi * n
         return W
 
     def linearization_yaw(self, x: np.ndarray, W: np.ndarray) -> float:
@@ -152,9 +159,10 @@ class Controller:
             return (shift_plan(self.plan), duals), "shift", 0.0
         import time
         t0 = time.perf_counter()
-        U0 = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
+        ws = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
                                     self.u_prev)
-        return (U0, None), "policy", time.perf_counter() - t0
+        U0, y0 = ws if isinstance(ws, tuple) else (ws, None)  # the policy may give duals too
+        return (U0, y0), "policy", time.perf_counter() - t0
 
     def step(self, t: float, x: np.ndarray) -> ControlOutput:
         x = np.asarray(x, float)

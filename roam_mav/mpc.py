@@ -82,15 +82,23 @@ class MPCProblem:
     def __post_init__(self):
         self._lc0 = -self.du_tiled.copy()
         self._uc0 = self.du_tiled.copy()
+        dtr = self.DtR_first if self.penalize == "du" else np.zeros_like(self.DtR_first)
+        self._K = np.ascontiguousarray(np.hstack([self.GtQF, self.GtQHd, -dtr, -self.GtQ]))
+        self._z = np.zeros(self._K.shape[1])
 
     def gradient(self, x: np.ndarray, W: np.ndarray, d_hat: np.ndarray | None,
                  u_prev: np.ndarray) -> np.ndarray:
-        f = self.GtQF @ x - self.GtQ @ W
-        if d_hat is not None:
-            f += self.GtQHd @ d_hat
-        if self.penalize == "du":
-            f -= self.DtR_first @ u_prev
-        return f
+        """f = G'Q (F x + Hd d_hat - W) - D'R [u(k-1); 0] (the last term for du only), as one
+        matrix-vector product with K = [G'QF, G'QHd, -D'R_first, -G'Q]."""
+        z = self._z
+        z[:NX] = x
+        if d_hat is None:
+            z[NX:NX + 6] = 0.0
+        else:
+            z[NX:NX + 6] = d_hat
+        z[NX + 6:NX + 10] = u_prev
+        z[NX + 10:] = W
+        return self._K @ z
 
     def du_bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lc = self._lc0.copy()
@@ -147,6 +155,17 @@ def project_feasible(U: np.ndarray, u_prev: np.ndarray, lb, ub, du, M: int) -> n
         out[i] = np.clip(out[i], a, b)
         prev = out[i]
     return out.reshape(-1)
+
+
+def first_input_ok(U, u_prev, prob: MPCProblem, tol: float) -> bool:
+    """Acceptance of a solver's answer: the whole plan finite, the input applied now within
+    its bounds and its increment bound (the rest of the plan is clipped onto the box and,
+    before any later use as a fallback, checked in full)."""
+    if not math.isfinite(float(U.sum())):
+        return False
+    u0 = U[:NU]
+    worst = max((prob.lb[:NU] - u0).max(), (u0 - prob.ub[:NU]).max(), (np.abs(u0 - u_prev) - prob.du).max())
+    return bool(worst <= tol)
 
 
 def is_feasible(U, u_prev, lb, ub, du, M, tol=1e-6) -> bool:
@@ -232,7 +251,7 @@ class MPC:
         sc = st.status_counts
         sc[res.status] = sc.get(res.status, 0) + 1
         M = prob.M
-        if res.ok and is_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du_tiled, M, tol=1e-4):
+        if res.ok and first_input_ok(res.x, u_prev, prob, tol=1e-4):
             U = np.minimum(np.maximum(res.x, prob.lb), prob.ub)  # solver tolerance only
             st.solved += 1
             return MPCSolution(U[:NU], U, "qp", res, prob)

@@ -66,7 +66,11 @@ class AstSmo(Observer):
         self._xi_max = self.dmax / np.maximum(self.k2, 1e-9)
         self._nxi_max = -self._xi_max
         self._ndmax = -self.dmax
-        self._k1g = self.k1b * self.gamma
+        self._k1b_ts = self.k1b * ts
+        self._k1g_ts = self.k1b * self.gamma * ts
+        self._k2_ts = self.k2 * ts
+        self._inv_ts = 1.0 / ts
+        self._lam_ts = self.lam / ts
         self._model = None
         self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
         self.reset()
@@ -77,7 +81,6 @@ class AstSmo(Observer):
         self.res_f = np.zeros(6)
         self.x_prev: np.ndarray | None = None
         self.s = np.zeros(6)
-        self.k1 = self.k1b.copy()
 
     @property
     def estimate(self) -> np.ndarray:
@@ -89,27 +92,32 @@ class AstSmo(Observer):
         if xp is None:
             self.x_prev = np.array(x, float)
             return self.d_hat
-        ts = self.ts
         if model is not self._model:
             self._model = model
-            self._A, self._B, self._E = model.A[ACC], model.B[ACC], model.E[ACC]
-        v_hat = self._A @ xp + self._B @ u_prev + self._E @ self.d_hat
-        residual = (x[ACC] - v_hat) / ts  # a_meas - a_hat
+            self._ABE = np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]])
+        # Eq. (19)-(20): s = Lambda (a_meas - a_hat) with a = (v(k) - v(k-1)) / Ts, so that
+        # s = Lambda / Ts (v(k) - v_hat(k))
+        v_hat = self._ABE @ np.concatenate((xp, u_prev, self.d_hat))
         if self.alpha < 1.0:
-            self.res_f += self.alpha * (residual - self.res_f)
+            self.res_f += self.alpha * ((x[ACC] - v_hat) * self._inv_ts - self.res_f)
+            s = self.lam * self.res_f
         else:
-            self.res_f = residual
-        s = self.lam * self.res_f
-        h = np.tanh(self.a * s)
+            s = (x[ACC] - v_hat) * self._lam_ts
+        h = np.tanh(self.a * s)  # Eq. (21)
         abs_s = np.abs(s)
-        k1 = self.k1b + self._k1g * abs_s  # Eq. (24)
-        d = self.d_hat + (k1 * np.sqrt(abs_s) * h + self.k2 * self.xi) * ts  # Eq. (22), (23)
+        # Eq. (22)-(24), Delta t folded into the gains
+        d = self.d_hat + (self._k1b_ts + self._k1g_ts * abs_s) * np.sqrt(abs_s) * h + self._k2_ts * self.xi
         self.d_hat = np.minimum(np.maximum(d, self._ndmax), self.dmax)
         # anti-windup: the integral term alone may not push past the clamp
-        self.xi = np.minimum(np.maximum(self.xi + ts * h, self._nxi_max), self._xi_max)
-        self.s, self.k1 = s, k1
+        self.xi = np.minimum(np.maximum(self.xi + self.ts * h, self._nxi_max), self._xi_max)
+        self.s = s
         self.x_prev = np.array(x, float)
         return self.d_hat
+
+    @property
+    def gain_k1(self) -> np.ndarray:
+        """The adaptive first-stage gain of the last update, Eq. (24)."""
+        return self.k1b * (1.0 + self.gamma * np.abs(self.s))
 
 
 class KalmanDisturbanceObserver(Observer):
