@@ -145,8 +145,8 @@ def test_sitl_flight_observer_and_solver(tmp_path):
     path = circle_flight(tmp_path, duration_s=10.0, offset_e=0.25)
     fa = analyze_tlog(path)
     assert fa.npe_avg_m == pytest.approx(0.25, abs=1e-5)
-    assert fa.live_npe_m == pytest.approx(0.25, abs=1e-6)
-    assert abs(fa.npe_avg_m - fa.live_npe_m) / fa.live_npe_m < 0.05
+    assert fa.live_npe_last_m == pytest.approx(0.25, abs=1e-6)
+    assert abs(fa.npe_avg_m - fa.live_npe_avg_m) / fa.live_npe_avg_m < 0.05
     assert fa.setpoint_rate_hz == pytest.approx(50.0, rel=1e-6)
     assert fa.solve_us["max"] <= 1000.0 + 1e-3 and fa.solve_us["median"] > 600
     assert fa.iterations["median"] == pytest.approx(6.5)

@@ -72,8 +72,9 @@ def summary_text(fa: FlightAnalysis, max_events: int = 40) -> str:
         )
     else:
         L.append(f"  tracking: unavailable ({fa.unavailable.get('npe')})")
-    if fa.live_npe_m is not None:
-        L.append(f"  live NPE reported by the service (last RM_NPE): {fa.live_npe_m:.4f} m")
+    if fa.live_npe_last_m is not None:
+        L.append(f"  live NPE reported by the service (RM_NPE): mean while engaged "
+                 f"{_f(fa.live_npe_avg_m, '{:.4f}', ' m')}, last {fa.live_npe_last_m:.4f} m")
     if fa.setpoints:
         types = ", ".join(f"{k} {n}" for k, n in fa.setpoint_types.items())
         L.append(
@@ -114,6 +115,7 @@ COMPARE_ROWS = [
     ("engaged (s)", "engaged_s", "{:.1f}"),
     ("NPE avg (m)", "npe_avg_m", "{:.4f}"),
     ("NPE terminal (m)", "npe_terminal_m", "{:.4f}"),
+    ("live NPE avg (m)", "live_npe_avg_m", "{:.4f}"),
     ("RMSE total (m)", ("rmse_m", "total"), "{:.4f}"),
     ("time to converge (s)", "time_to_converge_s", "{:.2f}"),
     ("setpoint rate (Hz)", "setpoint_rate_hz", "{:.2f}"),

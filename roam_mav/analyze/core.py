@@ -23,6 +23,8 @@ Definitions (the service's live figure uses the same ones, through :func:`npe_fr
 * **Latency**: for each setpoint, the age of the newest logged state (LOCAL_POSITION_NED)
   at the moment it was logged - meaningful when both ends are logged by the same writer, as
   our service does; RM_STEPUS is the service's own measure of the same thing.
+* **Live NPE**: the service's own RM_NPE values, the last one and the mean of those logged
+  while engaged (RM_FS), for comparison with ``npe_avg_m``.
 * **Observer RMSE**: DHAT_LIN/DHAT_ANG minus DTRU_LIN/DTRU_ANG (SITL only), the truth
   interpolated at the estimate's vehicle time (DEBUG_VECT time_usec), per channel.
 
@@ -168,7 +170,8 @@ class FlightAnalysis:
     rmse_m: dict | None
     converge_threshold_m: float
     time_to_converge_s: float | None
-    live_npe_m: float | None
+    live_npe_last_m: float | None
+    live_npe_avg_m: float | None
     setpoints: int
     setpoint_types: dict
     setpoint_rate_hz: float | None
@@ -446,9 +449,17 @@ def analyze_streams(
         unavailable.setdefault("time_to_converge", "no NPE")
         unavailable.setdefault("rmse", unavailable.get("npe", "no NPE"))
 
-    live = s.nvf[tm.NPE]
-    live_npe = float(live[-1, 3]) if len(live) else None
-    if live_npe is None:
+    live = _sorted(s.nvf[tm.NPE])
+    live_last = live_avg = None
+    if len(live):
+        live_last = float(live[-1, 3])
+        if len(fs):  # RM_FS precedes RM_NPE in each batch of internals
+            sel = _step_lookup(fs[:, 0], fs[:, 3], live[:, 0], -1.0) == ENGAGED
+        else:
+            sel = np.ones(len(live), bool)
+        if sel.any():
+            live_avg = float(np.mean(live[sel, 3]))
+    if live_last is None:
         unavailable["live_npe"] = "no RM_NPE in the log"
 
     # ---- setpoints ---------------------------------------------------------------------------
@@ -656,7 +667,7 @@ def analyze_streams(
         rmse_m=rmse,
         converge_threshold_m=converge_threshold_m,
         time_to_converge_s=ttc,
-        live_npe_m=live_npe,
+        live_npe_last_m=live_last, live_npe_avg_m=live_avg,
         setpoints=len(sp),
         setpoint_types=sp_types,
         setpoint_rate_hz=rate,

@@ -1,0 +1,7 @@
+"""``python -m roam_mav.analyze FLIGHT.tlog ...`` - the same as ``roam-mav analyze``."""
+
+import sys
+
+from . import main
+
+sys.exit(main())
