@@ -213,3 +213,59 @@ def test_cli_standard_only_reports_missing_figures(tmp_path, capsys):
     assert not (out / "disturbance.png").exists() and not (out / "solve_time.png").exists()
     md = (out / "report.md").read_text()
     assert "Disturbance estimate against truth: unavailable" in md
+
+
+def test_signed_mavlink2_frames(tmp_path):
+    fl = FlightLog(tmp_path, prefix="signed")
+    s = fl.ap.signing
+    s.secret_key, s.link_id, s.timestamp, s.sign_outgoing = bytes(range(32)), 1, 1000, True
+    for k in range(20):
+        fl.lpn(0.02 * k, (0.1 * k, 0.0, -1.0))
+    path = fl.close()
+    raw = path.read_bytes()
+    assert raw[8] == 0xFD and raw[10] & 1  # signed: 13 more bytes after the CRC
+    fa = analyze_tlog(path)
+    assert fa.records == 20 and fa.skipped == []
+    assert fa.series.pos[:, 0] == pytest.approx([0.1 * k for k in range(20)], abs=1e-6)
+
+
+def test_ardupilot_guided_counts_as_engaged(tmp_path):
+    ml = mavutil.mavlink
+    fl = FlightLog(tmp_path, prefix="apm")
+    for k in range(30):
+        t = 0.1 * k
+        mode = 4 if 10 <= k < 20 else 5  # copter GUIDED / LOITER
+        if k % 5 == 0:
+            fl._put(t, ml.MAVLink_heartbeat_message(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                    ARMED, mode, ml.MAV_STATE_ACTIVE, 3), fl.ap)
+        fl.lpn(t + 0.001, (0.0, 0.2 if mode == 4 else 3.0, -1.0))
+        fl.debug_vect(t + 0.002, tm.REF_NED, (0.1 * k, 0.0, -1.0))
+    fa = analyze_tlog(fl.close())
+    assert [e["text"] for e in fa.events if e["type"] == "mode"] == ["LOITER", "LOITER -> GUIDED",
+                                                                     "GUIDED -> LOITER"]
+    assert fa.engaged_samples == 10
+    assert fa.npe_avg_m == pytest.approx(0.2, abs=1e-6)
+
+
+def test_global_position_only_still_gives_a_trajectory(tmp_path):
+    ml = mavutil.mavlink
+    fl = FlightLog(tmp_path, prefix="gpi")
+    fl.heartbeat_ap(0.0, PX4_POSCTL, ARMED)
+    for k in range(50):  # 1e-5 deg of latitude per step = 1.1132 m at the equator
+        fl._put(0.1 * k, ml.MAVLink_global_position_int_message(100 * k, 1000 * k, 0, 10000, 5000 + 100 * k,
+                                                                0, 0, 0, 0), fl.ap)
+    fa = analyze_tlog(fl.close())
+    assert fa.position_source.startswith("GLOBAL_POSITION_INT") and fa.position_samples == 50
+    n = fa.series.pos[:, 0]
+    assert n[-1] == pytest.approx(49 * 1e-4 * math.pi / 180 * 6378137.0, rel=1e-9)
+    assert fa.series.pos[-1, 2] == pytest.approx(-(5.0 + 4.9))
+    assert fa.npe_avg_m is None and "npe" in fa.unavailable and fa.setpoint_rate_hz is None
+
+
+def test_lockstep_clock_ratio_is_noted(tmp_path):
+    fl = FlightLog(tmp_path, prefix="lock")
+    for k in range(100):  # the vehicle clock runs 4x the log clock
+        fl.lpn(0.01 * k, (0.0, 0.0, -1.0), boot_ms=40 * k)
+    fa = analyze_tlog(fl.close(), progress=True)
+    assert fa.clock_ratio == pytest.approx(4.0)
+    assert any("4.00x the log clock" in n for n in fa.notes)
