@@ -266,6 +266,15 @@ def test_lockstep_clock_ratio_is_noted(tmp_path):
     fl = FlightLog(tmp_path, prefix="lock")
     for k in range(100):  # the vehicle clock runs 4x the log clock
         fl.lpn(0.01 * k, (0.0, 0.0, -1.0), boot_ms=40 * k)
+        if k != 50:
+            fl.set_attitude_target(0.01 * k + 0.002)
     fa = analyze_tlog(fl.close(), progress=True)
     assert fa.clock_ratio == pytest.approx(4.0)
     assert any("4.00x the log clock" in n for n in fa.notes)
+    assert fa.time_base == "vehicle"
+    assert fa.duration_log_s == pytest.approx(0.992) and fa.duration_s == pytest.approx(4 * 0.992)
+    assert fa.setpoint_rate_log_hz == pytest.approx(98 / 0.99)
+    assert fa.setpoint_rate_hz == pytest.approx(98 / 3.96)  # one every 40 ms of vehicle time
+    assert fa.setpoint_max_gap_ms == pytest.approx(80.0)
+    assert fa.latency_ms["median"] == pytest.approx(2.0, abs=1e-6)  # latency: log clock
+    assert fa.series.t_pos[-1] == pytest.approx(3.96)

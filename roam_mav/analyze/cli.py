@@ -33,6 +33,7 @@ def summary_text(fa: FlightAnalysis, max_events: int = 40) -> str:
     L.append(
         f"{fa.path}: {mb:.1f} MB, {fa.records} records, start {fa.start_utc or '?'}, "
         f"duration {_f(fa.duration_s, '{:.1f}', ' s')}"
+        + ("" if fa.time_base == "log" else f" of vehicle time ({fa.duration_log_s:.1f} s of log time)")
     )
     if fa.skipped_regions:
         spans = ", ".join(f"offset {k['offset']} (+{k['length']} B: {k['reason']})" for k in fa.skipped[:5])

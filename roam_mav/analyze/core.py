@@ -28,7 +28,12 @@ Definitions (the service's live figure uses the same ones, through :func:`npe_fr
 * **Observer RMSE**: DHAT_LIN/DHAT_ANG minus DTRU_LIN/DTRU_ANG (SITL only), the truth
   interpolated at the estimate's vehicle time (DEBUG_VECT time_usec), per channel.
 
-Times in the output are seconds since the first good record of the tlog.
+Times in the output are seconds since the first good record of the tlog, on the log's clock
+(``time_base: "log"``) - unless the vehicle's clock (time_boot_ms of the position samples) ran
+more than 5 % off it, as in a lockstep simulation: then times, durations, rates, gaps and
+jitter are on the vehicle's clock (``time_base: "vehicle"``, log time mapped piecewise
+linearly through the position samples) and ``setpoint_rate_log_hz`` / ``duration_log_s`` keep
+the log-clock figures. Latencies are always on the log clock (the logger saw both ends).
 """
 
 from __future__ import annotations
@@ -155,6 +160,8 @@ class FlightAnalysis:
     timestamp_repairs: list
     start_utc: str | None
     duration_s: float | None
+    duration_log_s: float | None
+    time_base: str
     vehicle: dict
     service_present: bool
     sitl_truth_present: bool
@@ -175,6 +182,7 @@ class FlightAnalysis:
     setpoints: int
     setpoint_types: dict
     setpoint_rate_hz: float | None
+    setpoint_rate_log_hz: float | None
     setpoint_max_gap_ms: float | None
     setpoint_jitter_ms: float | None
     setpoint_interval_ms: dict | None
@@ -320,9 +328,6 @@ def analyze_streams(
     unavailable: dict[str, str] = {}
     notes: list[str] = []
 
-    def rel(t):
-        return (np.asarray(t, float) - t0) * us
-
     # ---- vehicle: the autopilot's heartbeats ---------------------------------------------
     hb = _sorted(s.heartbeats)
     vehicle = {"autopilot_source": None, "autopilot": None, "type": None}
@@ -379,11 +384,37 @@ def analyze_streams(
     clock_ratio = None
     if len(t_pos_us) > 10 and np.all(np.diff(boot_ms) >= 0) and t_pos_us[-1] > t_pos_us[0]:
         clock_ratio = float((boot_ms[-1] - boot_ms[0]) * 1e3 / (t_pos_us[-1] - t_pos_us[0]))
-        if abs(clock_ratio - 1) > 0.05:
-            notes.append(
-                f"vehicle clock ran at {clock_ratio:.2f}x the log clock (lockstep simulation?); "
-                "rates and durations are in log time"
-            )
+    time_base = "log"
+    vclock = None
+    if clock_ratio is not None and abs(clock_ratio - 1) > 0.05 and clock_ratio > 0:
+        time_base = "vehicle"
+        notes.append(
+            f"vehicle clock ran at {clock_ratio:.2f}x the log clock (lockstep simulation?): times, "
+            "durations and rates are in vehicle time (log time mapped through the position "
+            "samples' time_boot_ms); latencies stay in log time"
+        )
+        keep = np.r_[True, (np.diff(t_pos_us) > 0) & (np.diff(boot_ms) > 0)]
+        kx, ky = t_pos_us[keep], boot_ms[keep] * 1e3
+        ratio = clock_ratio
+
+        def vclock(t):
+            t = np.atleast_1d(np.asarray(t, float))
+            out = np.interp(t, kx, ky)
+            lo, hi = t < kx[0], t > kx[-1]
+            out[lo] = ky[0] + (t[lo] - kx[0]) * ratio
+            out[hi] = ky[-1] + (t[hi] - kx[-1]) * ratio
+            return out
+
+    def tb(t):
+        """log time (us) -> the time base (us)"""
+        return vclock(t) if vclock is not None else np.asarray(t, float)
+
+    tb0 = float(np.asarray(tb(t0)).reshape(-1)[0])
+
+    def rel(t):
+        r = (tb(t) - tb0) * us
+        return float(r.reshape(-1)[0]) if np.ndim(t) == 0 else r
+
 
     # ---- engagement -----------------------------------------------------------------------
     fs = _sorted(s.nvf[tm.FAILSAFE])
@@ -401,7 +432,7 @@ def analyze_streams(
     engaged_s = None
     if len(t_pos_us) > 1:
         both = engaged[:-1] & engaged[1:]
-        engaged_s = float(np.sum(np.diff(t_pos_us)[both]) * us)
+        engaged_s = float(np.sum(np.diff(tb(t_pos_us))[both]) * us)
     if len(t_pos_us) and n_eng == 0:
         notes.append(f"the controller was never engaged ({engaged_source})")
 
@@ -476,9 +507,12 @@ def analyze_streams(
         sp_types[names[int(mid)]] = int(np.sum(sp[:, 2] == mid))
     rate = max_gap = jitter = interval = None
     gaps: list = []
+    rate_log = None
     if len(sp) >= 2 and t_sp_us[-1] > t_sp_us[0]:
-        dt = np.diff(t_sp_us) * us
-        rate = float((len(sp) - 1) / ((t_sp_us[-1] - t_sp_us[0]) * us))
+        rate_log = float((len(sp) - 1) / ((t_sp_us[-1] - t_sp_us[0]) * us))
+        t_sp_b = tb(t_sp_us)
+        dt = np.diff(t_sp_b) * us
+        rate = float((len(sp) - 1) / ((t_sp_b[-1] - t_sp_b[0]) * us))
         max_gap = float(dt.max() * 1e3)
         jitter = float(np.std(dt) * 1e3)
         interval = _ps(dt, 1e3)
@@ -651,7 +685,9 @@ def analyze_streams(
         skipped_bytes=rep.skipped_bytes,
         timestamp_repairs=rep.timestamp_repairs,
         start_utc=start,
-        duration_s=float((rep.last_t_us - rep.first_t_us) * us),
+        duration_s=float(rel(float(rep.last_t_us))),
+        duration_log_s=float((rep.last_t_us - rep.first_t_us) * us),
+        time_base=time_base,
         vehicle=vehicle,
         service_present=bool(service_present),
         sitl_truth_present=truth_present,
@@ -671,6 +707,7 @@ def analyze_streams(
         setpoints=len(sp),
         setpoint_types=sp_types,
         setpoint_rate_hz=rate,
+        setpoint_rate_log_hz=rate_log,
         setpoint_max_gap_ms=max_gap,
         setpoint_jitter_ms=jitter,
         setpoint_interval_ms=interval,
