@@ -272,7 +272,7 @@ def test_lockstep_clock_ratio_is_noted(tmp_path):
     assert fa.clock_ratio == pytest.approx(4.0)
     assert any("4.00x the log clock" in n for n in fa.notes)
     assert fa.time_base == "vehicle"
-    assert fa.duration_log_s == pytest.approx(0.992) and fa.duration_s == pytest.approx(4 * 0.992)
+    assert fa.duration_log_s == pytest.approx(0.992) and fa.duration_s == pytest.approx(3.96)
     assert fa.setpoint_rate_log_hz == pytest.approx(98 / 0.99)
     assert fa.setpoint_rate_hz == pytest.approx(98 / 3.96)  # one every 40 ms of vehicle time
     assert fa.setpoint_max_gap_ms == pytest.approx(80.0)

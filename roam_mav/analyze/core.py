@@ -31,9 +31,10 @@ Definitions (the service's live figure uses the same ones, through :func:`npe_fr
 Times in the output are seconds since the first good record of the tlog, on the log's clock
 (``time_base: "log"``) - unless the vehicle's clock (time_boot_ms of the position samples) ran
 more than 5 % off it, as in a lockstep simulation: then times, durations, rates, gaps and
-jitter are on the vehicle's clock (``time_base: "vehicle"``, log time mapped piecewise
-linearly through the position samples) and ``setpoint_rate_log_hz`` / ``duration_log_s`` keep
-the log-clock figures. Latencies are always on the log clock (the logger saw both ends).
+jitter are on the vehicle's clock (``time_base: "vehicle"``: each record takes the
+time_boot_ms of the newest position sample logged at or before it) and
+``setpoint_rate_log_hz`` / ``duration_log_s`` keep the log-clock figures. Latencies are
+always on the log clock (the logger saw both ends).
 """
 
 from __future__ import annotations
@@ -390,19 +391,22 @@ def analyze_streams(
         time_base = "vehicle"
         notes.append(
             f"vehicle clock ran at {clock_ratio:.2f}x the log clock (lockstep simulation?): times, "
-            "durations and rates are in vehicle time (log time mapped through the position "
-            "samples' time_boot_ms); latencies stay in log time"
+            "durations and rates are in vehicle time (each record at the time_boot_ms of the newest "
+            "position sample before it); latencies stay in log time"
         )
         keep = np.r_[True, (np.diff(t_pos_us) > 0) & (np.diff(boot_ms) > 0)]
         kx, ky = t_pos_us[keep], boot_ms[keep] * 1e3
         ratio = clock_ratio
 
         def vclock(t):
+            # a record takes the vehicle time of the newest state logged at or before it (in
+            # lockstep the setpoint answering a state belongs to that state's period); before
+            # the first state, extrapolate with the overall clock ratio
             t = np.atleast_1d(np.asarray(t, float))
-            out = np.interp(t, kx, ky)
-            lo, hi = t < kx[0], t > kx[-1]
+            idx = np.searchsorted(kx, t, side="right") - 1
+            out = ky[np.clip(idx, 0, None)].copy()
+            lo = idx < 0
             out[lo] = ky[0] + (t[lo] - kx[0]) * ratio
-            out[hi] = ky[-1] + (t[hi] - kx[-1]) * ratio
             return out
 
     def tb(t):
