@@ -110,15 +110,18 @@ def test_decoding_agrees_with_pymavlink(tmp_path):
     path = circle_flight(tmp_path, duration_s=3.0)
     fa = analyze_tlog(path)
     conn = mavutil.mavlink_connection(str(path))
-    ts, xs, n = [], [], 0
+    ts, xs, rpy, n = [], [], [], 0
     while (m := conn.recv_match()) is not None:
         n += 1
         if m.get_type() == "LOCAL_POSITION_NED":
             ts.append(m._timestamp)
             xs.append((m.x, m.y, m.z))
+        if m.get_type() == "ATTITUDE":
+            rpy.append((m.roll, m.pitch, m.yaw))
     conn.close()
     assert fa.records == n
     assert fa.series.pos == pytest.approx(np.array(xs), abs=0)
+    assert fa.series.att == pytest.approx(np.array(rpy), abs=0) and fa.attitude_samples == len(rpy)
     with open(path, "rb") as f:
         t0 = int.from_bytes(f.read(8), "big") * 1e-6
     assert fa.series.t_pos == pytest.approx(np.array(ts) - t0, abs=1e-6)

@@ -144,6 +144,8 @@ class FlightSeries:
     axis_err: np.ndarray  # engaged samples within ref span: pos - ref(t), (K, 3)
     t_axis_err: np.ndarray
     t_setpoints: np.ndarray
+    t_att: np.ndarray
+    att: np.ndarray           # K, 3 roll, pitch, yaw (rad, FRD/NED as in ATTITUDE)
     solve_us: np.ndarray
     dhat: dict  # "lin"/"ang" -> (t, values (K, 3))
     dtru: dict
@@ -159,6 +161,7 @@ class FlightAnalysis:
     skipped_regions: int
     skipped_bytes: int
     timestamp_repairs: list
+    timestamp_repairs_count: int
     start_utc: str | None
     duration_s: float | None
     duration_log_s: float | None
@@ -420,6 +423,12 @@ def analyze_streams(
         return float(r.reshape(-1)[0]) if np.ndim(t) == 0 else r
 
 
+    att = _sorted(s.att)
+    if len(att):
+        srcs, cnt = np.unique(att[:, 1], return_counts=True)
+        asrc = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
+        att = att[att[:, 1] == asrc]
+
     # ---- engagement -----------------------------------------------------------------------
     fs = _sorted(s.nvf[tm.FAILSAFE])
     if len(fs):
@@ -651,9 +660,9 @@ def analyze_streams(
     # ---- read report --------------------------------------------------------------------------------
     if rep.skipped_regions:
         notes.append(f"skipped {rep.skipped_bytes} damaged bytes in {rep.skipped_regions} region(s)")
-    if rep.timestamp_repairs:
+    if rep.timestamp_repairs_count:
         notes.append(
-            f"{len(rep.timestamp_repairs)} record(s) with a damaged timestamp kept with the previous one"
+            f"{rep.timestamp_repairs_count} record(s) with a damaged timestamp kept with the previous one"
         )
     if rep.unknown_ids:
         notes.append(f"message ids unknown to the dialect: {sorted(rep.unknown_ids)}")
@@ -675,6 +684,8 @@ def analyze_streams(
             axis_err=axis_err,
             t_axis_err=t_axis,
             t_setpoints=rel(t_sp_us),
+            t_att=rel(att[:, 0]),
+            att=att[:, 3:6],
             solve_us=nv(tm.SOLVE_US),
             dhat=dhat_series,
             dtru=dtru_series,
@@ -688,6 +699,7 @@ def analyze_streams(
         skipped_regions=rep.skipped_regions,
         skipped_bytes=rep.skipped_bytes,
         timestamp_repairs=rep.timestamp_repairs,
+        timestamp_repairs_count=rep.timestamp_repairs_count,
         start_utc=start,
         duration_s=float(rel(float(rep.last_t_us))),
         duration_log_s=float((rep.last_t_us - rep.first_t_us) * us),
@@ -724,7 +736,7 @@ def analyze_streams(
         qp_status=qp,
         observer_rmse=observer,
         clock_ratio=clock_ratio,
-        attitude_samples=len(s.att),
+        attitude_samples=len(att),
         events=events,
         unavailable=unavailable,
         notes=notes,

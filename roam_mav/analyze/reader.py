@@ -75,7 +75,8 @@ class ScanReport:
     skipped: list[Skip] = field(default_factory=list)
     skipped_regions: int = 0  # may exceed len(skipped) (list is capped)
     skipped_bytes: int = 0
-    timestamp_repairs: list[dict] = field(default_factory=list)
+    timestamp_repairs: list[dict] = field(default_factory=list)   # capped, like skipped
+    timestamp_repairs_count: int = 0
     unknown_ids: dict[int, int] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)
     first_t_us: int | None = None
@@ -234,7 +235,9 @@ def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) 
                     elif end + 8 <= n:
                         t_next = ts_unpack(buf, end)[0]
                         if abs(t_next - t) > TS_JUMP_US:  # an outlier, not a clock jump
-                            rep.timestamp_repairs.append({"offset": base + i, "t_us": t})
+                            rep.timestamp_repairs_count += 1
+                            if len(rep.timestamp_repairs) < MAX_SKIPS_LISTED:
+                                rep.timestamp_repairs.append({"offset": base + i, "t_us": t})
                             t = last_t
             if reason is not None:
                 if records == 0 and base + i == 0 and _frame_at(buf, 0):
