@@ -51,6 +51,8 @@ class Link:
         self._n = 0
         self.stats = {"sent": 0, "received": 0, "dropped_out": 0, "dropped_in": 0, "bad_data": 0}
         self.peers: set[tuple[int, int]] = set()
+        self._datagrams = isinstance(self.conn, mavutil.mavudp)
+        self._pending: list = []
 
     @property
     def mav(self):
@@ -107,10 +109,32 @@ class Link:
     # ------------------------------------------------------------------ receive
     def _recv_raw(self):
         try:
+            if self._datagrams:
+                return self._recv_datagram()
             return self.conn.recv_msg()
         except Exception:  # noqa: BLE001 - garbage on a link must never stop the vehicle
             self.stats["bad_data"] += 1
             return None
+
+    def _recv_datagram(self):
+        """UDP: every datagram is parsed on its own, so a truncated or forged frame header in
+        one datagram cannot swallow the valid packets of the next ones."""
+        while not self._pending:
+            data = self.conn.recv()
+            if not data:
+                return None
+            mav = self.conn.mav
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavutil.mavlink.HEADER_LEN_V1 + 2
+            mav.have_prefix_error = False
+            msgs = mav.parse_buffer(data) or []
+            if not msgs:
+                self.stats["bad_data"] += 1  # a datagram without one complete frame
+            for m in msgs:
+                self.conn.post_message(m)
+            self._pending = msgs
+        return self._pending.pop(0)
 
     def recv(self):
         """The next incoming message after faults, or None. BAD_DATA is counted and dropped."""

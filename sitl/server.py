@@ -168,10 +168,10 @@ class SitlServer:
                 after = mid
         else:
             res = UNSUPPORTED
+        self._drain_events()  # STATUSTEXT explaining a denial goes out before the ACK
         link.mav.command_ack_send(cmd, res, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         if after is not None:
             tm.send_message(link.mav, after, v, self.sysid)
-        self._drain_events()
 
     def poll(self, stop_on_setpoint: bool) -> bool:
         """Read and dispatch everything waiting on every link. True if a fresh setpoint came."""

@@ -1,0 +1,333 @@
+"""roam-sitl as a separate process over real UDP (lockstep): identity, commands, offboard, faults."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from roam_mav.frames import quat_from_euler  # noqa: E402
+from sitl.config import LinkFaultConfig  # noqa: E402
+from sitl.link import Link  # noqa: E402
+from sitl.testing import ROOT, Client, SitlProcess  # noqa: E402
+
+HOVER = 0.65 * 9.81 / 12.75
+POSCTL, OFFBOARD, HOLD, LAND = 3 << 16, 6 << 16, (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
+ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
+
+
+@pytest.fixture
+def start():
+    made = []
+
+    def _start(*args, config="configs/sitl_calm.toml", lockstep=True):
+        c = Client()
+        p = SitlProcess(c, *args, config=config, lockstep=lockstep)
+        made.append((c, p))
+        c.wait(lambda: "HEARTBEAT" in c.last, 15, "the first HEARTBEAT")
+        return c, p
+
+    yield _start
+    for c, p in made:
+        p.close()
+        c.close()
+
+
+def stream(c: Client, periods: int, q=(1.0, 0.0, 0.0, 0.0), thrust=HOVER, mask=7, target=(1, 1)):
+    """Lockstep driver: answer each LOCAL_POSITION_NED with one setpoint, ``periods`` times."""
+    sent = {"n": 0, "t_ms": None}
+
+    def on_lpn(m):
+        if sent["n"] < periods:
+            c.mav.set_attitude_target_send(m.time_boot_ms, target[0], target[1], mask, list(q), 0, 0, 0, thrust)
+            sent["n"] += 1
+            sent["t_ms"] = m.time_boot_ms
+
+    c.handlers["LOCAL_POSITION_NED"] = on_lpn
+    # kick: the plant may be waiting for a setpoint
+    c.mav.set_attitude_target_send(0, target[0], target[1], mask, list(q), 0, 0, 0, thrust)
+    try:
+        c.wait(lambda: sent["n"] >= periods, 10 + periods * 0.06, f"{periods} lockstep periods")
+    finally:
+        c.handlers.pop("LOCAL_POSITION_NED", None)
+    return sent["t_ms"]
+
+
+def heartbeat_after(c: Client, pred, timeout=5.0):
+    n0 = c.counts["HEARTBEAT"]
+    return c.wait(lambda: c.counts["HEARTBEAT"] > n0 and pred(c.last["HEARTBEAT"]) and c.last["HEARTBEAT"],
+                  timeout, "a matching HEARTBEAT")
+
+
+def to_offboard(c: Client):
+    assert c.command(400, 1).result == ACCEPTED
+    stream(c, 110)                          # 2.2 s: climbs to 1 m and establishes the stream
+    assert c.command(176, 1, 6).result == ACCEPTED
+    stream(c, 1)
+    heartbeat_after(c, lambda h: h.custom_mode == OFFBOARD and h.base_mode & 128, 5)
+
+
+def test_heartbeat_identity_and_telemetry(start):
+    c, _p = start()
+    c.pump(0.3)
+    c.wait(lambda: c.counts["HEARTBEAT"] >= 1 and "LOCAL_POSITION_NED" in c.last, 5, "telemetry")
+    hb = c.last["HEARTBEAT"]
+    assert (hb.type, hb.autopilot) == (2, 12)            # MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+    assert hb.custom_mode == POSCTL and not hb.base_mode & 128 and hb.base_mode & 1
+    assert hb.system_status == 3                          # STANDBY
+    c.record = True
+    stream(c, 60)
+    types = {t for t, _m in c.log}
+    assert {"ATTITUDE", "ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "SYS_STATUS", "EXTENDED_SYS_STATE",
+            "ATTITUDE_TARGET", "DEBUG_VECT", "GLOBAL_POSITION_INT"} <= types
+    # one ATTITUDE and one LOCAL_POSITION_NED per period, same sim timestamps, 20 ms apart
+    lpn = [m.time_boot_ms for t, m in c.log if t == "LOCAL_POSITION_NED"]
+    att = [m.time_boot_ms for t, m in c.log if t == "ATTITUDE"]
+    assert lpn == att and set(np.diff(lpn)) == {20}
+    dv = [m for t, m in c.log if t == "DEBUG_VECT"]
+    assert {m.name for m in dv} == {"DTRU_LIN", "DTRU_ANG"}
+    assert {m.time_usec // 1000 for m in dv} <= set(lpn) | {lpn[0] - 20}
+    assert c.last["EXTENDED_SYS_STATE"].landed_state == 1  # on ground
+
+
+def test_every_command_gets_its_ack(start):
+    c, _p = start()
+    assert c.command(511, 331, 20000).result == ACCEPTED          # ODOMETRY at 50 Hz
+    assert c.command(511, 9999, 20000).result == DENIED           # no such stream
+    assert c.command(511, 30, math.nan).result == DENIED
+    assert c.command(512, 148).result == ACCEPTED                 # AUTOPILOT_VERSION
+    c.wait(lambda: "AUTOPILOT_VERSION" in c.last, 2, "AUTOPILOT_VERSION")
+    assert c.last["AUTOPILOT_VERSION"].capabilities & (8192 | 64) == 8192 | 64  # MAVLINK2, SET_ATTITUDE_TARGET
+    assert c.command(512, 242).result == ACCEPTED                 # HOME_POSITION
+    c.wait(lambda: "HOME_POSITION" in c.last, 2, "HOME_POSITION")
+    assert c.command(512, 12345).result == DENIED
+    assert c.command(520, 1).result == ACCEPTED
+    assert c.command(31000, 1).result == UNSUPPORTED              # unknown command
+    assert c.command(176, 1, 6).result == DENIED                  # OFFBOARD before any stream
+    assert any("Offboard" in t for t in c.texts)
+    assert c.command(176, 0, 3).result == DENIED                  # no custom-mode flag
+    assert c.command(176, 1, 1).result == DENIED                  # MANUAL: no RC in SITL
+    assert c.command(176, 1, 4, 3).result == ACCEPTED             # HOLD
+    heartbeat_after(c, lambda h: h.custom_mode == HOLD)
+    assert c.command(176, 1, 3).result == ACCEPTED                # POSCTL
+    assert c.command(22, 0, 0, 0, 0, 0, 0, math.nan).result == DENIED  # takeoff while disarmed
+    assert c.command(400, 2).result == DENIED                     # neither arm nor disarm
+    assert c.command(400, 1).result == ACCEPTED
+    heartbeat_after(c, lambda h: h.base_mode & 128 and h.system_status == 4)
+    stream(c, 30)
+    assert c.command(400, 0).result == DENIED                     # in the air
+    assert c.command(21).result == ACCEPTED                       # LAND
+    # COMMAND_INT is handled like COMMAND_LONG
+    n0 = len(c.acks)
+    c.mav.command_int_send(1, 1, 1, 511, 0, 0, 32, 40000, 0, 0, 0, 0, 0)
+    c.wait(lambda: any(a.command == 511 for a in c.acks[n0:]), 3, "COMMAND_INT ack")
+    assert c.acks[-1].result == ACCEPTED and c.acks[-1].target_component == 191
+
+
+def test_offboard_granted_after_stream_then_failsafe_on_loss(start):
+    c, p = start("--set", "autopilot.takeoff_alt_m=1.0", "--set", "timing.lockstep_timeout_s=0.005")
+    assert c.command(176, 1, 6).result == DENIED
+    assert c.command(400, 1).result == ACCEPTED
+    stream(c, 40)                                               # 0.8 s: not yet > 1 s
+    assert c.command(176, 1, 6).result == DENIED
+    stream(c, 30)
+    assert c.command(176, 1, 6).result == ACCEPTED
+    stream(c, 1)
+    heartbeat_after(c, lambda h: h.custom_mode == OFFBOARD and h.base_mode & 128)
+    # offboard attitude control flies it: nose up (pitch > 0) accelerates south (-x)
+    x0 = c.last["LOCAL_POSITION_NED"].x
+    stream(c, 40, q=quat_from_euler(0.0, 0.15, 0.0), thrust=HOVER / math.cos(0.15))
+    assert c.last["ATTITUDE"].pitch == pytest.approx(0.15, abs=0.02)
+    assert c.last["LOCAL_POSITION_NED"].vx < -0.3 and c.last["LOCAL_POSITION_NED"].x < x0
+    t_last = stream(c, 20)                                      # level again, then silence
+    n0 = len(c.texts)
+    c.wait(lambda: any("Failsafe" in t for t in c.texts[n0:]), 10, "the failsafe STATUSTEXT")
+    t_fs = c.last["LOCAL_POSITION_NED"].time_boot_ms
+    assert 1000 <= t_fs - t_last <= 1100                        # COM_OF_LOSS_T = 1 s of sim time
+    hb = heartbeat_after(c, lambda h: h.custom_mode == HOLD)
+    assert hb.system_status == 5 and hb.base_mode & 128          # CRITICAL, still armed
+    z = c.last["LOCAL_POSITION_NED"].z
+    c.wait(lambda: c.last["LOCAL_POSITION_NED"].time_boot_ms > t_fs + 1000, 10, "1 s of hold")
+    assert c.last["LOCAL_POSITION_NED"].z == pytest.approx(z, abs=0.15)
+    # the stream alone does not bring OFFBOARD back; a new mode request does
+    stream(c, 60)
+    assert c.last["HEARTBEAT"].custom_mode == HOLD
+    assert c.command(176, 1, 6).result == ACCEPTED
+    heartbeat_after(c, lambda h: h.custom_mode == OFFBOARD and h.system_status == 4)
+
+
+def test_malformed_and_foreign_messages_do_not_change_the_vehicle(start):
+    c, p = start("--set", "autopilot.takeoff_alt_m=1.0")
+    to_offboard(c)
+    tilt = quat_from_euler(0.5, 0.0, 0.0)
+    bad = [dict(q=(0.9, 0.3, 0.0, 0.0), thrust=HOVER),            # not a unit quaternion
+           dict(q=(math.nan, 0.0, 0.0, 0.0), thrust=HOVER),
+           dict(q=tilt, thrust=math.nan),
+           dict(q=tilt, thrust=1.5),
+           dict(q=tilt, thrust=-0.2)]
+
+    def on_lpn(m):
+        for b in bad:
+            c.mav.set_attitude_target_send(m.time_boot_ms, 1, 1, 7, list(b["q"]), 0, 0, 0, b["thrust"])
+        c.mav.set_attitude_target_send(m.time_boot_ms, 7, 1, 7, list(tilt), 0, 0, 0, 0.9)   # other system
+        c.mav.set_attitude_target_send(m.time_boot_ms, 1, 50, 7, list(tilt), 0, 0, 0, 0.9)  # other component
+    c.handlers["ATTITUDE"] = on_lpn
+    stream(c, 50)
+    c.handlers.pop("ATTITUDE")
+    att = c.last["ATTITUDE"]
+    assert abs(att.roll) < 0.01 and abs(att.pitch) < 0.01
+    assert c.last["HEARTBEAT"].custom_mode == OFFBOARD
+    assert any(t.startswith("Rejected") for t in c.texts)
+    # commands for another system: no ACK and no effect
+    n0 = len(c.acks)
+    c.mav.command_long_send(7, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0)
+    c.mav.command_long_send(1, 50, 176, 0, 1, 4, 6, 0, 0, 0, 0)
+    stream(c, 10)
+    c.pump(0.3)
+    assert len(c.acks) == n0
+    hb = heartbeat_after(c, lambda h: True)
+    assert hb.custom_mode == OFFBOARD and hb.base_mode & 128
+    code = p.close()
+    assert code == 0
+    assert "setpoints_rejected 250" in p.output and "foreign_messages 102" in p.output
+
+
+def test_random_bytes_are_survived_and_sigterm_stops_cleanly(start):
+    c, p = start()
+    rng = np.random.default_rng(0)
+    addr = next(iter(c.conn.clients))
+    for k in range(300):
+        n = int(rng.integers(1, 300))
+        junk = rng.integers(0, 256, n, dtype=np.uint8).tobytes()
+        if k % 3 == 0:
+            junk = b"\xfd" + junk           # looks like the start of a MAVLink 2 frame
+        c.conn.port.sendto(junk, addr)
+        if k % 30 == 29:
+            time.sleep(0.02)                # do not overflow the socket's receive buffer
+            c.pump()
+    assert c.command(400, 1).result == ACCEPTED
+    stream(c, 20)
+    heartbeat_after(c, lambda h: h.base_mode & 128)
+    assert p.proc.poll() is None
+    t0 = time.monotonic()
+    assert p.close() == 0
+    assert time.monotonic() - t0 < 3
+    assert "SIGTERM, stopping" in p.output and "stopped at sim time" in p.output
+    bad = int(p.output.rsplit("bad_data on links ", 1)[1].split()[0])
+    assert bad > 0
+
+
+def run_scripted(seed: int) -> list:
+    c = Client()
+    p = SitlProcess(c, "--seed", str(seed), config="configs/sitl.toml")
+    try:
+        c.wait(lambda: "HEARTBEAT" in c.last, 15, "HEARTBEAT")
+        assert c.command(400, 1).result == ACCEPTED
+        out = []
+        c.handlers["DEBUG_VECT"] = lambda m: out.append((m.name, m.time_usec, m.x, m.y, m.z))
+        stream(c, 150)
+        c.handlers.pop("DEBUG_VECT")
+        lp = c.last["LOCAL_POSITION_NED"]
+        return out, (lp.time_boot_ms - c.last["HEARTBEAT"].custom_mode * 0, lp.x, lp.y, lp.z)
+    finally:
+        p.close()
+        c.close()
+
+
+def test_lockstep_gives_the_same_result_for_the_same_seed():
+    a_d, a_end = run_scripted(5)
+    b_d, b_end = run_scripted(5)
+    c_d, c_end = run_scripted(6)
+    # the telemetry starts at different sim times (the plant runs on timeouts until the client
+    # arms), but the disturbance is a function of sim time and seed only
+    common = {k[:2] for k in a_d} & {k[:2] for k in b_d}
+    assert len(common) > 200
+    da = {k[:2]: k for k in a_d}
+    db = {k[:2]: k for k in b_d}
+    assert all(da[k] == db[k] for k in common)
+    dc = {k[:2]: k for k in c_d}
+    assert any(dc[k] != da[k] for k in common if k in dc)
+    assert a_end[1:] != (0.0, 0.0, 0.0)
+
+
+def test_set_message_interval_and_telemetry_dropout(start):
+    c, _p = start("--set", "faults.telemetry_dropout_start_s=[1.0]",
+                  "--set", "faults.telemetry_dropout_duration_s=[0.5]")
+    assert c.command(511, 331, 20000).result == ACCEPTED      # ODOMETRY on
+    assert c.command(511, 31, -1).result == ACCEPTED          # ATTITUDE_QUATERNION off
+    assert c.command(511, 30, 40000).result == ACCEPTED       # ATTITUDE at 25 Hz
+    c.record = True
+    c.wait(lambda: c.last["LOCAL_POSITION_NED"].time_boot_ms > 400, 10, "sim time")
+    c.log.clear()
+    stream(c, 100)
+    c.record = False
+    t_lpn = [m.time_boot_ms for t, m in c.log if t == "LOCAL_POSITION_NED"]
+    t_att = [m.time_boot_ms for t, m in c.log if t == "ATTITUDE"]
+    t_odo = [m.time_usec // 1000 for t, m in c.log if t == "ODOMETRY"]
+    assert not any(t == "ATTITUDE_QUATERNION" for t, _m in c.log)
+    assert t_odo[:-1] == t_lpn[:len(t_odo) - 1]              # ODOMETRY every period too
+    assert set(np.diff([t for t in t_att if t < 1000])) == {40}
+    assert not any(1000 <= t < 1500 for t in t_lpn)           # the dropout
+    assert any(t >= 1500 for t in t_lpn) and any(t < 1000 for t in t_lpn)
+    hb_during = [m for t, m in c.log if t == "HEARTBEAT"]
+    assert hb_during                                           # heartbeats continue
+
+
+def test_link_loss_and_duplication(start):
+    c, _p = start("--set", "faults.link.duplicate=1.0", "--set", "timing.lockstep_timeout_s=0.005")
+    c.record = True
+    stream(c, 30)
+    lpn = [m.time_boot_ms for t, m in c.log if t == "LOCAL_POSITION_NED"]
+    # every packet twice (the driver answers both copies, so the plant also steps twice as often)
+    assert len(set(lpn)) >= 15 and all(lpn.count(t) == 2 for t in set(lpn))
+    c2, _p2 = start("--loss", "0.5", "--set", "timing.lockstep_timeout_s=0.005")
+    c2.record = True
+    time.sleep(1.5)
+    c2.pump(0.1)
+    lpn = [m.time_boot_ms for t, m in c2.log if t == "LOCAL_POSITION_NED"]
+    span = (lpn[-1] - lpn[0]) / 20 + 1
+    assert 0.3 < len(lpn) / span < 0.7                          # about half of them lost
+
+
+def test_link_delay_and_reorder_in_sim_time():
+    rx = Client()
+    now = {"t": 0.0}
+    link = Link(f"udpout:127.0.0.1:{rx.port}", 0, 1, 1, LinkFaultConfig(delay_s=0.1), 0, lambda: now["t"])
+    try:
+        link.mav.heartbeat_send(2, 12, 0, 0, 3)
+        link.flush()
+        assert rx.pump(0.2) == 0                                # held for 0.1 s of sim time
+        now["t"] = 0.1
+        link.flush()
+        assert rx.pump(1.0) == 1 and rx.last["HEARTBEAT"].type == 2
+    finally:
+        link.close()
+    link = Link(f"udpout:127.0.0.1:{rx.port}", 1, 1, 1, LinkFaultConfig(reorder=1.0), 0, lambda: 0.0)
+    try:
+        rx.record = True
+        for k in range(4):
+            link.mav.named_value_int_send(k, b"SEQ", k)
+        rx.wait(lambda: len(rx.log) >= 4, 2, "4 messages")
+        assert [m.value for _t, m in rx.log] == [1, 0, 3, 2]    # each held behind the next
+    finally:
+        link.close()
+        rx.close()
+
+
+def test_bad_config_exits_with_the_key_named(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('[telemetry]\nattitude_hz = -5\n')
+    r = subprocess.run([sys.executable, "-m", "sitl.main", "--config", str(bad)], cwd=ROOT,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "telemetry.attitude_hz" in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([sys.executable, "-m", "sitl.main", "--set", "faults.link.loss=2"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "faults.link.loss" in r.stderr
