@@ -27,6 +27,12 @@ def _label(fa) -> str:
     return os.path.basename(fa.path)
 
 
+def _tlabel(flights) -> str:
+    bases = {f.time_base for f in flights}
+    clock = bases.pop() if len(bases) == 1 else "mixed"
+    return f"time since log start (s, {clock} clock)"
+
+
 def _enu(p: np.ndarray) -> np.ndarray:
     """local NED -> ENU columns (x East, y North, z Up), as in the paper's figures."""
     return np.column_stack([p[:, 1], p[:, 0], -p[:, 2]]) if len(p) else np.zeros((0, 3))
@@ -117,7 +123,7 @@ def error_over_time(flights, out: Path):
         ax2.set_ylabel("position - reference (m)")
         ax2.legend(fontsize=8)
         ax2.grid(alpha=0.3)
-    axes[-1, 0].set_xlabel("time since log start (s)")
+    axes[-1, 0].set_xlabel(_tlabel(flights))
     fig.tight_layout()
     fig.savefig(out, dpi=110)
     plt.close(fig)
@@ -160,7 +166,7 @@ def disturbance(flights, out: Path):
             if row == 0 and j == 0:
                 ax.legend(fontsize=7)
     for j in range(3):
-        axes[1, j].set_xlabel("time (s)")
+        axes[1, j].set_xlabel(_tlabel(flights))
     fig.suptitle("Disturbance estimate against truth")
     fig.tight_layout()
     fig.savefig(out, dpi=110)
@@ -214,7 +220,7 @@ def setpoint_rate(flights, out: Path):
                 lw=1,
                 label=f"{_label(fa)}: {fa.setpoint_rate_hz:.1f} Hz, max gap {fa.setpoint_max_gap_ms:.0f} ms",
             )
-    ax.set_xlabel("time since log start (s)")
+    ax.set_xlabel(_tlabel(flights))
     ax.set_ylabel("setpoints per second")
     ax.set_title("Setpoint-rate timeline (1 s bins)")
     ax.grid(alpha=0.3)
