@@ -281,3 +281,12 @@ def test_lockstep_clock_ratio_is_noted(tmp_path):
     assert fa.setpoint_max_gap_ms == pytest.approx(80.0)
     assert fa.latency_ms["median"] == pytest.approx(2.0, abs=1e-6)  # latency: log clock
     assert fa.series.t_pos[-1] == pytest.approx(3.96)
+
+
+def test_bench_runs_and_reports_time_and_rss(tmp_path, capsys):
+    from roam_mav.analyze import bench
+
+    assert bench.main(["--minutes", "0.05", "--dir", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "analysis wall time:" in out and "peak RSS:" in out
+    assert "npe_avg_m 0.1200 (built with 0.12), setpoint_rate_hz 50.00" in out

@@ -87,6 +87,7 @@ def main(argv=None) -> int:
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--dir", default="/tmp/roam-bench")
     ap.add_argument("--plots", action="store_true", help="also time the PNGs and the report")
+    ap.add_argument("--tlog", help="measure this tlog instead (e.g. one from the SITL in lockstep)")
     ap.add_argument("--run", help=argparse.SUPPRESS)
     ap.add_argument("--plots-dir", help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
@@ -95,9 +96,12 @@ def main(argv=None) -> int:
         return 0
     d = Path(a.dir)
     d.mkdir(parents=True, exist_ok=True)
-    path = d / f"bench_{a.minutes:g}min_{a.rate:g}hz.tlog"
-    if not path.exists():
-        _generate(path, a.minutes, a.rate)
+    if a.tlog:
+        path = Path(a.tlog)
+    else:
+        path = d / f"bench_{a.minutes:g}min_{a.rate:g}hz.tlog"
+        if not path.exists():
+            _generate(path, a.minutes, a.rate)
     cmd = [sys.executable, "-m", "roam_mav.analyze.bench", "--run", str(path)]
     if a.plots:
         cmd += ["--plots-dir", str(d / "report")]
@@ -108,7 +112,7 @@ def main(argv=None) -> int:
     res = json.loads(r.stdout.strip().splitlines()[-1])
     print(
         f"tlog: {path} ({res['file_mb']:.0f} MB, {res['records']} records, "
-        f"{res['duration_s'] / 60:.1f} min at {a.rate:g} Hz)"
+        f"{res['duration_s'] / 60:.1f} min{'' if a.tlog else f' at {a.rate:g} Hz'})"
     )
     print(
         f"analysis wall time: {res['analysis_s']:.1f} s (read+decode {res['read_s']:.1f} s, "
@@ -123,9 +127,9 @@ def main(argv=None) -> int:
             f"plots + report: {res['plots_s']:.1f} s, peak RSS {res['peak_rss_with_plots_mb']:.0f} MB "
             f"({d / 'report'})"
         )
-    print(
-        f"npe_avg_m {res['npe_avg_m']:.4f} (built with 0.12), setpoint_rate_hz {res['setpoint_rate_hz']:.2f}"
-    )
+    npe = "n/a" if res["npe_avg_m"] is None else f"{res['npe_avg_m']:.4f}"
+    rate = "n/a" if res["setpoint_rate_hz"] is None else f"{res['setpoint_rate_hz']:.2f}"
+    print(f"npe_avg_m {npe}{'' if a.tlog else ' (built with 0.12)'}, setpoint_rate_hz {rate}")
     return 0
 
 
