@@ -1,0 +1,130 @@
+"""Standard MAVLink tools treat roam-sitl as a PX4 vehicle (real process, real UDP, real time).
+
+pymavlink's mavutil always; MAVSDK-Python (``mavsdk`` >= 4, in the dev extra) when installed.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import os
+import time
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+from sitl.testing import Client, SitlProcess  # noqa: E402
+
+HOVER = 0.65 * 9.81 / 12.75
+
+
+@pytest.fixture
+def realtime_sitl():
+    made = []
+
+    def _start(*args):
+        c = Client()          # only to reserve a free UDP port; the tool binds it after us
+        port = c.port
+        c.close()
+        p = SitlProcess(c, *args, lockstep=False)
+        made.append(p)
+        return port, p
+
+    yield _start
+    for p in made:
+        p.close()
+
+
+def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sitl):
+    port, p = realtime_sitl("--speed", "2", "--set", "autopilot.takeoff_alt_m=1.0")
+    m = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, source_component=190)
+    try:
+        hb = m.wait_heartbeat(timeout=15)
+        assert hb is not None and hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        assert m.flightmode == "POSCTL" and not m.motors_armed()
+        m.target_system, m.target_component = 1, 1
+        m.arducopter_arm()
+        seen: dict = {}
+        last_sp = 0.0
+        phase = "climb"
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 20:
+            msg = m.recv_msg()
+            if msg is None:
+                time.sleep(0.002)
+            else:
+                seen[msg.get_type()] = msg
+            now = time.monotonic()
+            if now - last_sp >= 0.05 and m.motors_armed():
+                m.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, HOVER)
+                last_sp = now
+                if phase == "climb" and "LOCAL_POSITION_NED" in seen and seen["LOCAL_POSITION_NED"].z < -0.8:
+                    phase = "wait_stream"
+                    t_stream = now
+                elif phase == "wait_stream" and now - t_stream > 1.0:
+                    m.set_mode("OFFBOARD")
+                    phase = "offboard"
+            if phase == "offboard" and m.flightmode == "OFFBOARD":
+                break
+        assert m.motors_armed() and m.flightmode == "OFFBOARD"
+        assert seen["COMMAND_ACK"].result == 0
+        lpn, att = seen["LOCAL_POSITION_NED"], seen["ATTITUDE"]
+        assert lpn.z == pytest.approx(-1.0, abs=0.3) and abs(att.roll) < 0.05
+        # mavutil's own bookkeeping of the vehicle
+        assert m.messages["HEARTBEAT"].type == mavutil.mavlink.MAV_TYPE_QUADROTOR
+    finally:
+        m.close()
+    assert p.close() == 0
+
+
+@pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason="mavsdk not installed")
+def test_mavsdk_connects_arms_and_flies_offboard_attitude(realtime_sitl):
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.offboard import Attitude, OffboardAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+
+    port, p = realtime_sitl("--set", "autopilot.takeoff_alt_m=1.5")
+
+    async def until(get, pred, timeout=10.0):
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            v = await get()
+            if pred(v):
+                return v
+            await asyncio.sleep(0.05)
+        raise TimeoutError(f"{get} never satisfied the condition; last {v}")
+
+    async def fly():
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await sdk.first_autopilot(timeout_s=15.0)
+            assert system is not None and await system.get_system_id() == 1
+            tel, act, off = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)
+            await until(tel.flight_mode, lambda f: f == FlightMode.POSCTL)
+            assert not await tel.armed()
+            await until(tel.attitude_euler, lambda a: a.roll_deg == a.roll_deg)  # not NaN: streaming
+            await act.arm()
+            await until(tel.armed, bool)
+            pv = await until(tel.position_velocity_ned, lambda pv: pv.position.down_m < -1.3)
+            assert abs(pv.position.north_m) < 0.1
+            await off.set_attitude(Attitude(0.0, 0.0, 0.0, HOVER))
+            await asyncio.sleep(1.3)                       # > 1 s of stream before OFFBOARD
+            await off.start()
+            await until(tel.flight_mode, lambda f: f == FlightMode.OFFBOARD)
+            # nose up 5 deg with a little more thrust: flies south, the pitch shows in telemetry
+            await off.set_attitude(Attitude(0.0, 5.0, 0.0, HOVER * 1.01))
+            att = await until(tel.attitude_euler, lambda a: abs(a.pitch_deg - 5.0) < 1.0, 5)
+            assert abs(att.roll_deg) < 1.0
+            pv = await until(tel.position_velocity_ned, lambda pv: pv.velocity.north_m_s < -0.3, 5)
+            await off.stop()                               # MAVSDK switches to HOLD
+            await until(tel.flight_mode, lambda f: f == FlightMode.HOLD)
+            assert await tel.armed()
+
+    asyncio.run(asyncio.wait_for(fly(), 60))
+    assert p.close() == 0
+    assert "Mode OFFBOARD" in p.output and "Armed by external command" in p.output
