@@ -172,3 +172,13 @@ def test_scanner_reads_only_requested_ids(flight):
     assert rep.records == len(recs)
     assert rep.message_counts()["LOCAL_POSITION_NED"] == len(seen) > 0
     assert set(seen) == {(0x0101, 28)}  # src = sys << 8 | comp; payload padded to the full length
+
+
+def test_progress_callback_counts_every_byte(tmp_path):
+    from roam_mav.analyze import reader
+
+    path = circle_flight(tmp_path, duration_s=60.0)  # > 1 chunk
+    assert path.stat().st_size > reader.CHUNK
+    got = []
+    scan(path, {}, progress=got.append)
+    assert sum(got) == path.stat().st_size and len(got) > 1

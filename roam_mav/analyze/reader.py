@@ -168,6 +168,8 @@ def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) 
     with open(path, "rb") as f:
         buf = f.read(CHUNK)
         head = buf[:512]
+        if progress is not None:
+            progress(len(buf))
         base = 0  # file offset of buf[0]
         eof = len(buf) < CHUNK
         i = 0
