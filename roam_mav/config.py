@@ -55,6 +55,7 @@ class OsqpConfig:
     rho: float = field(0.1, doc="OSQP ADMM step rho", positive=True)
     adaptive_rho: bool = field(True, doc="OSQP adaptive rho")
     check_termination: int = field(5, doc="OSQP: check termination every N iterations", min=1)
+    scaling: int = field(10, doc="OSQP: Ruiz equilibration iterations", min=0)
 
 
 @dataclass(frozen=True, kw_only=True)

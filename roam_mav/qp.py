@@ -61,7 +61,7 @@ class OsqpBackend(QPBackend):
     name = "osqp"
 
     def __init__(self, H, C, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, polish=True, rho=0.1,
-                 adaptive_rho=True, check_termination=5):
+                 adaptive_rho=True, check_termination=5, scaling=10):
         super().__init__(H, C)
         import osqp
 
@@ -73,7 +73,7 @@ class OsqpBackend(QPBackend):
         self.solver.setup(P=P, q=np.zeros(self.n), A=A, l=-big, u=big, verbose=False,
                           eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polish,
                           rho=rho, adaptive_rho=adaptive_rho, warm_starting=True,
-                          check_termination=check_termination, eps_prim_inf=1e-5,
+                          check_termination=check_termination, scaling=scaling, eps_prim_inf=1e-5,
                           eps_dual_inf=1e-5)
         self._zx = np.zeros(self.n)
         self._zy = np.zeros(self.n + self.nc)
@@ -179,7 +179,8 @@ def make_backend(name: str, H: np.ndarray, C: np.ndarray, mpc_cfg=None) -> QPBac
         if mpc_cfg is not None:
             o = mpc_cfg.osqp
             kw = dict(eps_abs=o.eps_abs, eps_rel=o.eps_rel, max_iter=o.max_iter, polish=o.polish,
-                      rho=o.rho, adaptive_rho=o.adaptive_rho, check_termination=o.check_termination)
+                      rho=o.rho, adaptive_rho=o.adaptive_rho, check_termination=o.check_termination,
+                      scaling=o.scaling)
         return OsqpBackend(H, C, **kw)
     if name == "daqp":
         kw = {}

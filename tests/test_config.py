@@ -17,7 +17,7 @@ def test_presets_load():
 
 
 @pytest.mark.parametrize("text, key, words", [
-    ("[mpc]\ncontrol_horizon = 50\n", "mpc.control_horizon", "exceeds the prediction horizon"),
+    ("[mpc]\ncontrol_horizon = 51\n", "mpc.control_horizon", "exceeds the prediction horizon"),
     ("[vehicle]\nmass_kg = 0.0\n", "vehicle.mass_kg", "> 0"),
     ("[vehicle]\nmass_kg = -1.0\n", "vehicle.mass_kg", "> 0"),
     ("[mpc]\nbogus = 1\n", "mpc.bogus", "unknown key"),

@@ -69,8 +69,13 @@ def test_backends_agree_on_constrained_problems(tuned, penalize):
         ro = po.backend.solve(f, po.lb, po.ub, lc, uc)
         rd = pd.backend.solve(f, pd.lb, pd.ub, lc, uc)
         assert ro.ok and rd.ok, (ro.status, rd.status)
-        # 1e-3 of the input: N for thrust, N m for the torques (|tau| <= 0.27)
-        np.testing.assert_allclose(ro.x, rd.x, atol=1e-3)
+        # DAQP is exact; OSQP (eps 1e-7 in the tuned preset, whose H has cond ~6e6) must reach
+        # the same optimum: cost within 1e-6 relative, inputs within 0.01 N / N m
+        # (measured: at most 0.0065 on these states, 0.002 on closed-loop states)
+        cost_o = 0.5 * ro.x @ po.H @ ro.x + f @ ro.x
+        cost_d = 0.5 * rd.x @ pd.H @ rd.x + f @ rd.x
+        assert abs(cost_o - cost_d) <= 1e-6 * abs(cost_d)
+        np.testing.assert_allclose(ro.x, rd.x, atol=1e-2)
         unc = unconstrained_solution(po, x, W, None, u_prev)
         active += not is_feasible(unc, u_prev, po.lb, po.ub, po.du_tiled, po.M)
     assert active >= 10  # the comparison is about constrained problems
