@@ -109,3 +109,30 @@ def state_from_ned(pos_ned, vel_ned, rates_frd, roll, pitch, yaw) -> np.ndarray:
     x[6], x[7], x[8] = rates_frd[0], -rates_frd[1], -rates_frd[2]
     x[9], x[10], x[11] = euler_ned_to_enu(roll, pitch, yaw)
     return x
+
+
+# -- the setpoint direction (controller -> MAVLink) and ODOMETRY -----------------------------
+
+def attitude_setpoint_to_ned(roll: float, pitch: float, yaw: float, p: float, q: float, r: float
+                             ) -> tuple[tuple[float, float, float, float], tuple[float, float, float]]:
+    """Controller attitude (ZYX Euler, world ENU / body FLU, rad) and body rates (FLU, rad/s)
+    -> SET_ATTITUDE_TARGET's q (w, x, y, z; rotates LOCAL_NED into BODY_FRD, i.e.
+    v_ned = R(q) v_frd) and body rates (FRD, rad/s). The inverse of :func:`state_from_ned`'s
+    attitude and rate part."""
+    r_n, p_n, y_n = euler_enu_to_ned(roll, pitch, yaw)
+    return quat_from_euler(r_n, p_n, y_n), (p, -q, -r)
+
+
+def state_from_odometry_ned(pos_ned, q_ned_frd, vel, rates_frd, vel_in_body: bool) -> np.ndarray:
+    """The 12-state from ODOMETRY (frame_id LOCAL_NED): position NED, q (w, x, y, z) NED->FRD,
+    velocity either in LOCAL_NED or (``vel_in_body``, child_frame_id BODY_FRD) in body FRD."""
+    v = np.asarray(vel, float)
+    if vel_in_body:
+        v = rot_from_quat(q_ned_frd) @ v
+    roll, pitch, yaw = euler_from_quat(q_ned_frd)
+    return state_from_ned(pos_ned, v, rates_frd, roll, pitch, yaw)
+
+
+def tilt_of(roll: float, pitch: float) -> float:
+    """Angle between body z and world z for ZYX Euler roll, pitch (rad); the same in both frames."""
+    return math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))

@@ -1,0 +1,220 @@
+"""The companion service's own settings (``configs/service.toml``).
+
+The controller itself (vehicle, MPC, observer, warm start) stays in its preset
+(``controller_preset``, ``tuned`` by default, ``configs/tuned.toml``); this file says how the
+service talks to the autopilot, when it engages, what it flies, its limits and failsafes,
+signing and logging. Load with :func:`load_service_config`; a file may say
+``base = "service"`` (a preset name in ``configs/`` or a ``.toml`` path relative to it) and
+override only some keys. Unknown keys are an error naming the key and the file.
+
+Frames: MAVLink's (local NED, body FRD) for everything that goes on the link; waypoint files
+name their frame.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..config import config_dirs
+from ..configio import ConfigError, field, from_dict, merge, read_toml
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkConfig:
+    connect: str = field("udpin:127.0.0.1:14540", doc="pymavlink connection string (udpin:, udpout:, "
+                         "tcp:, tcpin:, serial device[,baud]); PX4's onboard link sends to 14540")
+    baud: int = field(921600, doc="serial baud rate (serial devices only)", positive=True)
+    system_id: int = field(1, doc="our MAVLink system id: the vehicle's", min=1, max=255)
+    component_id: int = field(191, doc="our component id (MAV_COMP_ID_ONBOARD_COMPUTER)", min=1,
+                              max=255)
+    autopilot_system: int = field(1, doc="the autopilot's system id; state and ACKs only from it",
+                                  min=1, max=255)
+    autopilot_component: int = field(1, doc="the autopilot's component id", min=1, max=255)
+    heartbeat_timeout_s: float = field(3.0, doc="autopilot counts as lost after this long without "
+                                       "its HEARTBEAT", positive=True)
+    command_timeout_s: float = field(1.0, doc="COMMAND_LONG resent when no COMMAND_ACK within this",
+                                     positive=True)
+    command_retries: int = field(3, doc="COMMAND_LONG attempts before giving up", min=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AutopilotConfig:
+    kind: str = field("px4", doc="offboard semantics: px4 (OFFBOARD) or ardupilot (GUIDED_NOGPS, "
+                      "GUID_OPTIONS bit 3 'thrust as thrust' required)", choices=("px4", "ardupilot"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class StateConfig:
+    source: str = field("local_position_ned+attitude", doc="state messages",
+                        choices=("local_position_ned+attitude", "odometry"))
+    rate_hz: float = field(0.0, doc="SET_MESSAGE_INTERVAL rate of the state messages (0: the "
+                           "control rate 1 / mpc.ts_s)", min=0.0)
+    stale_periods: float = field(5.0, doc="state older than this many control periods (wall "
+                                 "time since it was received) is stale: stop streaming", positive=True)
+    max_skew_s: float = field(0.03, doc="LOCAL_POSITION_NED and ATTITUDE are one state only if "
+                              "their time_boot_ms differ by at most this", positive=True)
+    backwards_tolerance_s: float = field(0.5, doc="a time_boot_ms jump back by more than this is "
+                                         "an autopilot reboot (disengage); smaller ones are "
+                                         "reordered packets (dropped)", positive=True)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SetpointConfig:
+    mode: str = field("attitude", doc="what the autopilot tracks: attitude (q, rates sent as "
+                      "well unless send_rates = false) or rates (body rates + thrust, the attitude "
+                      "ignored: type_mask 128)", choices=("attitude", "rates"))
+    attitude_state: str = field("measured", doc="the attitude and body rates the controller steps "
+                                "from: measured (ATTITUDE) or model (the MPC's own prediction of "
+                                "the previous step, resynchronised to the measurement when they "
+                                "differ by more than resync_rad): with model, the autopilot's "
+                                "attitude loop stands in for the torque input of the MPC's model",
+                                choices=("measured", "model"))
+    resync_rad: float = field(0.25, doc="attitude_state = model: resynchronise beyond this "
+                              "attitude difference", positive=True)
+    lead_steps: int = field(1, doc="the setpoint's attitude and rates are the MPC's predicted "
+                            "state this many control periods ahead (1: x(k+1))", min=1)
+    send_rates: bool = field(True, doc="send the predicted body rates too (type_mask 0); false "
+                             "sets the ignore-rate bits 1|2|4")
+    thrust_model: str = field("linear", doc="normalized thrust from newtons: linear = T / "
+                              "thrust_max_n (PX4 SITL, ArduPilot with MOT_THST_EXPO linearised); "
+                              "hover = hover_throttle * T / (m g)", choices=("linear", "hover"))
+    thrust_max_n: float = field(0.0, doc="linear model: the total thrust at normalized 1.0 (0: the "
+                                "controller preset's vehicle.thrust_max_n)", min=0.0)
+    hover_throttle: float = field(0.5, doc="hover model: the normalized thrust that hovers "
+                                  "(MPC_THR_HOVER / MOT_THST_HOVER)", positive=True, max=1.0)
+    thrust_min: float = field(0.05, doc="normalized thrust clamp, low", min=0.0, max=1.0)
+    thrust_max: float = field(0.95, doc="normalized thrust clamp, high", min=0.0, max=1.0)
+    tilt_max_deg: float = field(35.0, doc="tilt clamp of the attitude setpoint", positive=True,
+                                max=89.0)
+    rate_max_rad_s: tuple[float, ...] = field((3.0, 3.0, 1.5), doc="body rate clamp roll, pitch, "
+                                              "yaw", length=3, positive=True)
+    deadline_s: float = field(0.012, doc="state-received to setpoint-ready budget; a step over it "
+                              "sends the fallback plan (previous plan shifted), counted", positive=True)
+
+    def __post_init__(self):
+        if self.thrust_min >= self.thrust_max:
+            raise ConfigError("thrust_min", "must be below thrust_max")
+
+
+@dataclass(frozen=True, kw_only=True)
+class EngageConfig:
+    auto_engage: bool = field(False, doc="true: stream, then ask for OFFBOARD / GUIDED_NOGPS "
+                              "ourselves; false: wait for the pilot to switch")
+    arm: bool = field(False, doc="with auto_engage: arm the vehicle if it is disarmed")
+    prime_s: float = field(1.2, doc="setpoint stream before asking for the mode (PX4 needs > 1 s)",
+                           min=0.0)
+    min_altitude_m: float = field(1.0, doc="auto_engage only above this height over the local "
+                                  "origin (0: anywhere, also on the ground)", min=0.0)
+    max_speed_m_s: float = field(0.5, doc="auto_engage only below this speed (after the takeoff, "
+                                 "not during it)", positive=True)
+    override_holdoff_s: float = field(2.0, doc="after the pilot switches away: silence before "
+                                      "the ready stream resumes (no auto re-engage until the "
+                                      "pilot engages again)", min=0.0)
+    mode_request_interval_s: float = field(1.0, doc="mode request repeated this often while "
+                                           "not granted", positive=True)
+    max_consecutive_errors: int = field(3, doc="control-step exceptions or non-finite setpoints "
+                                        "in a row before disengaging", min=1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionConfig:
+    kind: str = field("preset", doc="reference: preset (the controller preset's [reference]), "
+                      "paper, hover, figure8 or waypoints; anchored at the engage position",
+                      choices=("preset", "paper", "hover", "figure8", "waypoints"))
+    waypoint_file: str = field("", doc="waypoints: TOML file (frame, speed_m_s, points), relative "
+                               "to this config file")
+    duration_s: float = field(0.0, doc="after this long engaged, hold the reference's end point "
+                              "(0: no limit)", min=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class SigningConfig:
+    key_file: str = field("", doc="32-byte key (raw, or 64 hex digits); must not be readable by "
+                          "group or others")
+    passphrase: str = field("", doc="or a passphrase, key = SHA-256(passphrase) as MAVProxy")
+    require_signed: bool = field(False, doc="drop unsigned incoming messages (counted)")
+    link_id: int = field(0, doc="signing link id of our outgoing messages", min=0, max=255)
+
+    def __post_init__(self):
+        if self.key_file and self.passphrase:
+            raise ConfigError("passphrase", "give key_file or passphrase, not both")
+        if self.require_signed and not (self.key_file or self.passphrase):
+            raise ConfigError("require_signed", "needs a key_file or passphrase")
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.key_file or self.passphrase)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LoggingConfig:
+    log_dir: str = field("", doc="tlog directory ('': $LOGS_DIRECTORY or $STATE_DIRECTORY from "
+                         "systemd, else ./logs)")
+    tlog_max_bytes: int = field(256 * 1024 * 1024, doc="a tlog continues in a new file beyond this",
+                                positive=True)
+    telemetry_every: int = field(1, doc="send the internals (REF_NED, DHAT_*, RM_*) every N "
+                                 "control steps", min=1)
+    status_every_s: float = field(5.0, doc="summary line on stdout every so often (0: off)",
+                                  min=0.0)
+    level: str = field("info", doc="log level", choices=("debug", "info", "warning", "error"))
+
+
+@dataclass(frozen=True, kw_only=True)
+class ServiceConfig:
+    controller_preset: str = field("tuned", doc="controller config: a preset name or a .toml path "
+                                   "(relative to this file)")
+    controller: str = field("roam", doc="which controller of the preset", choices=("roam", "baseline"))
+    link: LinkConfig = field(LinkConfig, doc="MAVLink link and ids")
+    autopilot: AutopilotConfig = field(AutopilotConfig, doc="autopilot semantics")
+    state: StateConfig = field(StateConfig, doc="state input")
+    setpoint: SetpointConfig = field(SetpointConfig, doc="setpoint output and limits")
+    engage: EngageConfig = field(EngageConfig, doc="engagement")
+    mission: MissionConfig = field(MissionConfig, doc="the reference flown")
+    signing: SigningConfig = field(SigningConfig, doc="MAVLink 2 signing")
+    logging: LoggingConfig = field(LoggingConfig, doc="tlogs and log lines")
+    source: str = field("", doc="the file this was loaded from")
+
+    def resolve(self, rel: str) -> Path:
+        """A path from this config, relative to the config file's directory."""
+        p = Path(rel).expanduser()
+        if p.is_absolute() or not self.source:
+            return p
+        return Path(self.source).resolve().parent / p
+
+
+def _preset(name: str) -> Path:
+    for d in config_dirs():
+        p = d / f"{name}.toml"
+        if p.is_file():
+            return p
+    raise ConfigError("base", f"no service preset {name!r} in {', '.join(map(str, config_dirs()))}")
+
+
+def _load_raw(path: Path, depth: int = 0) -> dict:
+    raw = read_toml(path)
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if depth > 4:
+        raise ConfigError("base", "base chain too deep", str(path))
+    if not isinstance(base, str):
+        raise ConfigError("base", "expected a preset name or a path", str(path))
+    bp = (path.parent / base) if base.endswith(".toml") else _preset(base)
+    return merge(_load_raw(bp, depth + 1), raw)
+
+
+def load_service_config(path: str | os.PathLike | None = None, overrides: dict | None = None
+                        ) -> ServiceConfig:
+    """Load ``path`` (default: the ``service`` preset, configs/service.toml)."""
+    if path is None:
+        p = _preset("service")
+    else:
+        s = str(path)
+        p = Path(s) if (s.endswith(".toml") or os.sep in s) else _preset(s)
+    raw = _load_raw(p)
+    if overrides:
+        raw = merge(raw, overrides)
+    raw["source"] = str(p)
+    return from_dict(ServiceConfig, raw, file=str(p))

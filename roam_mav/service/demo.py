@@ -1,0 +1,293 @@
+"""``roam-mav demo``: the SITL plant and the companion service as two processes over loopback
+UDP (lockstep), flying the paper's path under the paper's disturbances.
+
+    roam-mav demo [--duration S] [--controller roam|baseline|both] [--json PATH]
+
+For each controller: start ``roam-sitl --lockstep`` (configs/sitl.toml: the tuned preset's
+vehicle, the paper's disturbance) and ``roam-mav run`` (configs/service_demo.toml: auto-engage)
+on free loopback ports; this process is the ground station on the SITL's second link: it arms,
+takes off, waits until the service has engaged OFFBOARD, lets it fly ``--duration`` seconds of
+sim time, then stops the service with SIGTERM (the SITL's offboard-loss failsafe then holds)
+and the SITL. The figures come from the service's tlog alone (``roam_mav.analyze``):
+nearest-point error over the engaged LOCAL_POSITION_NED samples against the REF_NED polyline,
+the service's own state-to-setpoint latency (RM_STEPUS), the setpoint rate in vehicle time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import select
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent.parent
+mavlink = mavutil.mavlink
+
+
+def free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class Proc:
+    """A child process whose output goes to a file; always stopped by ``stop``."""
+
+    def __init__(self, cmd: list[str], log_path: Path):
+        self.log_path = log_path
+        self.fh = open(log_path, "w")  # noqa: SIM115
+        env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+        self.p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self.fh, stderr=subprocess.STDOUT)
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def stop(self, sig=signal.SIGTERM, timeout: float = 10.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+            try:
+                self.p.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self.fh.close()
+        return self.p.returncode
+
+    def output(self) -> str:
+        try:
+            return self.log_path.read_text()
+        except OSError:
+            return ""
+
+
+class Gcs:
+    """The ground station end of the SITL's second link: one receive loop, every message."""
+
+    def __init__(self):
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
+                                               source_component=190)
+        self.port = self.conn.port.getsockname()[1]
+        self.hb = None
+        self.sim_t = 0.0
+        self.acks = []
+        self.texts = []
+        self.pos = None
+
+    def pump(self, timeout: float = 0.05) -> None:
+        deadline = time.monotonic() + timeout
+        while True:
+            m = self.conn.recv_msg()
+            if m is None:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    return
+                select.select([self.conn.port], [], [], min(left, 0.02))
+                continue
+            t = m.get_type()
+            if m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
+                continue
+            if t == "HEARTBEAT":
+                self.hb = m
+            elif t == "LOCAL_POSITION_NED":
+                self.sim_t = m.time_boot_ms / 1000.0
+                self.pos = (m.x, m.y, m.z)
+            elif t == "COMMAND_ACK":
+                self.acks.append(m)
+            elif t == "STATUSTEXT":
+                self.texts.append(m.text)
+
+    def wait(self, pred, timeout: float, what: str):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.pump(0.05)
+            r = pred()
+            if r:
+                return r
+        raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+    def command(self, cmd: int, *params, timeout: float = 5.0):
+        p = [float(v) for v in params] + [0.0] * (7 - len(params))
+        n0 = len(self.acks)
+        self.conn.mav.command_long_send(1, 1, cmd, 0, *p)
+        return self.wait(lambda: next((a for a in self.acks[n0:] if a.command == cmd), None), timeout,
+                         f"COMMAND_ACK {cmd}")
+
+    def offboard(self) -> bool:
+        return self.hb is not None and ((self.hb.custom_mode >> 16) & 0xFF) == 6
+
+    def close(self):
+        self.conn.close()
+
+
+def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
+        service_config: str | None = None, extra_service: list[str] | None = None,
+        extra_sitl: list[str] | None = None, quiet: bool = False) -> dict:
+    """One flight: SITL + service + this ground station. Returns the figures and paths."""
+    run_dir = out_dir / controller
+    log_dir = run_dir / "tlogs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    port = free_udp_port()
+    gcs = Gcs()
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+    scfg = service_config or str(ROOT / "configs" / "service_demo.toml")
+    svc_cmd = [sys.executable, "-m", "roam_mav.cli", "run", "--config", scfg,
+               "--connect", f"udpin:127.0.0.1:{port}", "--log-dir", str(log_dir),
+               "--controller", controller, *(extra_service or [])]
+    sitl_cmd = [sys.executable, "-m", "sitl.main", "--lockstep", "--seed", str(seed),
+                "--link", f"udpout:127.0.0.1:{port}", "--link", f"udpout:127.0.0.1:{gcs.port}",
+                *(["--config", sitl_config] if sitl_config else []), *(extra_sitl or [])]
+    svc = sitl = None
+    t_wall0 = time.monotonic()
+    try:
+        svc = Proc(svc_cmd, run_dir / "service.log")
+        # the service imports torch and builds its QPs (~2 s); the SITL waits for nobody
+        deadline = time.monotonic() + 60
+        while "roam-mav " not in svc.output() and svc.alive() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        if not svc.alive():
+            raise RuntimeError(f"service exited:\n{svc.output()}")
+        sitl = Proc(sitl_cmd, run_dir / "sitl.log")
+        gcs.wait(lambda: gcs.hb is not None, 20, "the SITL's heartbeat")
+        # keep the ground-station link light: position at 10 Hz, no attitude, no ground truth
+        light = ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10), (mavlink.MAVLINK_MSG_ID_ATTITUDE, 0),
+                 (mavlink.MAVLINK_MSG_ID_DEBUG_VECT, 0), (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0))
+        for mid, hz in light:
+            gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, (1e6 / hz) if hz else -1)
+        a = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        if a.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"arming rejected ({a.result}): {gcs.texts[-3:]}")
+        a = gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"),
+                        float("nan"), float("nan"))
+        t_takeoff = time.monotonic()
+        gcs.wait(gcs.offboard, 60, "the service to engage OFFBOARD")
+        t_engage_sim = gcs.sim_t
+        say(f"  {controller}: engaged OFFBOARD at sim t = {t_engage_sim:.2f} s "
+            f"({time.monotonic() - t_takeoff:.1f} s after takeoff); flying {duration_s:g} s")
+        t_fly0 = time.monotonic()
+        gcs.wait(lambda: gcs.sim_t >= t_engage_sim + duration_s or not gcs.offboard(),
+                 max(60.0, duration_s * 5), "the flight")
+        fly_wall = time.monotonic() - t_fly0
+        if not gcs.offboard():
+            raise RuntimeError(f"left OFFBOARD during the flight: {gcs.texts[-5:]}")
+        sim_flown = gcs.sim_t - t_engage_sim
+    finally:
+        if svc is not None:
+            svc.stop()
+        if sitl is not None:
+            sitl.stop()
+        gcs.close()
+    tlogs = sorted(log_dir.glob("*.tlog"), key=lambda p: p.stat().st_mtime)
+    if not tlogs:
+        raise RuntimeError(f"no tlog in {log_dir}:\n{svc.output()[-2000:]}")
+    tlog = tlogs[-1]
+    summ = json.loads(next(log_dir.glob(f"{tlog.stem}.summary.json")).read_text())
+    fig = figures_from_tlog(tlog)
+    fig.update({
+        "tlog": str(tlog),
+        "service_log": str(run_dir / "service.log"),
+        "sitl_log": str(run_dir / "sitl.log"),
+        "sim_flown_s": sim_flown,
+        "flight_wall_s": fly_wall,
+        "lockstep_speedup": sim_flown / fly_wall if fly_wall > 0 else None,
+        "wall_s": time.monotonic() - t_wall0,
+        "service_counters": summ.get("counters", {}),
+        "link_counters": summ.get("link", {}),
+    })
+    return fig
+
+
+def figures_from_tlog(tlog: Path) -> dict:
+    """The demo's figures from the tlog alone (the analyzer's definitions)."""
+    from ..analyze.core import analyze_tlog
+
+    fa = analyze_tlog(tlog, keep_series=True)
+    s = fa.series
+    lat = fa.step_latency_us or {}
+    # setpoints per second of vehicle time while engaged: engaged samples span (sim time)
+    rate = None
+    if fa.engaged_samples and s is not None:
+        n_sp = fa.setpoints
+        eng_s = fa.engaged_samples * 0.02
+        rate = None if eng_s <= 0 else min(n_sp, fa.engaged_samples) / eng_s
+    return {
+        "npe_avg_m": fa.npe_avg_m,
+        "npe_terminal_m": fa.npe_terminal_m,
+        "setpoint_rate_hz": rate,
+        "setpoint_rate_wall_hz": fa.setpoint_rate_hz,
+        "loop_latency_us": {"median": lat.get("median"), "p99": lat.get("p99"), "max": lat.get("max")},
+        "solve_us": fa.solve_us,
+        "engaged_samples": fa.engaged_samples,
+        "observer_rmse": fa.observer_rmse,
+    }
+
+
+def in_process(controller: str, duration_s: float) -> dict:
+    from ..config import load_config
+    from ..sim import simulate
+
+    cfg = load_config("tuned")
+    m = simulate(cfg, controller, duration_s=duration_s).metrics(cfg)
+    return {"npe_avg_m": m["npe_avg_m"], "npe_terminal_m": m["npe_terminal_m"]}
+
+
+def table(results: dict) -> str:
+    rows = [("controller", "NPE avg (m)", "NPE end (m)", "in-process avg", "setpoints (Hz)",
+             "latency med (us)", "p99 (us)", "lockstep x")]
+    for name, r in results.items():
+        ip = r.get("in_process", {}).get("npe_avg_m")
+        lat = r["loop_latency_us"]
+        rows.append((name, f"{r['npe_avg_m']:.4f}", f"{r['npe_terminal_m']:.4f}",
+                     "-" if ip is None else f"{ip:.4f}",
+                     "-" if r["setpoint_rate_hz"] is None else f"{r['setpoint_rate_hz']:.1f}",
+                     f"{lat['median']:.0f}", f"{lat['p99']:.0f}", f"{r['lockstep_speedup']:.1f}"))
+    w = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w[i]) if i else c.ljust(w[i]) for i, c in enumerate(r)) for r in rows]
+    lines.insert(1, "  ".join("-" * x for x in w))
+    return "\n".join(lines)
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="roam-mav demo", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=30.0, help="sim seconds flown engaged (30: the paper)")
+    ap.add_argument("--controller", choices=("roam", "baseline", "both"), default="both")
+    ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--out", default=None, help="run directory (default out/demo/<UTC time>)")
+    ap.add_argument("--seed", type=int, default=0, help="SITL seed (disturbance noise)")
+    ap.add_argument("--no-in-process", action="store_true", help="skip the in-process comparison")
+    args = ap.parse_args(argv)
+    if not args.duration > 0:
+        print("roam-mav demo: --duration must be > 0", file=sys.stderr)
+        return 2
+    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    out = Path(args.out) if args.out else ROOT / "out" / "demo" / stamp
+    out.mkdir(parents=True, exist_ok=True)
+    names = ["roam", "baseline"] if args.controller == "both" else [args.controller]
+    print(f"roam-mav demo: SITL (lockstep) + service over loopback UDP, paper's path and "
+          f"disturbance, {args.duration:g} s each; run dir {out}", flush=True)
+    results = {}
+    for name in names:
+        r = fly(name, args.duration, out, seed=args.seed)
+        if not args.no_in_process:
+            r["in_process"] = in_process(name, args.duration)
+        results[name] = r
+    print()
+    print(table(results))
+    print()
+    for name, r in results.items():
+        print(f"  {name} tlog: {r['tlog']}")
+    doc = {"duration_s": args.duration, "seed": args.seed, "run_dir": str(out), "controllers": results}
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2))
+        print(f"  JSON: {args.json}")
+    return 0

@@ -1,0 +1,182 @@
+"""The MAVLink link of the service: connection, ids, signing, tlog, one receive path, filtering.
+
+* ``MAVLINK20=1`` is set before pymavlink is imported (else the MAVLink 1 module loads).
+* Any pymavlink connection string works (udpin/udpout/tcp/tcpin/serial). Receiving reads the
+  raw bytes with ``conn.recv()`` and parses them with ``mav.parse_buffer`` (robust parsing:
+  garbage becomes BAD_DATA, never an exception): no ``recv_match`` and no type filters.
+  The wall time at which the bytes were read is returned with the messages, for the latency
+  measurement.
+* Accepted: messages from the configured autopilot system/component only; everything else
+  (other systems or components, BAD_DATA, unsigned frames when signing is required) is
+  dropped and counted in :attr:`Link.counters`.
+* Signing (MAVLink 2): a 32-byte key from a file (raw 32 bytes or 64 hex digits) whose mode
+  must not give group or others any access, or SHA-256(passphrase) as MAVProxy derives it.
+  Outgoing messages are signed; unsigned incoming ones are accepted unless ``require_signed``.
+* The tlog: every packet sent (through the send callback) and every packet received (good or
+  foreign, as it came off the wire) goes to the current :class:`roam_mav.tlog.TlogWriter`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import select
+import stat
+import time
+from collections import Counter
+from pathlib import Path
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from ..configio import ConfigError  # noqa: E402
+from .config import LinkConfig, SigningConfig  # noqa: E402
+
+mavlink = mavutil.mavlink
+log = logging.getLogger("roam_mav.service")
+
+# MAVLink 2 signing epoch: 2015-01-01T00:00:00Z, in 10 us units
+SIGNING_EPOCH_S = 1420070400
+
+
+def load_signing_key(cfg: SigningConfig, source: str | None = None, base: Path | None = None) -> bytes | None:
+    """The 32-byte signing key, or None when signing is off. Refuses a key file that group or
+    others may read or write."""
+    if cfg.passphrase:
+        return hashlib.sha256(cfg.passphrase.encode("utf-8")).digest()
+    if not cfg.key_file:
+        return None
+    p = Path(cfg.key_file).expanduser()
+    if not p.is_absolute() and base is not None:
+        p = base / p
+    try:
+        st = p.stat()
+    except OSError as e:
+        raise ConfigError("signing.key_file", f"cannot read {p}: {e.strerror}", source) from None
+    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
+        raise ConfigError("signing.key_file", f"{p} has mode {stat.S_IMODE(st.st_mode):04o}: group "
+                          "and others must have no access (chmod 600)", source)
+    data = p.read_bytes()
+    text = data.strip()
+    if len(data) == 32:
+        return data
+    try:
+        if len(text) == 64:
+            return bytes.fromhex(text.decode("ascii"))
+    except (ValueError, UnicodeDecodeError):
+        pass
+    raise ConfigError("signing.key_file", f"{p}: expected 32 raw bytes or 64 hex digits, got "
+                      f"{len(data)} bytes", source)
+
+
+class Link:
+    """One MAVLink connection to the autopilot, as ``link.system_id/component_id``."""
+
+    def __init__(self, cfg: LinkConfig, signing: SigningConfig, key: bytes | None = None,
+                 connect: str | None = None):
+        self.cfg = cfg
+        self.url = connect or cfg.connect
+        kwargs = {}
+        if not self.url.startswith(("udp", "tcp")) and "," not in self.url:
+            kwargs["baud"] = cfg.baud
+        self.conn = mavutil.mavlink_connection(self.url, source_system=cfg.system_id,
+                                               source_component=cfg.component_id,
+                                               autoreconnect=True, **kwargs)
+        self.mav = self.conn.mav
+        self.mav.robust_parsing = True
+        self.ap_sys = cfg.autopilot_system
+        self.ap_comp = cfg.autopilot_component
+        self.counters: Counter = Counter()
+        self.tlog = None
+        self.signing = key is not None
+        self.require_signed = bool(signing.require_signed)
+        if key is not None:
+            self._badsig_seen = 0
+            self.conn.setup_signing(key, sign_outgoing=True,
+                                   allow_unsigned_callback=self._allow_unsigned,
+                                   initial_timestamp=self._signing_now(), link_id=signing.link_id)
+        self.mav.set_send_callback(self._on_send)
+
+    # -- logging ------------------------------------------------------------------------------
+    def set_tlog(self, writer) -> None:
+        self.tlog = writer
+
+    def _on_send(self, msg, *args, **kwargs):
+        self.counters["sent"] += 1
+        w = self.tlog
+        if w is not None:
+            w.write(msg.get_msgbuf())
+
+    # -- signing ------------------------------------------------------------------------------
+    @staticmethod
+    def _signing_now() -> int:
+        return int((time.time() - SIGNING_EPOCH_S) * 100_000)
+
+    def _allow_unsigned(self, mav, msgId) -> bool:
+        # pymavlink asks this callback for unsigned frames *and* for frames whose signature
+        # is wrong; a wrong signature is never accepted.
+        bad = mav.signing.badsig_count
+        if bad != self._badsig_seen:
+            self._badsig_seen = bad
+            self.counters["bad_signature"] += 1
+            return False
+        if not self.require_signed:
+            return True
+        self.counters["unsigned_dropped"] += 1
+        return False
+
+    # -- receive ------------------------------------------------------------------------------
+    def fileno(self):
+        return getattr(self.conn, "fd", None)
+
+    def wait(self, timeout_s: float) -> None:
+        """Block until bytes may be readable or the timeout passes."""
+        fd = self.fileno()
+        if fd is None:
+            time.sleep(min(timeout_s, 0.001))
+            return
+        try:
+            select.select([fd], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            time.sleep(min(timeout_s, 0.01))
+
+    def read(self) -> tuple[list, float] | None:
+        """One chunk of bytes off the link (one datagram for UDP), parsed: (messages accepted
+        from the autopilot, perf_counter time the bytes were read), or None when nothing was
+        waiting. Everything received is logged; rejected messages are counted."""
+        try:
+            data = self.conn.recv()
+        except OSError as e:
+            self.counters["read_errors"] += 1
+            log.debug("read error: %s", e)
+            return None
+        if not data:
+            return None
+        t_rx = time.perf_counter()
+        self.counters["bytes_in"] += len(data)
+        msgs = self.mav.parse_buffer(data)
+        if not msgs:
+            return [], t_rx
+        accepted = []
+        w = self.tlog
+        for m in msgs:
+            mid = m.get_msgId()
+            if mid < 0:  # BAD_DATA: garbage, bad CRC, bad or missing signature
+                self.counters["bad_data"] += 1
+                continue
+            if w is not None:
+                w.write(m.get_msgbuf())
+            hdr = m.get_header()
+            if hdr.srcSystem != self.ap_sys or hdr.srcComponent != self.ap_comp:
+                self.counters["foreign"] += 1
+                continue
+            self.counters["accepted"] += 1
+            accepted.append(m)
+        return accepted, t_rx
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except OSError:
+            pass

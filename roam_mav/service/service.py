@@ -1,0 +1,637 @@
+"""The companion service: one loop that receives the vehicle's state over MAVLink, runs the
+controller (observer, warm start, MPC) and streams SET_ATTITUDE_TARGET back.
+
+One receive loop dispatches every message (no type filters). The control step runs as soon as
+the message that completes a fresh state has been parsed; the latency measured and reported
+(RM_STEPUS) is from the moment the bytes of that message were read off the link to the moment
+the setpoint was handed to the link. The periodic work (heartbeat, watchdog, stale-state
+check, command retries, engagement decisions, status lines) runs from the same loop, so the
+heartbeat and the systemd watchdog report the health of the loop that controls.
+
+Phases (RM_FS codes in :mod:`roam_mav.telemetry`):
+
+* ``idle`` -- no autopilot, no fresh state, or disarmed: nothing streamed.
+* ``priming`` -- armed with a fresh state: a neutral setpoint (level, current yaw, hover thrust)
+  on every state, which the autopilot ignores outside OFFBOARD / GUIDED_NOGPS but which makes
+  the mode available. With ``auto_engage`` the service asks for the mode after ``prime_s``
+  (and above ``min_altitude_m``); without, it waits for the pilot to switch.
+* ``engaged`` -- the autopilot is in the mode: the controller flies the mission, anchored at the
+  position where it engaged, time from the engage state.
+* ``pilot_override`` -- the pilot switched away: setpoints stop at once, the observer and warm
+  start are reset; after ``override_holdoff_s`` back to priming, without auto re-engage until
+  the pilot engages again.
+* ``stale_state`` -- no fresh state for ``stale_periods`` control periods (or a fault: control-step
+  exceptions or non-finite setpoints in a row): setpoints stop so the autopilot's own offboard-loss
+  failsafe takes over, STATUSTEXT says why. When states return: priming, i.e. control resumes
+  only after a re-engage.
+* ``stopped`` -- SIGTERM: setpoints stop, the tlog is closed.
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import logging
+import math
+import os
+import time
+from collections import Counter, deque
+from pathlib import Path
+
+import numpy as np
+
+from .. import telemetry as tm
+from ..config import RoamConfig
+from ..controller import Controller
+from ..frames import enu_to_ned
+from ..mpc import is_feasible, shift_plan
+from ..tlog import TlogWriter
+from .autopilot import Autopilot
+from .config import ServiceConfig
+from .link import Link, load_signing_key, mavlink
+from .mission import anchored, make_mission
+from .sdnotify import Notifier
+from .setpoint import NonFiniteSetpoint, SetpointBuilder
+from .state import Reboot, StateInput
+
+log = logging.getLogger("roam_mav.service")
+
+IDLE, PRIMING, ENGAGED, OVERRIDE, STALE, STOPPED = (
+    "idle", "priming", "engaged", "pilot_override", "stale_state", "stopped")
+MAV_STATE = {IDLE: mavlink.MAV_STATE_STANDBY, PRIMING: mavlink.MAV_STATE_STANDBY,
+             ENGAGED: mavlink.MAV_STATE_ACTIVE, OVERRIDE: mavlink.MAV_STATE_STANDBY,
+             STALE: mavlink.MAV_STATE_CRITICAL, STOPPED: mavlink.MAV_STATE_POWEROFF}
+QP_CODES = {"qp": 0, "qp_inexact": 0, "fallback_shift": 1, "fallback_unconstrained": 2}
+NPE_WINDOW_S = (5.0, 2.0)  # live NPE: the reference polyline from t - 5 s to t + 2 s
+
+
+def polyline_distance(p: np.ndarray, v: np.ndarray) -> float:
+    """Distance from point p (3,) to the polyline through vertices v (N, 3)."""
+    if len(v) == 1:
+        return float(np.linalg.norm(p - v[0]))
+    a, b = v[:-1], v[1:]
+    ab = b - a
+    L2 = np.einsum("ij,ij->i", ab, ab)
+    s = np.einsum("ij,ij->i", p - a, ab) / np.where(L2 > 0, L2, 1.0)
+    s = np.clip(s, 0.0, 1.0)
+    d = p - (a + s[:, None] * ab)
+    return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
+
+
+class CommandQueue:
+    """COMMAND_LONGs sent one at a time (COMMAND_ACK names only the command), each resent
+    after ``timeout_s`` up to ``retries`` times; results are logged."""
+
+    def __init__(self, link: Link, target: tuple[int, int], timeout_s: float, retries: int):
+        self.link = link
+        self.target = target
+        self.timeout = timeout_s
+        self.retries = retries
+        self.queue: deque = deque()
+        self.inflight = None       # [cmd, params, label, attempts, t_sent, on_result]
+        self.results: dict[str, int | None] = {}
+
+    def push(self, cmd: int, params, label: str, on_result=None) -> None:
+        if self.inflight and self.inflight[2] == label or any(q[2] == label for q in self.queue):
+            return
+        self.queue.append([cmd, tuple(float(p) for p in params) + (0.0,) * (7 - len(params)), label,
+                           0, 0.0, on_result])
+
+    def pending(self, label: str) -> bool:
+        return bool(self.inflight and self.inflight[2] == label) or any(q[2] == label for q in self.queue)
+
+    def _send(self, now: float) -> None:
+        c = self.inflight
+        c[3] += 1
+        c[4] = now
+        self.link.mav.command_long_send(self.target[0], self.target[1], c[0], c[3] - 1, *c[1])
+
+    def tick(self, now: float) -> None:
+        if self.inflight is None:
+            if not self.queue:
+                return
+            self.inflight = self.queue.popleft()
+            self._send(now)
+        elif now - self.inflight[4] >= self.timeout:
+            if self.inflight[3] >= self.retries:
+                label = self.inflight[2]
+                log.warning("command %s: no COMMAND_ACK after %d attempts", label, self.inflight[3])
+                self.results[label] = None
+                cb = self.inflight[5]
+                self.inflight = None
+                if cb:
+                    cb(None)
+                self.tick(now)
+            else:
+                self._send(now)
+
+    def on_ack(self, m, now: float) -> None:
+        c = self.inflight
+        if c is None or m.command != c[0]:
+            return
+        if m.result == mavlink.MAV_RESULT_IN_PROGRESS:
+            c[4] = now
+            return
+        label = c[2]
+        self.results[label] = m.result
+        if m.result == mavlink.MAV_RESULT_ACCEPTED:
+            log.info("command %s: accepted", label)
+        else:
+            log.warning("command %s: rejected (MAV_RESULT %d)", label, m.result)
+        self.inflight = None
+        if c[5]:
+            c[5](m.result)
+        self.tick(now)
+
+
+class Service:
+    def __init__(self, scfg: ServiceConfig, cfg: RoamConfig, *, connect: str | None = None,
+                 log_dir: str | os.PathLike | None = None, controller: str | None = None,
+                 env=None):
+        self.scfg = scfg
+        self.cfg = cfg
+        self.which = controller or scfg.controller
+        self.ts = cfg.mpc.ts_s
+        self.ap = Autopilot(scfg.autopilot.kind)
+        self.mission = make_mission(scfg, cfg)
+        self.ctrl = Controller(cfg, self.which, self.mission)
+        self._prewarm()
+        thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
+        self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
+        self.state = StateInput(scfg.state)
+        self.stale_s = scfg.state.stale_periods * self.ts
+        self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
+        key = load_signing_key(scfg.signing, scfg.source or None,
+                               Path(scfg.source).parent if scfg.source else None)
+        self.link = Link(scfg.link, scfg.signing, key, connect)
+        self.target = (scfg.link.autopilot_system, scfg.link.autopilot_component)
+        self.commands = CommandQueue(self.link, self.target, scfg.link.command_timeout_s,
+                                     scfg.link.command_retries)
+        self.notifier = Notifier(env)
+        self.counters: Counter = Counter()
+        self.t_start = time.perf_counter()
+        self.stop_requested = False
+        self.phase = IDLE
+        self.phase_since = self.t_start
+        # autopilot
+        self.ap_last_hb = None
+        self.ap_armed = False
+        self.ap_mode = None
+        self.ap_engaged_mode = False
+        self.ap_seen = False
+        self.auto_suppressed = False
+        self.pilot_engage_edge = False
+        self.flown = False
+        # engagement
+        self.prime_since = None
+        self.engage_t0 = None
+        self.engage_anchor = None
+        self.last_mode_request = -1e9
+        self.consecutive_errors = 0
+        self.last_statustext = {}
+        self.step_k = 0
+        self.x_model = None
+        # timing
+        self.latency_us: list[float] = []
+        self.engaged_setpoints = 0
+        self.engaged_time_s = 0.0
+        self.next_tick = 0.0
+        self.next_hb = 0.0
+        self.next_status = self.t_start + (scfg.logging.status_every_s or 1e12)
+        self.ref_hist: deque = deque()
+        self.tlog: TlogWriter | None = None
+        self.tlog_paths: list[str] = []
+        self._open_tlog()
+
+    # -- set-up ------------------------------------------------------------------------------
+    def _prewarm(self) -> None:
+        """Build every yaw bin's QP now (a few ms each) so no step pays for it in flight, and
+        run a few steps so caches and allocations settle."""
+        mpc = self.ctrl.mpc
+        if self.cfg.mpc.linearize_yaw != "zero":
+            w = math.radians(self.cfg.mpc.yaw_bin_deg)
+            n = int(math.ceil(math.pi / w))
+            for k in range(-n, n + 1):
+                mpc.problem_for_yaw(k * w)
+        x = np.zeros(12)
+        for k in range(5):
+            self.ctrl.step(k * self.ts, x)
+        self.ctrl.reset()
+
+    def _open_tlog(self) -> None:
+        if self.tlog is not None:
+            self.tlog.close()
+        self.tlog = TlogWriter(self.log_dir, prefix=f"roam_{self.which}",
+                               max_bytes=self.scfg.logging.tlog_max_bytes)
+        self.tlog_paths.append(str(self.tlog.path))
+        if hasattr(self, "link"):
+            self.link.set_tlog(self.tlog)
+        log.info("tlog: %s", self.tlog.path)
+
+    # -- phases ------------------------------------------------------------------------------
+    def set_phase(self, phase: str, why: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        if phase == self.phase:
+            return
+        now = time.perf_counter()
+        log.info("phase %s -> %s: %s", self.phase, phase, why)
+        if self.phase == ENGAGED:
+            self.engaged_time_s += (self.state.t_s or 0.0) - (self.engage_t0 or 0.0)
+        self.phase = phase
+        self.phase_since = now
+        self.counters[f"phase_{phase}"] += 1
+        self.statustext(f"roam-mav: {phase}: {why}", severity)
+        self.send_fs()
+        self.notifier.status(f"{phase}: {why}")
+        if phase != PRIMING:
+            self.prime_since = None
+        if phase != ENGAGED:
+            self.ctrl.reset()
+            self.engage_t0 = None
+
+    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
+        try:
+            self.link.mav.statustext_send(severity, text[:50].encode())
+        except Exception as e:  # never let a log message break the loop
+            log.debug("statustext: %s", e)
+
+    def send_fs(self) -> None:
+        t_ms = int((self.state.t_s or 0.0) * 1000) & 0xFFFFFFFF
+        self.link.mav.named_value_float_send(t_ms, tm.FAILSAFE.encode(),
+                                             float(tm.FAILSAFE_CODES[self.phase]))
+
+    def engage(self, x: np.ndarray, t_s: float) -> None:
+        self.engage_anchor = x[:3].copy()
+        self.engage_t0 = t_s
+        self.ctrl.path = anchored(self.mission, self.engage_anchor)
+        self.ctrl.reset(x)
+        self.x_model = None
+        self.ref_hist.clear()
+        self.consecutive_errors = 0
+        self.auto_suppressed = False
+        n = enu_to_ned(self.engage_anchor)
+        self.set_phase(ENGAGED, f"{self.ap.engage_mode_name} at N{n[0]:.1f} E{n[1]:.1f} D{n[2]:.1f}")
+
+    # -- receive -----------------------------------------------------------------------------
+    def dispatch(self, m, t_rx: float) -> None:
+        mt = m.get_type()
+        if mt == "LOCAL_POSITION_NED":
+            if not self.state.odometry:
+                self.state.on_local_position(m)
+                self._maybe_step(t_rx)
+        elif mt == "ATTITUDE":
+            if not self.state.odometry:
+                self.state.on_attitude(m)
+                self._maybe_step(t_rx)
+        elif mt == "ODOMETRY":
+            if self.state.odometry:
+                self.state.on_odometry(m)
+                self._maybe_step(t_rx)
+        elif mt == "HEARTBEAT":
+            self.on_heartbeat(m, t_rx)
+        elif mt == "COMMAND_ACK":
+            self.commands.on_ack(m, t_rx)
+        else:
+            self.counters["other_msgs"] += 1
+
+    def on_heartbeat(self, m, now: float) -> None:
+        if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
+            return  # another component's heartbeat relayed with the autopilot's ids
+        first = not self.ap_seen or self.ap_last_hb is None
+        self.ap_seen = True
+        self.ap_last_hb = now
+        armed = Autopilot.armed(m.base_mode)
+        engaged_mode = self.ap.is_engaged_mode(m.custom_mode)
+        mode = self.ap.mode_name(m.custom_mode)
+        if first:
+            log.info("autopilot %d/%d: type %d autopilot %d mode %s %s", *self.target, m.type,
+                     m.autopilot, mode, "armed" if armed else "disarmed")
+            self.request_streams()
+        if armed and not self.ap_armed:
+            if self.flown:  # a new flight: a new tlog
+                self._open_tlog()
+                self.flown = False
+            log.info("vehicle armed")
+        elif self.ap_armed and not armed:
+            self.flown = True
+            self.auto_suppressed = False
+            log.info("vehicle disarmed")
+        if mode != self.ap_mode:
+            log.info("autopilot mode %s", mode)
+        if engaged_mode and not self.ap_engaged_mode and self.ap_mode is not None:
+            self.pilot_engage_edge = True
+        self.ap_armed = armed
+        self.ap_mode = mode
+        self.ap_engaged_mode = engaged_mode
+        if self.phase == ENGAGED:
+            if not armed:
+                self.set_phase(IDLE, "vehicle disarmed")
+            elif not engaged_mode:
+                self.set_phase(OVERRIDE, f"pilot switched to {mode}, setpoints stopped",
+                               mavlink.MAV_SEVERITY_WARNING)
+                self.auto_suppressed = True
+
+    def request_streams(self) -> None:
+        rate = self.scfg.state.rate_hz or 1.0 / self.ts
+        interval = 1e6 / rate
+        ids = ([mavlink.MAVLINK_MSG_ID_ODOMETRY] if self.state.odometry else
+               [mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE])
+        for mid in ids:
+            name = mavlink.mavlink_map[mid].msgname
+            self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval),
+                               f"SET_MESSAGE_INTERVAL {name} {rate:.0f} Hz")
+
+    # -- control -----------------------------------------------------------------------------
+    def _maybe_step(self, t_rx: float) -> None:
+        got = self.state.take(t_rx)
+        if got is None:
+            return
+        x, t_s = got
+        phase = self.phase
+        if phase == STALE or phase == IDLE:
+            return  # decided in tick()
+        if phase == PRIMING:
+            if self.prime_since is None:
+                self.prime_since = t_rx
+            engage_now = self.ap_engaged_mode and (
+                self.pilot_engage_edge or (self.scfg.engage.auto_engage and not self.auto_suppressed))
+            if engage_now and self.ap_armed:
+                self.pilot_engage_edge = False
+                self.engage(x, t_s)
+            else:
+                self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None)
+                return
+        if self.phase != ENGAGED:
+            return
+        try:
+            self.control_step(x, t_s, t_rx)
+            self.consecutive_errors = 0
+        except Exception as e:  # the link must not die silently
+            self.consecutive_errors += 1
+            kind = "non-finite setpoint" if isinstance(e, NonFiniteSetpoint) else type(e).__name__
+            self.counters["step_errors"] += 1
+            if isinstance(e, NonFiniteSetpoint):
+                self.counters["nonfinite_setpoints"] += 1
+            if self.counters["step_errors"] <= 5:
+                log.exception("control step failed (%s); no setpoint this step", kind)
+            else:
+                log.error("control step failed (%s): %s", kind, e)
+            self.statustext(f"roam-mav: step error {kind}"[:50], mavlink.MAV_SEVERITY_ERROR)
+            if self.consecutive_errors >= self.scfg.engage.max_consecutive_errors:
+                self.set_phase(STALE, f"{self.consecutive_errors} step errors, setpoints stopped",
+                               mavlink.MAV_SEVERITY_CRITICAL)
+
+    def control_step(self, x: np.ndarray, t_s: float, t_rx: float) -> None:
+        ctrl = self.ctrl
+        t = t_s - self.engage_t0
+        spc = self.scfg.setpoint
+        if spc.attitude_state == "model":
+            xm = self.x_model
+            if xm is not None:
+                err = np.abs(np.r_[x[9:11] - xm[9:11], (x[11] - xm[11] + math.pi) % (2 * math.pi) - math.pi])
+                if np.max(err) <= spc.resync_rad:
+                    x = x.copy()
+                    x[6:12] = xm[6:12]
+                else:
+                    self.counters["attitude_resync"] += 1
+        plan_before = ctrl.plan
+        u_prev_before = ctrl.u_prev.copy()
+        out = ctrl.step(t, x)
+        sol = out.solution
+        source = sol.source
+        U = sol.U
+        if time.perf_counter() - t_rx > self.scfg.setpoint.deadline_s:
+            # late: the explicit fallback is the previous plan shifted (when it is feasible)
+            self.counters["deadline_miss"] += 1
+            prob = sol.problem
+            if plan_before is not None:
+                Ufb = shift_plan(plan_before)
+                if is_feasible(Ufb, u_prev_before, prob.lb, prob.ub, prob.du, prob.M):
+                    U = Ufb
+                    source = "fallback_shift"
+                    ctrl.u_prev = U[:4].copy()
+                    ctrl.plan = U
+                    ctrl.dual = None
+        lead = spc.lead_steps
+        prob = sol.problem
+        if lead == 1 and U is sol.U:
+            x_pred = out.predicted_next(x)
+            x_next = x_pred
+            thrust_n = float(out.u[0])
+        else:
+            X = prob.predict(x, U, out.d_hat)
+            x_pred = X[min(lead, prob.P) - 1]
+            x_next = X[0]
+            thrust_n = float(U[0] + ctrl.trim[0])
+        self.x_model = x_next
+        sp = self.builder.build(x_pred, thrust_n)
+        self.send_setpoint(sp, t_rx, t_s)
+        if sp.clamped:
+            self.counters["clamped"] += 1
+        if source != "qp":
+            self.counters[source] += 1
+        self.engaged_setpoints += 1
+        self.step_k += 1
+        if self.step_k % self.scfg.logging.telemetry_every == 0:
+            self.send_internals(out, source, x, t, t_s)
+
+    def send_setpoint(self, sp, t_rx: float, t_s) -> None:
+        t_boot = int((time.perf_counter() - self.t_start) * 1000) & 0xFFFFFFFF
+        self.link.mav.set_attitude_target_send(t_boot, self.target[0], self.target[1], sp.type_mask,
+                                               sp.q, sp.rates_frd[0], sp.rates_frd[1],
+                                               sp.rates_frd[2], sp.thrust)
+        lat = (time.perf_counter() - t_rx) * 1e6
+        self.last_latency_us = lat
+        if t_s is not None:
+            self.latency_us.append(lat)
+        self.counters["setpoints"] += 1
+
+    def send_internals(self, out, source: str, x: np.ndarray, t: float, t_s: float) -> None:
+        mav = self.link.mav
+        t_us = int(t_s * 1e6)
+        t_ms = int(t_s * 1000) & 0xFFFFFFFF
+        ref_enu = self.ctrl.path.eval(np.array([t]))[0][0]
+        rn = enu_to_ned(ref_enu)
+        mav.debug_vect_send(tm.REF_NED.encode(), t_us, rn[0], rn[1], rn[2])
+        if out.d_hat is not None:
+            d = out.d_hat
+            mav.debug_vect_send(tm.DHAT_LIN.encode(), t_us, d[0], d[1], d[2])
+            mav.debug_vect_send(tm.DHAT_ANG.encode(), t_us, d[3], d[4], d[5])
+        qp = out.qp
+        nv = mav.named_value_float_send
+        nv(t_ms, tm.STEP_US.encode(), float(self.last_latency_us))
+        nv(t_ms, tm.SOLVE_US.encode(), float(qp.solve_time_s * 1e6))
+        nv(t_ms, tm.ITERS.encode(), float(qp.iterations))
+        nv(t_ms, tm.WARM_START.encode(), float(tm.WARM_START_CODES.get(out.warm_source, 0)))
+        nv(t_ms, tm.QP_STATUS.encode(), float(QP_CODES.get(source, 2)))
+        nv(t_ms, tm.FAILSAFE.encode(), float(tm.FAILSAFE_CODES[self.phase]))
+        # live nearest-point error against the reference polyline around now
+        self.ref_hist.append(ref_enu)
+        while len(self.ref_hist) > int(NPE_WINDOW_S[0] / self.ts) + 1:
+            self.ref_hist.popleft()
+        ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
+        verts = np.vstack([np.array(self.ref_hist), ahead])
+        self.last_npe = polyline_distance(x[:3], verts)
+        nv(t_ms, tm.NPE.encode(), float(self.last_npe))
+
+    # -- periodic ----------------------------------------------------------------------------
+    def tick(self, now: float) -> None:
+        if now >= self.next_hb:
+            self.next_hb = now + 1.0
+            self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE[self.phase])
+            if self.phase != ENGAGED:
+                self.send_fs()
+        self.notifier.watchdog()
+        self.commands.tick(now)
+        ecfg = self.scfg.engage
+        hb_ok = self.ap_last_hb is not None and now - self.ap_last_hb < self.scfg.link.heartbeat_timeout_s
+        fresh = self.state.last_fresh_wall is not None and now - self.state.last_fresh_wall <= self.stale_s
+        ph = self.phase
+        if ph in (PRIMING, ENGAGED):
+            if not fresh:
+                age = (now - self.state.last_fresh_wall) * 1000 if self.state.last_fresh_wall else 0
+                self.set_phase(STALE, f"state stale {age:.0f} ms, setpoints stopped",
+                               mavlink.MAV_SEVERITY_CRITICAL)
+                self.counters["stale_events"] += 1
+            elif not hb_ok:
+                self.set_phase(IDLE, "autopilot heartbeat lost", mavlink.MAV_SEVERITY_CRITICAL)
+            elif not self.ap_armed and not (ecfg.auto_engage and ecfg.arm):
+                self.set_phase(IDLE, "vehicle disarmed")
+        elif ph == STALE:
+            if fresh and now - self.phase_since > 2 * self.stale_s:
+                self.set_phase(IDLE, "state is back; re-engage needed")
+        elif ph == OVERRIDE:
+            if now - self.phase_since >= ecfg.override_holdoff_s:
+                self.set_phase(IDLE, "override hold-off over")
+        if self.phase == IDLE and hb_ok and fresh and (self.ap_armed or (ecfg.auto_engage and ecfg.arm)):
+            self.pilot_engage_edge = False
+            self.set_phase(PRIMING, "streaming, waiting for " + self.ap.engage_mode_name +
+                           (" (auto)" if ecfg.auto_engage and not self.auto_suppressed else ""))
+        if self.phase == PRIMING and ecfg.auto_engage and not self.auto_suppressed:
+            self._auto_engage(now)
+        if now >= self.next_status:
+            self.next_status = now + self.scfg.logging.status_every_s
+            log.info(self.status_line())
+
+    def _auto_engage(self, now: float) -> None:
+        ecfg = self.scfg.engage
+        if self.prime_since is None or now - self.prime_since < ecfg.prime_s:
+            return
+        if not self.ap_armed:
+            if ecfg.arm and not self.commands.pending("arm"):
+                self.commands.push(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+            return
+        pos = self.state.position_ned()
+        if ecfg.min_altitude_m > 0 and (pos is None or -pos[2] < ecfg.min_altitude_m):
+            return
+        x = self.state.x
+        if x is None or float(np.linalg.norm(x[3:6])) > ecfg.max_speed_m_s:
+            return  # e.g. still climbing in the takeoff
+        if self.ap_engaged_mode:
+            return  # granted: the next state engages
+        if now - self.last_mode_request >= ecfg.mode_request_interval_s:
+            self.last_mode_request = now
+            p1, p2 = self.ap.set_mode_params()
+            self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2), "set mode " + self.ap.engage_mode_name)
+
+    def status_line(self) -> str:
+        lat = self.latency_us[-500:]
+        lat_s = (f"latency med {np.median(lat):.0f} us p99 {np.percentile(lat, 99):.0f} us"
+                 if lat else "latency -")
+        c = self.link.counters
+        return (f"status {self.phase} mode {self.ap_mode} {'armed' if self.ap_armed else 'disarmed'} "
+                f"setpoints {self.counters['setpoints']} {lat_s} npe "
+                f"{getattr(self, 'last_npe', float('nan')):.3f} m foreign {c['foreign']} "
+                f"bad {c['bad_data']} unsigned {c['unsigned_dropped']} "
+                f"fallbacks {self.counters['fallback_shift'] + self.counters['fallback_unconstrained']} "
+                f"deadline {self.counters['deadline_miss']} errors {self.counters['step_errors']}")
+
+    # -- main loop ---------------------------------------------------------------------------
+    def run(self, max_wall_s: float | None = None) -> int:
+        self.notifier.ready(f"link {self.link.url}, waiting for autopilot")
+        log.info("roam-mav %s on %s as %d/%d, autopilot %d/%d (%s), log dir %s", self.which,
+                 self.link.url, self.scfg.link.system_id, self.scfg.link.component_id, *self.target,
+                 self.ap.kind, self.log_dir)
+        gc.collect()
+        gc.freeze()  # startup objects out of the collector's way: shorter pauses in flight
+        link = self.link
+        t_end = None if max_wall_s is None else time.perf_counter() + max_wall_s
+        self.t_cpu0 = time.process_time()
+        self.t_wall0 = time.perf_counter()
+        try:
+            while not self.stop_requested:
+                got = link.read()
+                now = time.perf_counter()
+                if got is not None:
+                    msgs, t_rx = got
+                    for m in msgs:
+                        try:
+                            self.dispatch(m, t_rx)
+                        except Reboot as e:
+                            self.counters["reboots"] += 1
+                            self.state.reset()
+                            self.set_phase(IDLE, f"autopilot reboot ({e})", mavlink.MAV_SEVERITY_CRITICAL)
+                        except Exception:
+                            self.counters["dispatch_errors"] += 1
+                            log.exception("handling %s failed", m.get_type())
+                if now >= self.next_tick:
+                    self.next_tick = now + 0.01
+                    try:
+                        self.tick(now)
+                    except Exception:
+                        self.counters["tick_errors"] += 1
+                        log.exception("periodic work failed")
+                if t_end is not None and now > t_end:
+                    break
+                if got is None:
+                    link.wait(max(0.0, min(self.next_tick - now, 0.01)))
+        finally:
+            self.shutdown()
+        return 0
+
+    def shutdown(self) -> None:
+        if self.phase == STOPPED:
+            return
+        self.set_phase(STOPPED, "service stopping", mavlink.MAV_SEVERITY_WARNING)
+        self.notifier.stopping()
+        try:
+            self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         mavlink.MAV_STATE_POWEROFF)
+        except Exception:
+            pass
+        summary = self.summary()
+        log.info(self.status_line())
+        if self.tlog is not None:
+            self.tlog.close()
+        try:
+            p = self.log_dir / f"{Path(self.tlog_paths[-1]).stem}.summary.json"
+            p.write_text(json.dumps(summary, indent=1))
+        except OSError as e:
+            log.warning("summary: %s", e)
+        log.info("stopped; tlogs: %s", ", ".join(self.tlog_paths))
+        self.link.close()
+
+    def summary(self) -> dict:
+        lat = np.asarray(self.latency_us)
+        wall = time.perf_counter() - getattr(self, "t_wall0", self.t_start)
+        cpu = time.process_time() - getattr(self, "t_cpu0", 0.0)
+        return {
+            "controller": self.which,
+            "tlogs": self.tlog_paths,
+            "setpoints": self.counters["setpoints"],
+            "engaged_setpoints": self.engaged_setpoints,
+            "loop_latency_us": ({"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
+                                 "max": float(lat.max()), "n": int(lat.size)} if lat.size else None),
+            "cpu_s": cpu, "wall_s": wall, "cpu_fraction": cpu / wall if wall > 0 else None,
+            "counters": dict(self.counters), "link": dict(self.link.counters),
+            "state": dict(self.state.counters),
+        }
+
+
+def default_log_dir(env=None) -> str:
+    env = os.environ if env is None else env
+    for var in ("LOGS_DIRECTORY", "STATE_DIRECTORY"):
+        if env.get(var):
+            return env[var].split(":")[0]
+    return "logs"

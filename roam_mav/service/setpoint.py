@@ -1,0 +1,109 @@
+"""From the controller's output to a SET_ATTITUDE_TARGET: attitude, body rates, thrust.
+
+* Attitude and body rates: the MPC model's predicted state ``lead_steps`` periods ahead
+  (x(k+1) by default) for the input it chose, converted by :mod:`roam_mav.frames`.
+* Thrust: the MPC's total thrust T (N) through the configured thrust model,
+  linear ``T / thrust_max_n`` (what the PX4-like SITL does: normalized 1.0 = thrust_max_n) or
+  hover ``hover_throttle * T / (m g)`` (a vehicle with a known hover throttle).
+* Clamps: the tilt of the attitude (roll and pitch scaled down together), each body rate, the
+  normalized thrust. Anything non-finite raises :class:`NonFiniteSetpoint`: it is never sent.
+
+type_mask (SET_ATTITUDE_TARGET bits; set = ignore): 1/2/4 body roll/pitch/yaw rate, 64 thrust,
+128 attitude. We send 0 (attitude + rates + thrust), or 1|2|4 = 7 with ``send_rates = false``.
+ArduPilot rejects partial rate sets, so the three rate bits always go together; bit 64 is
+never set (ArduPilot rejects it, and thrust is the point).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .. import frames
+from .config import SetpointConfig
+
+IGNORE_RATES = 1 | 2 | 4
+IGNORE_THRUST = 64
+IGNORE_ATTITUDE = 128
+
+
+class NonFiniteSetpoint(ValueError):
+    """A setpoint value is NaN or infinite; carries the offending values."""
+
+
+@dataclass
+class Setpoint:
+    q: tuple[float, float, float, float]     # w, x, y, z; LOCAL_NED -> BODY_FRD
+    rates_frd: tuple[float, float, float]    # rad/s
+    thrust: float                            # normalized 0..1
+    type_mask: int
+    clamped: bool = False                    # a limit was hit
+
+
+class ThrustModel:
+    def __init__(self, cfg: SetpointConfig, thrust_max_n: float, hover_thrust_n: float):
+        self.kind = cfg.thrust_model
+        self.scale = (1.0 / thrust_max_n if self.kind == "linear"
+                      else cfg.hover_throttle / hover_thrust_n)
+
+    def normalized(self, thrust_n: float) -> float:
+        return thrust_n * self.scale
+
+
+class SetpointBuilder:
+    def __init__(self, cfg: SetpointConfig, thrust_max_n: float, hover_thrust_n: float):
+        self.cfg = cfg
+        self.thrust = ThrustModel(cfg, thrust_max_n, hover_thrust_n)
+        self.tilt_max = math.radians(cfg.tilt_max_deg)
+        self.rate_max = tuple(cfg.rate_max_rad_s)
+        if cfg.mode == "rates":
+            self.type_mask = IGNORE_ATTITUDE
+        else:
+            self.type_mask = 0 if cfg.send_rates else IGNORE_RATES
+        self.hover_norm = self.thrust.normalized(hover_thrust_n)
+
+    def clamp_attitude(self, roll: float, pitch: float) -> tuple[float, float, bool]:
+        tilt = frames.tilt_of(roll, pitch)
+        if tilt <= self.tilt_max:
+            return roll, pitch, False
+        # scale both angles by the same factor until the tilt fits (bisection: monotone in s)
+        lo, hi = 0.0, 1.0
+        for _ in range(30):
+            s = 0.5 * (lo + hi)
+            if frames.tilt_of(roll * s, pitch * s) > self.tilt_max:
+                hi = s
+            else:
+                lo = s
+        return roll * lo, pitch * lo, True
+
+    def build(self, x_pred: np.ndarray, thrust_n: float) -> Setpoint:
+        """x_pred: predicted 12-state (ENU/FLU); thrust_n: total thrust (N)."""
+        roll, pitch, yaw = float(x_pred[9]), float(x_pred[10]), float(x_pred[11])
+        p, q, r = float(x_pred[6]), float(x_pred[7]), float(x_pred[8])
+        vals = (roll, pitch, yaw, p, q, r, float(thrust_n))
+        if not all(math.isfinite(v) for v in vals):
+            raise NonFiniteSetpoint(f"non-finite setpoint (roll, pitch, yaw, p, q, r, T) = {vals}")
+        roll, pitch, clamped = self.clamp_attitude(roll, pitch)
+        rates = []
+        for v, lim in zip((p, q, r), self.rate_max, strict=True):
+            if abs(v) > lim:
+                clamped = True
+                v = math.copysign(lim, v)
+            rates.append(v)
+        t = self.thrust.normalized(float(thrust_n))
+        if t < self.cfg.thrust_min or t > self.cfg.thrust_max:
+            clamped = True
+            t = min(max(t, self.cfg.thrust_min), self.cfg.thrust_max)
+        quat, rates_frd = frames.attitude_setpoint_to_ned(roll, pitch, yaw, *rates)
+        return Setpoint(quat, rates_frd, t, self.type_mask, clamped)
+
+    def neutral(self, yaw_enu: float) -> Setpoint:
+        # always an attitude setpoint (level), whatever the mode: zero rates alone would hold
+        # whatever tilt the vehicle has
+        """Level attitude at the given yaw, zero rates, hover thrust: what we stream while not
+        engaged (PX4 ignores it outside OFFBOARD; it holds the vehicle roughly if applied)."""
+        quat, rates = frames.attitude_setpoint_to_ned(0.0, 0.0, yaw_enu, 0.0, 0.0, 0.0)
+        t = min(max(self.hover_norm, self.cfg.thrust_min), self.cfg.thrust_max)
+        return Setpoint(quat, rates, t, self.type_mask & ~IGNORE_ATTITUDE, False)
