@@ -256,11 +256,12 @@ class Plant:
         h2 = 0.5 * h
         d = self._deriv
         k1 = d(s0, fb, tb, dl, da, wind)
-        k2 = d(tuple([a + h2 * b for a, b in zip(s0, k1)]), fb, tb, dl, da, wind)
-        k3 = d(tuple([a + h2 * b for a, b in zip(s0, k2)]), fb, tb, dl, da, wind)
-        k4 = d(tuple([a + h * b for a, b in zip(s0, k3)]), fb, tb, dl, da, wind)
+        k2 = d(tuple([a + h2 * b for a, b in zip(s0, k1, strict=True)]), fb, tb, dl, da, wind)
+        k3 = d(tuple([a + h2 * b for a, b in zip(s0, k2, strict=True)]), fb, tb, dl, da, wind)
+        k4 = d(tuple([a + h * b for a, b in zip(s0, k3, strict=True)]), fb, tb, dl, da, wind)
         h6 = h / 6.0
-        s1 = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4) for a, b1, b2, b3, b4 in zip(s0, k1, k2, k3, k4)]
+        s1 = [a + h6 * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+              for a, b1, b2, b3, b4 in zip(s0, k1, k2, k3, k4, strict=True)]
         qw, qx, qy, qz = s1[6:10]
         nq = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
         v_old = self.v

@@ -68,7 +68,7 @@ class Streams:
         self.cfg = cfg
         self.interval_us: dict[int, int] = {}
         self.next_due: dict[int, int] = {}
-        for mid, name in STREAMS.items():
+        for mid in STREAMS:
             self.interval_us[mid] = self.default_interval(mid)
             self.next_due[mid] = 0
 

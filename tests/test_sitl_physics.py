@@ -27,7 +27,8 @@ def test_default_config_is_the_tuned_vehicle_with_the_paper_disturbance():
     c = load_sitl_config()
     v = c.vehicle
     assert (v.mass_kg, v.inertia_kg_m2, v.drag_n_s_m) == (0.65, (8e-3, 8e-3, 1.5e-2), (0.05,) * 3)
-    assert (v.thrust_min_n, v.thrust_max_n, v.arm_length_m, v.yaw_moment_n_m_per_n) == (0.4, 12.75, 0.12, 0.016)
+    assert (v.thrust_min_n, v.thrust_max_n) == (0.4, 12.75)
+    assert (v.arm_length_m, v.yaw_moment_n_m_per_n) == (0.12, 0.016)
     assert c.disturbance.amplitude == tuple(PAPER_DIST["amplitude"])
     assert c.disturbance.frequency_hz == tuple(PAPER_DIST["frequency_hz"])
     assert c.disturbance.noise_std == tuple(PAPER_DIST["noise_std"])
@@ -363,7 +364,7 @@ def test_env_interface():
     env = QuadrotorEnv(load_sitl_config("configs/sitl_calm.toml"), max_steps=3)
     obs, info = env.reset(seed=1)
     assert obs.shape == (12,) and info["d_true"].shape == (6,) and info["t"] == 0.0
-    for k in range(3):
+    for _ in range(3):
         obs, reward, terminated, truncated, info = env.step([0, 0, 0, env.hover_thrust])
         assert isinstance(reward, float) and not terminated
     assert truncated and info["t"] == pytest.approx(0.06)

@@ -46,7 +46,8 @@ def stream(c: Client, periods: int, q=(1.0, 0.0, 0.0, 0.0), thrust=HOVER, mask=7
 
     def on_lpn(m):
         if sent["n"] < periods:
-            c.mav.set_attitude_target_send(m.time_boot_ms, target[0], target[1], mask, list(q), 0, 0, 0, thrust)
+            c.mav.set_attitude_target_send(m.time_boot_ms, target[0], target[1], mask, list(q),
+                                           0, 0, 0, thrust)
             sent["n"] += 1
             sent["t_ms"] = m.time_boot_ms
 
@@ -105,7 +106,7 @@ def test_every_command_gets_its_ack(start):
     assert c.command(511, 30, math.nan).result == DENIED
     assert c.command(512, 148).result == ACCEPTED                 # AUTOPILOT_VERSION
     c.wait(lambda: "AUTOPILOT_VERSION" in c.last, 2, "AUTOPILOT_VERSION")
-    assert c.last["AUTOPILOT_VERSION"].capabilities & (8192 | 64) == 8192 | 64  # MAVLINK2, SET_ATTITUDE_TARGET
+    assert c.last["AUTOPILOT_VERSION"].capabilities & (8192 | 64) == 8192 | 64  # MAVLINK2, SET_ATT._T.
     assert c.command(512, 242).result == ACCEPTED                 # HOME_POSITION
     c.wait(lambda: "HOME_POSITION" in c.last, 2, "HOME_POSITION")
     assert c.command(512, 12345).result == DENIED
@@ -225,37 +226,52 @@ def test_random_bytes_are_survived_and_sigterm_stops_cleanly(start):
     assert bad > 0
 
 
-def run_scripted(seed: int) -> list:
+def run_scripted(seed: int):
+    """Stream hover setpoints from the first state on, arm at sim time 0.5 s, take off in
+    POSCTL, switch to OFFBOARD at 3 s and tilt; record the state by sim time until 5 s."""
     c = Client()
-    p = SitlProcess(c, "--seed", str(seed), config="configs/sitl.toml")
+    p = SitlProcess(c, "--seed", str(seed), "--set", "autopilot.takeoff_alt_m=1.5",
+                    config="configs/sitl.toml")
+    states: dict = {}
+    truth: dict = {}
+    att: dict = {}
+    tilt = quat_from_euler(0.05, -0.05, 0.0)
+
+    def on_lpn(m):
+        t = m.time_boot_ms
+        if t > 5000:
+            return
+        states[t] = (m.x, m.y, m.z, m.vx, m.vy, m.vz)
+        if t == 500:
+            c.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+        if t == 3000:
+            c.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+        q = tilt if t >= 3000 else (1.0, 0.0, 0.0, 0.0)
+        c.mav.set_attitude_target_send(t, 1, 1, 7, list(q), 0, 0, 0, HOVER)
+
+    c.handlers["LOCAL_POSITION_NED"] = on_lpn
+    c.handlers["ATTITUDE"] = lambda m: att.__setitem__(m.time_boot_ms, (m.roll, m.pitch, m.yaw))
+    c.handlers["DEBUG_VECT"] = lambda m: truth.__setitem__((m.name, m.time_usec), (m.x, m.y, m.z))
     try:
-        c.wait(lambda: "HEARTBEAT" in c.last, 15, "HEARTBEAT")
-        assert c.command(400, 1).result == ACCEPTED
-        out = []
-        c.handlers["DEBUG_VECT"] = lambda m: out.append((m.name, m.time_usec, m.x, m.y, m.z))
-        stream(c, 150)
-        c.handlers.pop("DEBUG_VECT")
-        lp = c.last["LOCAL_POSITION_NED"]
-        return out, (lp.time_boot_ms - c.last["HEARTBEAT"].custom_mode * 0, lp.x, lp.y, lp.z)
+        c.wait(lambda: "LOCAL_POSITION_NED" in c.last, 15, "telemetry")
+        c.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, HOVER)
+        c.wait(lambda: max(states, default=0) >= 5000, 30, "5 s of sim time")
+        assert c.last["HEARTBEAT"].custom_mode == OFFBOARD
+        return ({t: v for t, v in states.items() if t >= 500},
+                {t: v for t, v in att.items() if 500 <= t <= 5000}, truth)
     finally:
         p.close()
         c.close()
 
 
 def test_lockstep_gives_the_same_result_for_the_same_seed():
-    a_d, a_end = run_scripted(5)
-    b_d, b_end = run_scripted(5)
-    c_d, c_end = run_scripted(6)
-    # the telemetry starts at different sim times (the plant runs on timeouts until the client
-    # arms), but the disturbance is a function of sim time and seed only
-    common = {k[:2] for k in a_d} & {k[:2] for k in b_d}
-    assert len(common) > 200
-    da = {k[:2]: k for k in a_d}
-    db = {k[:2]: k for k in b_d}
-    assert all(da[k] == db[k] for k in common)
-    dc = {k[:2]: k for k in c_d}
-    assert any(dc[k] != da[k] for k in common if k in dc)
-    assert a_end[1:] != (0.0, 0.0, 0.0)
+    a, a_att, a_d = run_scripted(5)
+    b, b_att, b_d = run_scripted(5)
+    c, _c_att, _c_d = run_scripted(6)
+    assert len(a) == 226 and a == b and a_att == b_att          # bit-identical, 0.5 .. 5 s
+    common = set(a_d) & set(b_d)
+    assert len(common) > 400 and all(a_d[k] == b_d[k] for k in common)
+    assert a[5000][2] < -1.0 and a[5000] != c[5000]             # flew; another seed differs
 
 
 def test_set_message_interval_and_telemetry_dropout(start):
@@ -290,8 +306,9 @@ def test_link_loss_and_duplication(start):
     assert len(set(lpn)) >= 15 and all(lpn.count(t) == 2 for t in set(lpn))
     c2, _p2 = start("--loss", "0.5", "--set", "timing.lockstep_timeout_s=0.005")
     c2.record = True
-    time.sleep(1.5)
-    c2.pump(0.1)
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.5:                          # read continuously: no overflow
+        c2.pump(0.05)
     lpn = [m.time_boot_ms for t, m in c2.log if t == "LOCAL_POSITION_NED"]
     span = (lpn[-1] - lpn[0]) / 20 + 1
     assert 0.3 < len(lpn) / span < 0.7                          # about half of them lost

@@ -1,12 +1,11 @@
 """Standard MAVLink tools treat roam-sitl as a PX4 vehicle (real process, real UDP, real time).
 
-pymavlink's mavutil always; MAVSDK-Python (``mavsdk`` >= 4, in the dev extra) when installed.
+pymavlink's mavutil and MAVSDK-Python (``mavsdk`` >= 4, in the dev extra).
 """
 
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import os
 import time
 
@@ -80,7 +79,6 @@ def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sit
     assert p.close() == 0
 
 
-@pytest.mark.skipif(importlib.util.find_spec("mavsdk") is None, reason="mavsdk not installed")
 def test_mavsdk_connects_arms_and_flies_offboard_attitude(realtime_sitl):
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
