@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import load_config
-from .sim import SimResult, simulate
+from .sim import SimResult, SimulationDiverged, simulate
 
 PAPER_TABLE_I = {
     "baseline": {"npe_terminal_m": 0.0950, "npe_avg_m": 0.0751},
@@ -169,7 +169,11 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--duration must be > 0")
     cfg = load_config(a.config or a.preset)
     t0 = time.perf_counter()
-    results = run(cfg, a.duration, a.seed, a.backend)
+    try:
+        results = run(cfg, a.duration, a.seed, a.backend)
+    except SimulationDiverged as e:
+        print(f"roam-mav reproduce: {e}", file=sys.stderr)
+        return 1
     wall = time.perf_counter() - t0
     rep = report(cfg, results)
     rep["seed"] = cfg.sim.seed if a.seed is None else a.seed

@@ -21,6 +21,14 @@ from .model import Params, rk4_step
 from .paths import make_path
 
 
+class SimulationDiverged(FloatingPointError):
+    """The closed loop left any physically meaningful state (a fly-away or a flip)."""
+
+
+DIVERGED_POS_M = 1e3
+DIVERGED_ANGLE_RAD = 1.5  # roll or pitch beyond ~86 deg: Eq. (3)'s Euler angles break down
+
+
 @dataclass
 class SimResult:
     name: str
@@ -118,8 +126,12 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
         U[k] = u
         for i in range(sub):
             x = rk4_step(x, u, params, dist(t + i * h), h)
-        if not np.all(np.isfinite(x)):
-            raise FloatingPointError(f"{which}: plant state diverged at t = {t:.2f} s")
+            if not (abs(x[9]) < DIVERGED_ANGLE_RAD and abs(x[10]) < DIVERGED_ANGLE_RAD):
+                raise SimulationDiverged(f"{which}: the vehicle flipped (roll {x[9]:.2f}, pitch "
+                                         f"{x[10]:.2f} rad) at t = {t + i * h:.2f} s")
+        if not (np.all(np.isfinite(x)) and np.abs(x[:3]).max() < DIVERGED_POS_M):
+            raise SimulationDiverged(f"{which}: the closed loop diverged at t = {t:.2f} s "
+                                     f"(position {x[:3]})")
     X[n] = x
     Dt[n] = dist(n * ts)
     Dh[n] = Dh[n - 1]

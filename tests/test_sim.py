@@ -65,3 +65,19 @@ def test_reproduce_bad_config_is_a_clear_error(tmp_path):
     assert out.returncode == 2
     assert "mpc.control_horizon" in out.stderr and str(bad) in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_divergence_is_reported_not_a_crash():
+    """Tuned weights with the paper's unbounded actuators, linearized at the reference yaw while
+    the vehicle starts at yaw 0 and the KF observer absorbs the mismatch: the loop flips."""
+    import pytest
+
+    from roam_mav.sim import SimulationDiverged
+
+    tuned = load_config("tuned")
+    cfg = load_config("paper", {"mpc": {"linearize_yaw": "reference", "q_diag": list(tuned.mpc.q_diag),
+                                        "r_diag": list(tuned.mpc.r_diag), "prediction_horizon": 50,
+                                        "control_horizon": 10},
+                                "controllers": {"roam": {"observer": "kf"}}})
+    with pytest.raises(SimulationDiverged, match="flipped|diverged"):
+        simulate(cfg, "roam", backend="daqp", duration_s=10.0)
