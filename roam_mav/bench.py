@@ -95,14 +95,16 @@ def format_report(rep: dict) -> str:
                      f"({r['backends']['daqp']['step_us']['n']} steps per backend)")
         lines.append(f"  {'':<28}{'median us':>10}{'p99 us':>10}")
         for b, v in r["backends"].items():
-            lines.append(f"  {b + ' QP solve':<28}{v['solve_us']['median']:>10.1f}{v['solve_us']['p99']:>10.1f}")
+            sv = v["solve_us"]
+            lines.append(f"  {b + ' QP solve':<28}{sv['median']:>10.1f}{sv['p99']:>10.1f}")
             lines.append(f"  {b + ' controller step':<28}{v['step_us']['median']:>10.1f}"
                          f"{v['step_us']['p99']:>10.1f}   step/solve {v['step_over_solve_median']:.2f}, "
                          f"iterations median {v['qp_iterations_median']:.0f}")
         for name, v in r["observer_us"].items():
             lines.append(f"  {'observer ' + name:<28}{v['median']:>10.1f}{v['p99']:>10.1f}")
         u = r["unconstrained_us"]
-        lines.append(f"  {'unconstrained closed form':<28}{u['median']:>10.1f}{u['p99']:>10.1f}   (lower bound)")
+        lines.append(f"  {'unconstrained closed form':<28}{u['median']:>10.1f}{u['p99']:>10.1f}"
+                     "   (lower bound)")
         d, o = r["backends"]["daqp"], r["backends"]["osqp"]
         lines.append(f"  ratios: osqp/daqp solve {o['solve_us']['median'] / d['solve_us']['median']:.2f}, "
                      f"osqp step adds {100 * (o['step_over_solve_median'] - 1):.0f} % to the bare solve")

@@ -31,7 +31,7 @@ class Path:
 class PaperPath(Path):
     """x = ax sin(wx t), y = ay cos(wy t), z = vz t, fixed yaw (Section V)."""
 
-    def __init__(self, amp=(1.0, 1.0), omega=(0.035, 0.045), climb=0.2, yaw=math.radians(45)):
+    def __init__(self, amp=(1.0, 1.0), omega=(0.035, 0.045), climb=0.2, yaw=math.pi / 4):
         self.ax, self.ay = amp
         self.wx, self.wy = omega
         self.vz = climb

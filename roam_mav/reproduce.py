@@ -129,7 +129,8 @@ def plot_fig4(results: dict[str, SimResult], path: Path) -> None:
     ax.plot(*r.ref[:, :3].T, color="k", lw=2.0, ls="--", label="reference", zorder=5)
     colors = {"baseline": "tab:blue", "roam": "tab:red"}
     for name, res in results.items():
-        ax.plot(*res.x[:, :3].T, color=colors.get(name), lw=1.2, label="ROAM" if name == "roam" else "baseline MPC")
+        label = "ROAM" if name == "roam" else "baseline MPC"
+        ax.plot(*res.x[:, :3].T, color=colors.get(name), lw=1.2, label=label)
     ax.scatter(*r.x[0, :3], color="k", s=20, label="start")
     ax.set_box_aspect((1.0, 1.0, 1.3))
     ax.view_init(elev=22, azim=-55)
