@@ -15,8 +15,15 @@ if [ ! -x "$venv/bin/python" ]; then
     "$py" -m venv "$venv"
 fi
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
-    "$venv/bin/python" -m pip install -q "torch==2.13.0"
-    "$venv/bin/python" -m pip install -q -e "$here[dev]"
+    echo "bootstrap: installing into $venv (first run or pyproject.toml changed)"
+    log="$venv/pip-install.log"
+    # pip's output goes to a log, shown only if the install fails
+    if ! { "$venv/bin/python" -m pip install "torch==2.13.0" &&
+           "$venv/bin/python" -m pip install -e "$here[dev]"; } > "$log" 2>&1; then
+        cat "$log" >&2
+        echo "bootstrap: pip install failed (log: $log)" >&2
+        exit 1
+    fi
     echo "$want" > "$stamp"
 fi
 cmd="${1:-demo}"
