@@ -26,6 +26,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
+from . import params  # noqa: E402
 from . import telemetry as tm  # noqa: E402
 from .config import SitlConfig  # noqa: E402
 from .link import Link  # noqa: E402
@@ -129,6 +130,12 @@ class SitlServer:
                 self.log(f"[{v.t:9.3f}] WARNING: rejected setpoint ({n} so far): {v.last_reject}")
                 link.mav.statustext_send(M.MAV_SEVERITY_WARNING, f"Rejected: {v.last_reject}"[:50].encode())
             return ok
+        if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
+            if not self._for_us(msg):
+                v.counters["foreign_messages"] += 1
+                return False
+            self._param(link, msg)
+            return False
         if mtype in ("COMMAND_LONG", "COMMAND_INT"):
             if not self._for_us(msg):
                 v.counters["foreign_messages"] += 1
@@ -136,6 +143,38 @@ class SitlServer:
             self._command(link_i, msg)
             return False
         return False
+
+    def _param_value(self, link, name: str) -> None:
+        val, ptype = params.get(self.vehicle.cfg, name)
+        link.mav.param_value_send(name.encode(), params.encode(val, ptype), ptype, len(params.NAMES),
+                                  params.NAMES.index(name))
+
+    def _param(self, link, msg) -> None:
+        t = msg.get_type()
+        if t == "PARAM_REQUEST_LIST":
+            for name in params.NAMES:
+                self._param_value(link, name)
+            return
+        pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
+        pid = pid.rstrip("\x00")
+        if t == "PARAM_REQUEST_READ":
+            if 0 <= msg.param_index < len(params.NAMES):
+                self._param_value(link, params.NAMES[msg.param_index])
+            elif msg.param_index < 0 and pid in params.PARAMS:
+                self._param_value(link, pid)
+            return
+        if pid not in params.PARAMS:
+            return  # unknown parameter: ignored, as PX4
+        v = self.vehicle
+        cfg, err = params.set_value(v.cfg, pid, msg.param_value, msg.param_type)
+        if err:
+            v.event(M.MAV_SEVERITY_WARNING, err)
+        else:
+            v.cfg = cfg
+            self.cfg = cfg
+            v.event(M.MAV_SEVERITY_INFO, f"{pid} set to {params.get(cfg, pid)[0]}")
+        self._drain_events()
+        self._param_value(link, pid)
 
     def _command(self, link_i: int, msg) -> None:
         v = self.vehicle

@@ -378,3 +378,33 @@ def test_env_interface():
         if term:
             break
     assert term   # zero thrust: falls to the ground
+
+
+def test_wind_acts_through_drag_and_turbulence_is_seeded():
+    cfg = calm(wind={"mean_ned_m_s": [2.0, 0.0, 0.0]})
+    p = Plant(cfg, seed=0)
+    p.reset(pos_ned=(0, 0, -1000))
+    for _ in range(250):
+        p.step(0.004)
+    tau = 0.65 / 0.05
+    assert p.v[0] == pytest.approx(2.0 * (1 - math.exp(-1.0 / tau)), rel=1e-6)   # pushed downwind
+    cfg = calm(wind={"turbulence_std_m_s": [1.0, 1.0, 0.0], "turbulence_tau_s": 0.5})
+    runs = []
+    for seed in (1, 1, 2):
+        p = Plant(cfg, seed=seed)
+        p.reset(pos_ned=(0, 0, -1000))
+        w = []
+        for _ in range(2500):
+            p.step(0.004)
+            w.append(p.wind_ned()[0])
+        runs.append(np.array(w))
+    assert np.array_equal(runs[0], runs[1]) and not np.array_equal(runs[0], runs[2])
+    assert 0.5 < runs[0].std() < 1.5
+
+
+def test_sensor_noise_is_on_the_published_state_only():
+    cfg = load_sitl_config("configs/sitl_calm.toml", {"sensors": {"position_std_m": 0.05}})
+    v = Vehicle(cfg, seed=0)
+    v.reset(pos_ned=(0.0, 0.0, -3.0))
+    xs = np.array([v.measured()["pos"][0] for _ in range(2000)])
+    assert xs.std() == pytest.approx(0.05, rel=0.1) and v.plant.p[0] == 0.0

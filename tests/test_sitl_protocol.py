@@ -289,7 +289,8 @@ def test_set_message_interval_and_telemetry_dropout(start):
     t_att = [m.time_boot_ms for t, m in c.log if t == "ATTITUDE"]
     t_odo = [m.time_usec // 1000 for t, m in c.log if t == "ODOMETRY"]
     assert not any(t == "ATTITUDE_QUATERNION" for t, _m in c.log)
-    assert t_odo[:-1] == t_lpn[:len(t_odo) - 1]              # ODOMETRY every period too
+    # ODOMETRY every period too (the first/last may fall outside the recording window)
+    assert set(t_lpn[1:-1]) <= set(t_odo) and set(t_odo[1:-1]) <= set(t_lpn)
     assert set(np.diff([t for t in t_att if t < 1000])) == {40}
     assert not any(1000 <= t < 1500 for t in t_lpn)           # the dropout
     assert any(t >= 1500 for t in t_lpn) and any(t < 1000 for t in t_lpn)
@@ -348,3 +349,32 @@ def test_bad_config_exits_with_the_key_named(tmp_path):
     r = subprocess.run([sys.executable, "-m", "sitl.main", "--set", "faults.link.loss=2"], cwd=ROOT,
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "faults.link.loss" in r.stderr
+
+
+def test_parameters_and_a_land_failsafe_set_through_them(start):
+    import struct
+    c, _p = start("--set", "autopilot.takeoff_alt_m=1.0", "--set", "timing.lockstep_timeout_s=0.005")
+    values = {}
+    c.handlers["PARAM_VALUE"] = lambda m: values.__setitem__(m.param_id, m)
+    c.mav.param_request_list_send(1, 1)
+    c.wait(lambda: len(values) == 6, 3, "6 PARAM_VALUEs")
+    assert values["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
+    as_int = struct.unpack("<i", struct.pack("<f", values["COM_OBL_RC_ACT"].param_value))[0]
+    assert as_int == 5 and values["COM_OBL_RC_ACT"].param_type == 6      # Hold, INT32 byte-wise
+    values.clear()
+    c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", -3.0, 9)                 # invalid: refused
+    c.wait(lambda: "COM_OF_LOSS_T" in values, 3, "PARAM_VALUE")
+    assert values.pop("COM_OF_LOSS_T").param_value == pytest.approx(1.0)
+    c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.3, 9)
+    c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], 6)
+    c.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, 9)                 # ignored, as PX4
+    c.wait(lambda: {"COM_OF_LOSS_T", "COM_OBL_RC_ACT"} <= set(values), 3, "PARAM_VALUEs")
+    assert values["COM_OF_LOSS_T"].param_value == pytest.approx(0.3)
+    assert c.command(400, 1).result == ACCEPTED
+    stream(c, 110)
+    assert c.command(176, 1, 6).result == ACCEPTED
+    t_last = stream(c, 5)
+    c.wait(lambda: any("landing" in t for t in c.texts), 10, "the LAND failsafe")
+    t_fs = c.last["LOCAL_POSITION_NED"].time_boot_ms
+    assert 300 <= t_fs - t_last <= 400
+    heartbeat_after(c, lambda h: h.custom_mode == LAND and h.system_status == 5)
