@@ -93,7 +93,7 @@ def _pct(v):
     return "-" if v is None else f"{v:.1f} %"
 
 
-def plot_fig3(result: SimResult, path: Path, skip_s: float = 0.0) -> None:
+def plot_fig3(result: SimResult, path: Path, skip_s: float = 0.0, observer: str = "AST-SMO") -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -103,7 +103,7 @@ def plot_fig3(result: SimResult, path: Path, skip_s: float = 0.0) -> None:
     for i in range(6):
         ax = axes[i % 3, i // 3]
         ax.plot(result.t, result.d_true[:, i], color="k", lw=1.0, label="true")
-        ax.plot(result.t, result.d_hat[:, i], color="tab:red", lw=1.2, ls="--", label="AST-SMO estimate")
+        ax.plot(result.t, result.d_hat[:, i], color="tab:red", lw=1.2, ls="--", label=f"{observer} estimate")
         ax.set_ylabel(CHANNELS[i])
         ax.grid(alpha=0.3)
         if skip_s > 0:
@@ -111,7 +111,7 @@ def plot_fig3(result: SimResult, path: Path, skip_s: float = 0.0) -> None:
     axes[0, 0].legend(loc="upper right", fontsize=8)
     axes[2, 0].set_xlabel("t (s)")
     axes[2, 1].set_xlabel("t (s)")
-    fig.suptitle("Fig. 3: AST-SMO estimate vs true disturbance")
+    fig.suptitle(f"Fig. 3: {observer} estimate vs true disturbance")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -161,6 +161,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, help="simulated seconds (default: the config's)")
     ap.add_argument("--seed", type=int, help="disturbance seed (default: the config's)")
     ap.add_argument("--backend", choices=("osqp", "daqp"), help="QP backend (default: the config's)")
+    ap.add_argument("--observer", choices=("ast_smo", "kf"),
+                    help="ROAM's disturbance observer (default: the config's, the AST-SMO)")
     ap.add_argument("--out", default=None, help="directory for fig3.png and fig4.png "
                     "(default out/reproduce-PRESET)")
     ap.add_argument("--json", help="write the figures as JSON here")
@@ -168,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.duration is not None and not a.duration > 0:
         ap.error("--duration must be > 0")
-    cfg = load_config(a.config or a.preset)
+    overrides = {"controllers": {"roam": {"observer": a.observer}}} if a.observer else None
+    cfg = load_config(a.config or a.preset, overrides)
     t0 = time.perf_counter()
     try:
         results = run(cfg, a.duration, a.seed, a.backend)
@@ -181,14 +184,16 @@ def main(argv: list[str] | None = None) -> int:
     rep["backend"] = a.backend or cfg.mpc.backend
     rep["observer_skip_s"] = cfg.metrics.observer_skip_s
     rep["wall_s"] = wall
+    rep["observer"] = cfg.controllers.roam.observer
     print(f"roam-mav reproduce: preset {cfg.name} ({cfg.source}), {rep['duration_s']:.0f} s, "
-          f"seed {rep['seed']}, backend {rep['backend']}")
+          f"seed {rep['seed']}, backend {rep['backend']}, ROAM observer {rep['observer']}")
     print(format_table(rep))
     print(f"wall time for both controllers: {wall:.2f} s")
     if not a.no_plots:
         out = Path(a.out or f"out/reproduce-{cfg.name}")
         out.mkdir(parents=True, exist_ok=True)
-        plot_fig3(results["roam"], out / "fig3.png", cfg.metrics.observer_skip_s)
+        obs_name = {"ast_smo": "AST-SMO", "kf": "Kalman filter"}.get(rep["observer"], rep["observer"])
+        plot_fig3(results["roam"], out / "fig3.png", cfg.metrics.observer_skip_s, obs_name)
         plot_fig4(results, out / "fig4.png")
         rep["figures"] = {"fig3": str(out / "fig3.png"), "fig4": str(out / "fig4.png")}
         print(f"figures: {out / 'fig3.png'}, {out / 'fig4.png'}")
