@@ -85,6 +85,9 @@ class Link:
                                                autoreconnect=True, **kwargs)
         self.mav = self.conn.mav
         self.mav.robust_parsing = True
+        # UDP: every datagram holds whole frames; a partial frame at the end of one (garbage
+        # that looked like a header) must not swallow the start of the next datagram
+        self.datagrams = self.url.startswith(("udp", "udpin", "udpout", "udpbcast"))
         self.ap_sys = cfg.autopilot_system
         self.ap_comp = cfg.autopilot_component
         self.counters: Counter = Counter()
@@ -155,7 +158,14 @@ class Link:
             return None
         t_rx = time.perf_counter()
         self.counters["bytes_in"] += len(data)
-        msgs = self.mav.parse_buffer(data)
+        mav = self.mav
+        msgs = mav.parse_buffer(data)
+        if self.datagrams and mav.buf_len() > 0:
+            self.counters["bad_data"] += 1
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            mav.have_prefix_error = False
         if not msgs:
             return [], t_rx
         accepted = []

@@ -346,9 +346,11 @@ class Service:
         if got is None:
             return
         x, t_s = got
+        if self.phase == IDLE:
+            self._maybe_prime(t_rx)
         phase = self.phase
-        if phase == STALE or phase == IDLE:
-            return  # decided in tick()
+        if phase != PRIMING and phase != ENGAGED:
+            return
         if phase == PRIMING:
             if self.prime_since is None:
                 self.prime_since = t_rx
@@ -503,15 +505,22 @@ class Service:
         elif ph == OVERRIDE:
             if now - self.phase_since >= ecfg.override_holdoff_s:
                 self.set_phase(IDLE, "override hold-off over")
-        if self.phase == IDLE and hb_ok and fresh and (self.ap_armed or (ecfg.auto_engage and ecfg.arm)):
-            self.pilot_engage_edge = False
-            self.set_phase(PRIMING, "streaming, waiting for " + self.ap.engage_mode_name +
-                           (" (auto)" if ecfg.auto_engage and not self.auto_suppressed else ""))
+        if self.phase == IDLE:
+            self._maybe_prime(now)
         if self.phase == PRIMING and ecfg.auto_engage and not self.auto_suppressed:
             self._auto_engage(now)
         if now >= self.next_status:
             self.next_status = now + self.scfg.logging.status_every_s
             log.info(self.status_line())
+
+    def _maybe_prime(self, now: float) -> None:
+        ecfg = self.scfg.engage
+        hb_ok = self.ap_last_hb is not None and now - self.ap_last_hb < self.scfg.link.heartbeat_timeout_s
+        fresh = self.state.last_fresh_wall is not None and now - self.state.last_fresh_wall <= self.stale_s
+        if hb_ok and fresh and (self.ap_armed or (ecfg.auto_engage and ecfg.arm)):
+            self.pilot_engage_edge = False
+            self.set_phase(PRIMING, "streaming, waiting for " + self.ap.engage_mode_name +
+                           (" (auto)" if ecfg.auto_engage and not self.auto_suppressed else ""))
 
     def _auto_engage(self, now: float) -> None:
         ecfg = self.scfg.engage

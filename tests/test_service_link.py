@@ -1,0 +1,485 @@
+"""The service against a scripted autopilot peer: real pymavlink on both ends, real UDP sockets.
+
+The service runs its own loop (``Service.run``) in a thread; the peer is a pymavlink udpout
+connection with the autopilot's ids that sends HEARTBEAT, LOCAL_POSITION_NED + ATTITUDE and
+COMMAND_ACKs, and records everything the service sends. Nothing of the service is mocked; a
+few tests inject faults into the controller library underneath it.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+
+import numpy as np
+import pytest
+
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil  # noqa: E402
+
+from roam_mav import telemetry as tm  # noqa: E402
+from roam_mav.config import load_config  # noqa: E402
+from roam_mav.service.config import load_service_config  # noqa: E402
+from roam_mav.service.service import Service  # noqa: E402
+
+ML = mavutil.mavlink
+POSCTL = 3 << 16
+OFFBOARD = 6 << 16
+KEY = bytes(range(32))
+
+
+def free_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+class Peer:
+    """A scripted autopilot (or an intruder, with other ids) talking to the service's port."""
+
+    def __init__(self, port, sysid=1, compid=1, key=None, accept_modes=True):
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
+                                               source_component=compid)
+        if key is not None:
+            self.conn.setup_signing(key, sign_outgoing=True)
+        self.mav = self.conn.mav
+        self.armed = True
+        self.mode = POSCTL
+        self.t_ms = 10_000
+        self.accept_modes = accept_modes
+        self.ack_result = {}
+        self.msgs = []      # everything received from the service, in order
+        self.commands = []
+
+    def heartbeat(self):
+        base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ML.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+        self.mav.heartbeat_send(ML.MAV_TYPE_QUADROTOR, ML.MAV_AUTOPILOT_PX4, base, self.mode,
+                                ML.MAV_STATE_ACTIVE)
+
+    def state(self, pos=(0.0, 0.0, -2.0), vel=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
+              rates=(0.0, 0.0, 0.0)):
+        self.mav.local_position_ned_send(self.t_ms, *pos, *vel)
+        self.mav.attitude_send(self.t_ms, *rpy, *rates)
+        self.t_ms += 20
+
+    def pump(self, timeout=0.0):
+        deadline = time.monotonic() + timeout
+        while True:
+            m = self.conn.recv_msg()
+            if m is None:
+                if time.monotonic() >= deadline:
+                    return
+                time.sleep(0.0005)
+                continue
+            if m.get_type() == "BAD_DATA":
+                continue
+            self.msgs.append(m)
+            if m.get_type() == "COMMAND_LONG":
+                self.commands.append(m)
+                res = self.ack_result.get(m.command, ML.MAV_RESULT_ACCEPTED)
+                if m.command == ML.MAV_CMD_DO_SET_MODE and self.accept_modes and res == 0:
+                    self.mode = int(m.param2) << 16
+                self.mav.command_ack_send(m.command, res, 0, 0, m.get_srcSystem(), m.get_srcComponent())
+
+    def setpoints(self):
+        return [m for m in self.msgs if m.get_type() == "SET_ATTITUDE_TARGET"]
+
+    def texts(self):
+        return [m.text for m in self.msgs if m.get_type() == "STATUSTEXT"]
+
+    def fs(self):
+        return [int(m.value) for m in self.msgs
+                if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.FAILSAFE]
+
+    def step(self, timeout=1.0, **state):
+        """One state; wait for the reply setpoint (None if none comes within timeout)."""
+        n0 = len(self.setpoints())
+        self.state(**state)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.pump(0.002)
+            sps = self.setpoints()
+            if len(sps) > n0:
+                return sps[-1]
+        return None
+
+    def close(self):
+        self.conn.close()
+
+
+class Running:
+    """A Service on a free port, its loop in a thread."""
+
+    def __init__(self, tmp_path, overrides=None, controller="roam"):
+        self.port = free_port()
+        ov = {"link": {"connect": f"udpin:127.0.0.1:{self.port}"},
+              "logging": {"status_every_s": 0.0}, "engage": {"min_altitude_m": 0.0}}
+        for k, v in (overrides or {}).items():
+            ov.setdefault(k, {}).update(v)
+        self.scfg = load_service_config(None, ov)
+        self.svc = Service(self.scfg, load_config("tuned"), log_dir=tmp_path / "tlogs",
+                           controller=controller, env={})
+        self.thread = threading.Thread(target=self.svc.run, kwargs={"max_wall_s": 60}, daemon=True)
+        self.thread.start()
+
+    def stop(self):
+        self.svc.stop_requested = True
+        self.thread.join(10)
+        assert not self.thread.is_alive()
+
+
+@pytest.fixture
+def running(tmp_path):
+    made = []
+
+    def make(**kw):
+        r = Running(tmp_path, **kw)
+        made.append(r)
+        return r
+
+    yield make
+    for r in made:
+        if r.thread.is_alive():
+            r.stop()
+
+
+def connect(peer: Peer, svc: Service, timeout=5.0):
+    """Heartbeats until the service knows the autopilot and has asked for its streams."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        peer.heartbeat()
+        peer.pump(0.05)
+        if len([c for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]) >= 2:
+            peer.pump(0.05)
+            return
+    raise TimeoutError("service never asked for the state streams")
+
+
+def prime(peer: Peer, n=10):
+    for _ in range(n):
+        assert peer.step() is not None
+
+
+def engage(peer: Peer, svc: Service):
+    peer.mode = OFFBOARD
+    peer.heartbeat()
+    peer.pump(0.05)
+    for _ in range(50):
+        peer.step()
+        if svc.phase == "engaged":
+            return
+    raise AssertionError(f"did not engage, phase {svc.phase}")
+
+
+# ---------------------------------------------------------------------------------------------
+def test_identity_heartbeat_and_stream_requests(running):
+    r = running()
+    peer = Peer(r.port)
+    peer.ack_result[ML.MAV_CMD_SET_MESSAGE_INTERVAL] = ML.MAV_RESULT_ACCEPTED
+    try:
+        connect(peer, r.svc)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.2:
+            peer.heartbeat()
+            peer.pump(0.1)
+        hbs = [m for m in peer.msgs if m.get_type() == "HEARTBEAT"]
+        assert 2 <= len(hbs) <= 4  # 1 Hz
+        hb = hbs[-1]
+        assert hb.type == ML.MAV_TYPE_ONBOARD_CONTROLLER and hb.autopilot == ML.MAV_AUTOPILOT_INVALID
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
+        reqs = [c for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]
+        assert {int(c.param1) for c in reqs} == {ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                                                  ML.MAVLINK_MSG_ID_ATTITUDE}
+        assert all(c.param2 == pytest.approx(20000.0) for c in reqs)
+        assert all((c.target_system, c.target_component) == (1, 1) for c in reqs)
+        res = r.svc.commands.results
+        assert sorted(res.values()) == [ML.MAV_RESULT_ACCEPTED] * 2
+        # MAVLink 2 on the wire
+        assert all(m.get_msgbuf()[0] == 0xFD for m in peer.msgs)
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_rejected_stream_request_is_reported(running):
+    r = running()
+    peer = Peer(r.port)
+    peer.ack_result[ML.MAV_CMD_SET_MESSAGE_INTERVAL] = ML.MAV_RESULT_DENIED
+    try:
+        connect(peer, r.svc)
+        t0 = time.monotonic()
+        while len(r.svc.commands.results) < 2 and time.monotonic() - t0 < 3:
+            peer.pump(0.05)
+        assert list(r.svc.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 2
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_manual_engage_fly_and_pilot_override(running):
+    r = running()
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        prime(peer)
+        assert r.svc.phase == "priming"
+        neutral = peer.setpoints()[-1]
+        assert neutral.type_mask == 0 and neutral.thrust == pytest.approx(0.65 * 9.81 / 12.75, rel=1e-5)
+        engage(peer, r.svc)
+        assert r.svc.engage_anchor is not None
+        np.testing.assert_allclose(r.svc.engage_anchor, (0.0, 0.0, 2.0))
+        for _ in range(30):
+            sp = peer.step()
+            assert sp is not None and all(np.isfinite(sp.q)) and 0.05 <= sp.thrust <= 0.95
+        assert peer.fs()[-1] == tm.FAILSAFE_CODES["engaged"]
+        # the internals are on the link: REF_NED starts at the engage position (NED)
+        refs = [m for m in peer.msgs if m.get_type() == "DEBUG_VECT" and m.name == tm.REF_NED]
+        assert refs and refs[0].z == pytest.approx(-2.0, abs=0.02)
+        names = {m.name for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT"}
+        assert {tm.SOLVE_US, tm.ITERS, tm.STEP_US, tm.WARM_START, tm.QP_STATUS, tm.NPE, tm.FAILSAFE} <= names
+        # the pilot switches to POSCTL: no setpoint after that heartbeat, controller reset
+        peer.mode = POSCTL
+        peer.heartbeat()
+        t0 = time.monotonic()
+        while r.svc.phase == "engaged" and time.monotonic() - t0 < 2:
+            peer.pump(0.01)
+        assert r.svc.phase == "pilot_override"
+        assert any("pilot switched" in t for t in peer.texts())
+        assert r.svc.ctrl.plan is None and r.svc.ctrl.k == 0
+        for _ in range(5):
+            assert peer.step(timeout=0.1) is None
+        # no auto re-engage was asked for
+        assert not [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE]
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_auto_engage_requests_offboard_after_priming(running):
+    r = running(overrides={"engage": {"auto_engage": True, "prime_s": 0.3}})
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        t0 = time.monotonic()
+        while r.svc.phase != "engaged" and time.monotonic() - t0 < 5:
+            peer.step()
+            peer.heartbeat()
+        assert r.svc.phase == "engaged"
+        mode_cmds = [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE]
+        assert mode_cmds and mode_cmds[0].param1 == 1 and mode_cmds[0].param2 == 6
+        # the mode was asked for only after prime_s of streaming
+        first_sp = next(i for i, m in enumerate(peer.msgs) if m.get_type() == "SET_ATTITUDE_TARGET")
+        n_before = sum(1 for m in peer.msgs[first_sp:peer.msgs.index(mode_cmds[0])]
+                       if m.get_type() == "SET_ATTITUDE_TARGET")
+        assert n_before >= 5
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_stale_state_stops_streaming_and_needs_reengage(running):
+    r = running()
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        prime(peer)
+        engage(peer, r.svc)
+        for _ in range(10):
+            assert peer.step() is not None
+        n = len(peer.setpoints())
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:  # telemetry stops (heartbeat goes on)
+            peer.heartbeat()
+            peer.pump(0.05)
+        assert r.svc.phase == "stale_state"
+        assert any("stale" in t for t in peer.texts())
+        assert len(peer.setpoints()) == n
+        assert tm.FAILSAFE_CODES["stale_state"] in peer.fs()
+        # state returns: streaming resumes (priming), control does not until a re-engage
+        for _ in range(20):
+            peer.step(timeout=0.05)
+            time.sleep(0.01)
+        assert r.svc.phase == "priming"
+        assert r.svc.ctrl.k == 0
+        peer.mode = POSCTL
+        peer.heartbeat()
+        prime(peer, 3)
+        engage(peer, r.svc)
+        assert peer.step() is not None and r.svc.ctrl.k > 0
+    finally:
+        r.stop()
+        peer.close()
+
+
+def _flight(r, peer, intruders=(), garbage=None, n=40):
+    """A fixed sequence of states; returns the setpoints' (q, rates, thrust)."""
+    connect(peer, r.svc)
+    prime(peer)
+    engage(peer, r.svc)
+    out = []
+    rng = np.random.default_rng(3)
+    for k in range(n):
+        for it in intruders:  # before each state: messages from others
+            it.heartbeat()
+            it.state(pos=(50.0, -20.0, -9.0), vel=(9.0, 9.0, 9.0), rpy=(1.0, -1.0, 2.0))
+            it.mav.command_ack_send(ML.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, 191)
+        if garbage is not None:
+            garbage.sendto(rng.bytes(int(rng.integers(1, 280))), ("127.0.0.1", r.port))
+            # a valid frame with a broken CRC
+            buf = bytearray(peer.mav.local_position_ned_encode(peer.t_ms, 9, 9, 9, 9, 9, 9).pack(peer.mav))
+            buf[-1] ^= 0xFF
+            garbage.sendto(bytes(buf), ("127.0.0.1", r.port))
+        z = -2.0 + 0.01 * k
+        sp = peer.step(pos=(0.01 * k, -0.005 * k, z), vel=(0.3, -0.1, 0.2),
+                       rpy=(0.01, -0.02, 0.1 + 0.001 * k), rates=(0.01, 0.0, -0.01))
+        assert sp is not None
+        out.append((tuple(sp.q), sp.body_roll_rate, sp.body_pitch_rate, sp.body_yaw_rate, sp.thrust))
+    return out
+
+
+def test_foreign_and_garbage_do_not_change_commands(running):
+    r1 = running()
+    p1 = Peer(r1.port)
+    try:
+        clean = _flight(r1, p1)
+    finally:
+        r1.stop()
+        p1.close()
+    r2 = running()
+    p2 = Peer(r2.port)
+    intruders = [Peer(r2.port, sysid=2, compid=1), Peer(r2.port, sysid=1, compid=190)]
+    garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        dirty = _flight(r2, p2, intruders, garbage)
+        c = r2.svc.link.counters
+        assert c["foreign"] >= 40 * 4 and c["bad_data"] >= 40
+    finally:
+        r2.stop()
+        p2.close()
+        for it in intruders:
+            it.close()
+        garbage.close()
+    assert dirty == clean
+
+
+def test_signing_required_drops_unsigned(running, tmp_path):
+    keyfile = tmp_path / "key"
+    keyfile.write_bytes(KEY)
+    keyfile.chmod(0o600)
+    ov = {"signing": {"key_file": str(keyfile), "require_signed": True}}
+    r = running(overrides=ov)
+    peer = Peer(r.port, key=KEY)
+    unsigned = Peer(r.port)          # the autopilot's ids, no key
+    wrong = Peer(r.port, key=bytes(32))  # the autopilot's ids, wrong key
+    try:
+        connect(peer, r.svc)
+        prime(peer)
+        engage(peer, r.svc)
+        sps = []
+        for _ in range(15):
+            for fake in (unsigned, wrong):
+                fake.t_ms = peer.t_ms
+                fake.mode = POSCTL
+                fake.heartbeat()  # would be a pilot override if accepted
+                fake.state(pos=(30.0, 30.0, -30.0))
+            sp = peer.step()
+            assert sp is not None
+            sps.append(sp)
+        assert r.svc.phase == "engaged"
+        c = r.svc.link.counters
+        assert c["unsigned_dropped"] >= 30 and c["bad_signature"] >= 30
+        # everything the service sent is signed (13-byte trailer, incompat flag 1)
+        assert all(m.get_msgbuf()[2] & 1 for m in peer.msgs)
+        # the state the controller flew from is the signed autopilot's, never the 30 m fakes
+        np.testing.assert_allclose(r.svc.state.x[:3], (0.0, 0.0, 2.0))
+        assert len(sps) == 15
+    finally:
+        r.stop()
+        for p in (peer, unsigned, wrong):
+            p.close()
+
+
+def test_deadline_miss_sends_the_fallback_plan(running):
+    r = running(overrides={"setpoint": {"deadline_s": 1e-6}})
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        prime(peer)
+        engage(peer, r.svc)
+        for _ in range(10):
+            sp = peer.step()
+            assert sp is not None and np.all(np.isfinite(sp.q))
+        c = r.svc.counters
+        assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9
+        codes = [m.value for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.QP_STATUS]
+        assert tm.QP_STATUS_CODES["fallback_shift"] in codes
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_step_exceptions_and_nan_never_kill_the_link(running):
+    r = running()
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        prime(peer)
+        engage(peer, r.svc)
+        assert peer.step() is not None
+        real_step = r.svc.ctrl.step
+        calls = {"n": 0}
+
+        def broken(t, x):  # fault injection in the controller library
+            calls["n"] += 1
+            out = real_step(t, x)
+            if calls["n"] == 1:
+                raise RuntimeError("injected")
+            out.solution.U[:] = np.nan  # the predicted state and the thrust become NaN
+            out.u[:] = np.nan
+            return out
+
+        r.svc.ctrl.step = broken
+        for _ in range(5):
+            sp = peer.step(timeout=0.03)  # states keep coming (faster than the stale limit)
+            assert sp is None or np.all(np.isfinite(sp.q)) and np.isfinite(sp.thrust)
+        assert r.svc.counters["step_errors"] >= 3 and r.svc.counters["nonfinite_setpoints"] >= 2
+        assert r.svc.phase == "stale_state"
+        assert any("step error" in t for t in peer.texts())
+        # the loop is alive: heartbeats go on
+        n_hb = sum(1 for m in peer.msgs if m.get_type() == "HEARTBEAT")
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.3:
+            peer.heartbeat()
+            peer.pump(0.1)
+        assert sum(1 for m in peer.msgs if m.get_type() == "HEARTBEAT") > n_hb
+        for m in peer.setpoints():
+            assert np.all(np.isfinite(m.q)) and np.isfinite(m.thrust)
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_tlog_has_both_directions(running, tmp_path):
+    r = running()
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        prime(peer)
+    finally:
+        r.stop()
+        peer.close()
+    tlogs = list((tmp_path / "tlogs").glob("*.tlog"))
+    assert len(tlogs) == 1
+    m = mavutil.mavlink_connection(str(tlogs[0]))
+    seen = set()
+    while True:
+        msg = m.recv_msg()
+        if msg is None:
+            break
+        seen.add((msg.get_type(), msg.get_srcComponent()))
+    assert ("SET_ATTITUDE_TARGET", 191) in seen and ("HEARTBEAT", 191) in seen
+    assert ("LOCAL_POSITION_NED", 1) in seen and ("ATTITUDE", 1) in seen and ("HEARTBEAT", 1) in seen
