@@ -290,3 +290,34 @@ def test_bench_runs_and_reports_time_and_rss(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "analysis wall time:" in out and "peak RSS:" in out
     assert "npe_avg_m 0.1200 (built with 0.12), setpoint_rate_hz 50.00" in out
+
+
+def _brute_polyline_distance(p, v):
+    a, b = v[:-1], v[1:]
+    ab = b - a
+    L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+    s = np.clip(np.einsum("kij,ij->ki", p[:, None, :] - a[None], ab) / L2, 0, 1)
+    d = p[:, None, :] - (a[None] + s[..., None] * ab[None])
+    return np.sqrt(np.min(np.einsum("kij,kij->ki", d, d), axis=1))
+
+
+def test_repeated_laps_collapse_to_one_chain_with_the_same_errors():
+    from roam_mav.analyze.core import reference_chains
+
+    a = 2 * np.pi * np.arange(100) / 100
+    lap = np.c_[2 * np.cos(a), 2 * np.sin(a), -2 * np.ones(100)].astype(np.float32).astype(float)
+    ref = np.vstack([lap] * 30 + [lap[:37]])  # 30 laps and a bit, exactly repeated (float32)
+    chains = reference_chains(ref)
+    # one lap and its closing segment, split in two where it closes: distinct vertices in each
+    assert len(chains) == 2 and sum(len(c) - 1 for c in chains) == 100
+    assert all(len(np.unique(c, axis=0)) == len(c) for c in chains)
+    rng = np.random.default_rng(3)
+    p = ref[rng.integers(0, len(ref), 400)] + rng.normal(scale=0.2, size=(400, 3))
+    r = npe_from_samples(p, ref)
+    assert np.all(r.errors <= PathDistance(ref)(p) + 1e-12)  # never worse than the whole sequence
+    assert r.errors == pytest.approx(_brute_polyline_distance(p, ref), abs=1e-12)
+    # a path that revisits part of itself, then goes elsewhere: several chains, same point set
+    ref2 = np.vstack([lap[:60], lap[20:50], np.c_[np.linspace(0, 5, 40), np.zeros(40), -3 * np.ones(40)]])
+    assert len(reference_chains(ref2)) > 1
+    p2 = rng.normal(scale=2.0, size=(300, 3))
+    assert npe_from_samples(p2, ref2).errors == pytest.approx(_brute_polyline_distance(p2, ref2), abs=1e-9)

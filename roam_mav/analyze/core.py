@@ -110,22 +110,82 @@ class NpeResult:
     terminal_m: float | None
 
 
+MAX_CHAINS = 64
+
+
+def reference_chains(ref_points) -> list[np.ndarray]:
+    """The reference polyline as few pieces without repeated segments.
+
+    A reference flown lap after lap repeats its segments exactly (REF_NED is float32), and a
+    k-d tree over hundreds of coincident laps is very slow to query. The polyline as a set of
+    points is unchanged by dropping the segments that repeat an earlier one; what is left
+    splits into chains of consecutive segments (one for repeated laps), each split again where
+    it returns to one of its own vertices, so that every piece's vertices are distinct (the
+    nearest vertex, which PathDistance refines from, is then unique). The minimum over the
+    pieces checks at least the segments PathDistance on the whole sequence would. More than
+    ``MAX_CHAINS`` pieces: the whole polyline, as it came.
+    """
+    r = np.asarray(ref_points, float).reshape(-1, 3)
+    r = r[np.all(np.isfinite(r), axis=1)]
+    if len(r) > 1:  # repeated points (hover) add nothing to the polyline but zero-length segments
+        r = r[np.r_[True, np.any(np.diff(r, axis=0) != 0, axis=1)]]
+    if len(r) < 3:
+        return [r] if len(r) else []
+    seg = np.hstack([r[:-1], r[1:]])
+    _, first = np.unique(seg, axis=0, return_index=True)
+    if len(first) == len(seg):
+        chains = [r]
+    else:
+        keep = np.zeros(len(seg), bool)
+        keep[first] = True
+        idx = np.nonzero(keep)[0]
+        breaks = np.nonzero(np.diff(idx) != 1)[0]
+        if len(breaks) + 1 > MAX_CHAINS:
+            return [r]
+        starts = np.r_[idx[0], idx[breaks + 1]]
+        ends = np.r_[idx[breaks], idx[-1]]  # last segment index of each chain
+        chains = [r[a : b + 2] for a, b in zip(starts, ends, strict=True)]
+    out = []
+    for c in chains:
+        out += _split_repeated_vertices(c)
+    return out if len(out) <= MAX_CHAINS else [r]
+
+
+def _split_repeated_vertices(c: np.ndarray) -> list[np.ndarray]:
+    """Split a chain where it comes back to one of its own vertices (a closed lap), so that
+    each piece's nearest vertex - what PathDistance refines from - is unique in the piece."""
+    _, inv, cnt = np.unique(c, axis=0, return_inverse=True, return_counts=True)
+    if np.all(cnt == 1):
+        return [c]
+    inv = inv.reshape(-1)
+    pieces, start, seen = [], 0, set()
+    for j, k in enumerate(inv.tolist()):
+        if k in seen:
+            pieces.append(c[start:j])
+            start = j - 1
+            seen = {int(inv[j - 1])}
+        seen.add(k)
+    pieces.append(c[start:])
+    return pieces
+
+
 def npe_from_samples(positions, ref_points) -> NpeResult:
     """Nearest-point error of ``positions`` (N, 3) against the polyline through ``ref_points``
     (M, 3), in order - the definition shared by ``roam-mav analyze`` and the live figure.
 
-    Both in the same frame (local NED for the service). Empty input gives ``None`` figures.
+    Both in the same frame (local NED for the service); non-finite rows are ignored. The
+    distance is ``roam_mav.metrics.PathDistance`` against the polyline (taken as the chains of
+    :func:`reference_chains`, the same point set). ``avg_m`` is the mean over the samples,
+    ``terminal_m`` the last sample's error; empty input gives ``None`` figures.
     """
     p = np.asarray(positions, float).reshape(-1, 3)
-    r = np.asarray(ref_points, float).reshape(-1, 3)
-    ok = np.all(np.isfinite(p), axis=1)
-    p = p[ok]
-    r = r[np.all(np.isfinite(r), axis=1)]
-    if len(r) > 1:  # repeated points (hover) add nothing to the polyline but zero-length segments
-        r = r[np.r_[True, np.any(np.diff(r, axis=0) != 0, axis=1)]]
-    if len(p) == 0 or len(r) == 0:
+    p = p[np.all(np.isfinite(p), axis=1)]
+    chains = reference_chains(ref_points)
+    if len(p) == 0 or not chains:
         return NpeResult(np.zeros(0), None, None)
-    e = rm_metrics.PathDistance(r)(p)
+    e = rm_metrics.PathDistance(chains[0])(p)
+    for c in chains[1:]:
+        e = np.minimum(e, rm_metrics.PathDistance(c)(p))
     return NpeResult(e, float(np.mean(e)), float(e[-1]))
 
 
@@ -358,9 +418,10 @@ def analyze_streams(
         src = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
         if len(srcs) > 1:
             notes.append(f"LOCAL_POSITION_NED from {len(srcs)} sources; using {_src_str(src)}")
-        lpn = lpn[lpn[:, 1] == src]
+        if len(srcs) > 1:  # no copy in the usual single-source case
+            lpn = lpn[lpn[:, 1] == src]
         t_pos_us = lpn[:, 0]
-        pos = lpn[:, 3:6].copy()
+        pos = lpn[:, 3:6]
         boot_ms = lpn[:, 2]
         position_source = f"LOCAL_POSITION_NED from {_src_str(src)}"
     elif len(s.gpi):
@@ -427,7 +488,8 @@ def analyze_streams(
     if len(att):
         srcs, cnt = np.unique(att[:, 1], return_counts=True)
         asrc = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
-        att = att[att[:, 1] == asrc]
+        if len(srcs) > 1:
+            att = att[att[:, 1] == asrc]
 
     # ---- engagement -----------------------------------------------------------------------
     fs = _sorted(s.nvf[tm.FAILSAFE])

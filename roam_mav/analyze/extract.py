@@ -1,20 +1,22 @@
 """Turn the record stream into compact arrays (one pass, no message objects kept).
 
-Each stream is an ``array('d')`` of interleaved rows, reshaped into a numpy array at the end;
-``t`` is always the tlog timestamp in microseconds since the epoch (exact in float64).
+The scanner gathers the raw payloads of the wanted message ids back to back (plus log time
+and source per record), without a Python call per record; they are decoded afterwards in one
+go with numpy structured dtypes built from pymavlink's own wire formats. The result holds
+float64 rows per stream; ``t`` is the tlog timestamp in microseconds since the epoch (exact
+in float64).
 """
 
 from __future__ import annotations
 
-import struct
-from array import array
+import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from roam_mav import telemetry as tm
 
-from .reader import ScanReport, scan
+from .reader import Collected, ScanReport, _ml, scan
 
 MAX_EVENTS_TEXT = 20000
 
@@ -41,10 +43,6 @@ DEBUG_VECT_NAMES = (tm.REF_NED, tm.DHAT_LIN, tm.DHAT_ANG, tm.DTRU_LIN, tm.DTRU_A
 NVF_NAMES = (tm.SOLVE_US, tm.ITERS, tm.STEP_US, tm.WARM_START, tm.FAILSAFE, tm.QP_STATUS, tm.NPE)
 
 
-def _key(name: str) -> bytes:
-    return name.encode().ljust(10, b"\0")[:10]
-
-
 @dataclass
 class Streams:
     """Arrays extracted from one tlog (rows; column names in the comments)."""
@@ -62,106 +60,111 @@ class Streams:
     other_nvf: dict[str, int] = field(default_factory=dict)
 
 
+_NP = {"I": "<u4", "i": "<i4", "H": "<u2", "h": "<i2", "B": "u1", "b": "i1", "f": "<f4", "d": "<f8",
+       "Q": "<u8", "q": "<i8", "c": "S1"}
+
+
+def wire_dtype(msgid: int) -> np.dtype:
+    """numpy dtype of a message's payload in wire order, from pymavlink's struct format."""
+    cls = _ml.mavlink_map[msgid]
+    fmt = cls.unpacker.format
+    fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
+    fields = []
+    for (count, code), name in zip(re.findall(r"(\d*)([A-Za-z])", fmt.lstrip("<")), cls.ordered_fieldnames,
+                                   strict=True):
+        n = int(count) if count else 1
+        if code == "s":
+            fields.append((name, f"S{n}"))
+        elif n > 1:
+            fields.append((name, _NP[code], (n,)))
+        else:
+            fields.append((name, _NP[code]))
+    dt = np.dtype(fields)
+    assert dt.itemsize == cls.unpacker.size, (msgid, dt, cls.unpacker.size)
+    return dt
+
+
+def _records(c: Collected) -> np.ndarray:
+    dt = wire_dtype(c.msgid)
+    return np.frombuffer(c.payloads, dtype=dt) if len(c) else np.zeros(0, dt)
+
+
+def _cols(c: Collected, rec: np.ndarray, names, mask=None) -> np.ndarray:
+    """float64 rows: t, src, then the named fields."""
+    t = np.frombuffer(c.t_us, dtype=np.int64) if len(c) else np.zeros(0, np.int64)
+    src = np.frombuffer(c.src, dtype=np.uint16) if len(c) else np.zeros(0, np.uint16)
+    if mask is not None:
+        t, src, rec = t[mask], src[mask], rec[mask]
+    out = np.empty((len(rec), 2 + len(names)))
+    out[:, 0] = t
+    out[:, 1] = src
+    for k, n in enumerate(names):
+        out[:, 2 + k] = rec[n]
+    return out
+
+
+WANTED = (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, HEARTBEAT, *SETPOINT_IDS, DEBUG_VECT,
+          NAMED_VALUE_FLOAT, STATUSTEXT)
+
+
 def extract(path, progress=None) -> tuple[Streams, ScanReport]:
-    lpn, att, gpi, sp, hb = array("d"), array("d"), array("d"), array("d"), array("d")
-    dv = {_key(n): array("d") for n in DEBUG_VECT_NAMES}
-    nvf = {_key(n): array("d") for n in NVF_NAMES}
-    other_dv: dict[bytes, int] = {}
-    other_nvf: dict[bytes, int] = {}
-    texts: list = []
-    dropped = [0]
+    rep = scan(path, progress=progress, collect=WANTED)
+    col = rep.collected
+    rep.collected = {}  # the payloads are decoded below and dropped
 
-    u_lpn = struct.Struct("<Iffffff").unpack
-    u_gpi = struct.Struct("<IiiiihhhH").unpack
-    u_hb = struct.Struct("<IBBBBB").unpack
-    u_dv = struct.Struct("<Qfff10s").unpack
-    u_nvf = struct.Struct("<If10s").unpack
-    u_st = struct.Struct("<B50sHB").unpack
-    u_f = struct.Struct("<f").unpack_from
-    u_sp84 = struct.Struct("<Ifff").unpack_from
-    ext_lpn, ext_att, ext_gpi, ext_sp, ext_hb = lpn.extend, att.extend, gpi.extend, sp.extend, hb.extend
-    dv_get, nvf_get = dv.get, nvf.get
-    nan = float("nan")
+    def take(mid, names, mask=None):
+        c = col.pop(mid)
+        rec = _records(c)
+        out = _cols(c, rec, names, None if mask is None else mask(rec))
+        del c, rec
+        return out
 
-    def h_lpn(t, src, p):
-        ext_lpn((t, src) + u_lpn(p))
+    lpn = take(LOCAL_POSITION_NED, ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"))
+    att = take(ATTITUDE, ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"))
+    gpi = take(GLOBAL_POSITION_INT, ("time_boot_ms", "lat", "lon", "alt", "relative_alt"))
+    hb = take(HEARTBEAT, ("custom_mode", "type", "autopilot", "base_mode", "system_status"))
 
-    def h_att(t, src, p):
-        ext_att((t, src) + u_lpn(p))
+    sps = []
+    for mid in SETPOINT_IDS:
+        c = col.pop(mid)
+        if not len(c):
+            continue
+        rec = _records(c)
+        rows = _cols(c, rec, ())
+        sp = np.full((len(rows), 6), np.nan)
+        sp[:, :2] = rows
+        sp[:, 2] = mid
+        if mid == SET_ATTITUDE_TARGET:
+            sp[:, 3] = rec["thrust"]
+        elif mid == SET_POSITION_TARGET_LOCAL_NED:
+            sp[:, 3], sp[:, 4], sp[:, 5] = rec["x"], rec["y"], rec["z"]
+        sps.append(sp)
+    setpoints = np.concatenate(sps) if sps else np.zeros((0, 6))
+    if len(sps) > 1:
+        setpoints = setpoints[np.argsort(setpoints[:, 0], kind="stable")]
 
-    def h_gpi(t, src, p):
-        ext_gpi((t, src) + u_gpi(p)[:5])
+    def named(mid, ours, fields):
+        c = col.pop(mid)
+        rec = _records(c)
+        names = rec["name"] if len(rec) else np.zeros(0, "S10")
+        out = {n: _cols(c, rec, fields, names == n.encode()) for n in ours}
+        other = {}
+        if len(names):
+            known = np.isin(names, [n.encode() for n in ours])
+            vals, cnt = np.unique(names[~known], return_counts=True)
+            other = {v.decode("ascii", "replace"): int(k) for v, k in zip(vals, cnt, strict=True)}
+        return out, other
 
-    def h_hb(t, src, p):
-        ext_hb((t, src) + u_hb(p)[:5])
+    dv, other_dv = named(DEBUG_VECT, DEBUG_VECT_NAMES, ("time_usec", "x", "y", "z"))
+    nvf, other_nvf = named(NAMED_VALUE_FLOAT, NVF_NAMES, ("time_boot_ms", "value"))
 
-    def h_sp82(t, src, p):
-        ext_sp((t, src, 82.0, u_f(p, 32)[0], nan, nan))
-
-    def h_sp84(t, src, p):
-        ext_sp((t, src, 84.0) + u_sp84(p)[1:])
-
-    def h_sp_other(mid):
-        def h(t, src, p):
-            ext_sp((t, src, float(mid), nan, nan, nan))
-
-        return h
-
-    def h_dv(t, src, p):
-        tu, x, y, z, name = u_dv(p)
-        a = dv_get(name)
-        if a is not None:
-            a.extend((t, src, tu, x, y, z))
-        else:
-            other_dv[name] = other_dv.get(name, 0) + 1
-
-    def h_nvf(t, src, p):
-        tb, v, name = u_nvf(p)
-        a = nvf_get(name)
-        if a is not None:
-            a.extend((t, src, tb, v))
-        else:
-            other_nvf[name] = other_nvf.get(name, 0) + 1
-
-    def h_st(t, src, p):
-        sev, text, _id, _chunk = u_st(p)
-        if len(texts) < MAX_EVENTS_TEXT:
-            texts.append((t, src, sev, text.split(b"\0", 1)[0].decode("utf-8", "replace")))
-        else:
-            dropped[0] += 1
-
-    handlers = {
-        LOCAL_POSITION_NED: h_lpn,
-        ATTITUDE: h_att,
-        GLOBAL_POSITION_INT: h_gpi,
-        HEARTBEAT: h_hb,
-        SET_ATTITUDE_TARGET: h_sp82,
-        SET_POSITION_TARGET_LOCAL_NED: h_sp84,
-        SET_POSITION_TARGET_GLOBAL_INT: h_sp_other(86),
-        SET_ACTUATOR_CONTROL_TARGET: h_sp_other(139),
-        DEBUG_VECT: h_dv,
-        NAMED_VALUE_FLOAT: h_nvf,
-        STATUSTEXT: h_st,
-    }
-    rep = scan(path, handlers, progress=progress)
-
-    def mat(a, cols):
-        return np.frombuffer(a, dtype=float).reshape(-1, cols) if len(a) else np.zeros((0, cols))
-
-    def dec(k: bytes) -> str:
-        return k.split(b"\0", 1)[0].decode("ascii", "replace")
-
-    s = Streams(
-        lpn=mat(lpn, 9),
-        att=mat(att, 9),
-        gpi=mat(gpi, 7),
-        setpoints=mat(sp, 6),
-        heartbeats=mat(hb, 7),
-        dv={dec(k): mat(a, 6) for k, a in dv.items()},
-        nvf={dec(k): mat(a, 4) for k, a in nvf.items()},
-        statustext=texts,
-        statustext_dropped=dropped[0],
-        other_dv={dec(k): n for k, n in other_dv.items()},
-        other_nvf={dec(k): n for k, n in other_nvf.items()},
-    )
+    c = col.pop(STATUSTEXT)
+    rec = _records(c)
+    texts = []
+    for k in range(min(len(rec), MAX_EVENTS_TEXT)):
+        texts.append((float(c.t_us[k]), int(c.src[k]), int(rec["severity"][k]),
+                      rec["text"][k].split(b"\0", 1)[0].decode("utf-8", "replace")))
+    s = Streams(lpn=lpn, att=att, gpi=gpi, setpoints=setpoints, heartbeats=hb, dv=dv, nvf=nvf,
+                statustext=texts, statustext_dropped=max(0, len(rec) - MAX_EVENTS_TEXT),
+                other_dv=other_dv, other_nvf=other_nvf)
     return s, rep

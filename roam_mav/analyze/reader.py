@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import os
 import struct
+from array import array
 from dataclasses import dataclass, field
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -80,6 +81,7 @@ class ScanReport:
     unknown_ids: dict[int, int] = field(default_factory=dict)
     counts: dict[int, int] = field(default_factory=dict)
     first_t_us: int | None = None
+    collected: dict = field(default_factory=dict)   # msgid -> Collected
     last_t_us: int | None = None
 
     def message_counts(self) -> dict[str, int]:
@@ -133,14 +135,42 @@ def _frame_at(buf: bytes, i: int) -> bool:
     return _fast_crc(ex, _fast_crc(buf[i + 1:pend])) == (buf[pend] | (buf[pend + 1] << 8))
 
 
-def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) -> ScanReport:
-    """Walk every record of ``path`` once, calling ``handlers[msgid](t_us, src, payload)``.
+class Collected:
+    """The records of one message id gathered by :func:`scan` ``collect``: the payloads
+    (zero-padded to the full length) back to back, their log times (us) and sources."""
 
-    ``src`` is ``sysid << 8 | compid``; ``payload`` is zero-padded to the message's full
-    length. ``progress`` is a callable taking the number of bytes consumed, or None.
+    __slots__ = ("msgid", "size", "payloads", "t_us", "src")
+
+    def __init__(self, msgid: int):
+        self.msgid = msgid
+        self.size = _FLEN[msgid]
+        self.payloads = bytearray()
+        self.t_us = array("q")
+        self.src = array("H")
+
+    def __len__(self) -> int:
+        return len(self.t_us)
+
+
+def scan(path, handlers: dict | None = None, progress=None, report: ScanReport | None = None,
+         collect=()) -> ScanReport:
+    """Walk every record of ``path`` once.
+
+    ``handlers[msgid](t_us, src, payload)`` is called for the ids it names (``src`` is
+    ``sysid << 8 | compid``; ``payload`` is zero-padded to the message's full length); the
+    records of the ids in ``collect`` are gathered in ``report.collected[msgid]``
+    (:class:`Collected`, the fast path: no Python call per record, decode them afterwards with
+    numpy). ``progress`` is a callable taking the number of bytes consumed, or None.
     Raises :class:`TlogError` when not a single valid record is found.
     """
     rep = report or ScanReport(path=str(path))
+    handlers = handlers or {}
+    col = {}
+    for mid in collect:
+        c = rep.collected.setdefault(mid, Collected(mid))
+        col[mid] = (c.payloads.extend, c.t_us.append, c.src.append, c.size)
+    col_of = col.get
+    zeros = [bytes(k) for k in range(256)]
     file_bytes = os.path.getsize(path)
     rep.file_bytes = file_bytes
     extra_of = _EXTRA.get
@@ -269,6 +299,16 @@ def scan(path, handlers: dict, progress=None, report: ScanReport | None = None) 
             records += 1
             good_bytes += end - i
             counts[mid] = counts.get(mid, 0) + 1
+            c = col_of(mid)
+            if c is not None:
+                pe, ta, sa, fl = c
+                pe(buf[p0:pend])
+                if plen < fl:
+                    pe(zeros[fl - plen])
+                ta(t)
+                sa((buf[so] << 8) | buf[so + 1])
+                i = end
+                continue
             h = handler_of(mid)
             if h is not None:
                 payload = buf[p0:pend]
