@@ -175,7 +175,10 @@ def test_malformed_and_foreign_messages_do_not_change_the_vehicle(start):
            dict(q=tilt, thrust=1.5),
            dict(q=tilt, thrust=-0.2)]
 
+    calls = []
+
     def on_lpn(m):
+        calls.append(m.time_boot_ms)
         for b in bad:
             c.mav.set_attitude_target_send(m.time_boot_ms, 1, 1, 7, list(b["q"]), 0, 0, 0, b["thrust"])
         c.mav.set_attitude_target_send(m.time_boot_ms, 7, 1, 7, list(tilt), 0, 0, 0, 0.9)   # other system
@@ -198,7 +201,9 @@ def test_malformed_and_foreign_messages_do_not_change_the_vehicle(start):
     assert hb.custom_mode == OFFBOARD and hb.base_mode & 128
     code = p.close()
     assert code == 0
-    assert "setpoints_rejected 250" in p.output and "foreign_messages 102" in p.output
+    n = len(calls)
+    assert n >= 50
+    assert f"setpoints_rejected {5 * n}," in p.output and f"foreign_messages {2 * n + 2}," in p.output
 
 
 def test_random_bytes_are_survived_and_sigterm_stops_cleanly(start):
