@@ -321,3 +321,17 @@ def test_repeated_laps_collapse_to_one_chain_with_the_same_errors():
     assert len(reference_chains(ref2)) > 1
     p2 = rng.normal(scale=2.0, size=(300, 3))
     assert npe_from_samples(p2, ref2).errors == pytest.approx(_brute_polyline_distance(p2, ref2), abs=1e-9)
+
+
+def test_long_statustext_chunks_are_joined(tmp_path):
+    ml = mavutil.mavlink
+    fl = FlightLog(tmp_path, prefix="st")
+    long = "roam-mav: stale_state: state stale 102 ms, setpoints stopped, waiting"
+    a, b = long[:50].encode(), long[50:].encode()
+    fl._put(0.1, ml.MAVLink_statustext_message(ml.MAV_SEVERITY_WARNING, a, 7, 0), fl.svc)
+    fl._put(0.2, ml.MAVLink_statustext_message(ml.MAV_SEVERITY_INFO, b"short one", 0, 0), fl.ap)
+    fl._put(0.3, ml.MAVLink_statustext_message(ml.MAV_SEVERITY_WARNING, b, 7, 1), fl.svc)
+    fl._put(0.4, ml.MAVLink_statustext_message(ml.MAV_SEVERITY_WARNING, b"next", 8, 0), fl.svc)
+    fa = analyze_tlog(fl.close())
+    texts = [(round(e["t_s"], 1), e["text"]) for e in fa.events if e["type"] == "statustext"]
+    assert texts == [(0.0, long), (0.1, "short one"), (0.3, "next")]

@@ -161,9 +161,23 @@ def extract(path, progress=None) -> tuple[Streams, ScanReport]:
     c = col.pop(STATUSTEXT)
     rec = _records(c)
     texts = []
+    open_chunks: dict = {}  # (src, id) -> (index in texts, last chunk_seq): MAVLink 2 long texts
     for k in range(min(len(rec), MAX_EVENTS_TEXT)):
-        texts.append((float(c.t_us[k]), int(c.src[k]), int(rec["severity"][k]),
-                      rec["text"][k].split(b"\0", 1)[0].decode("utf-8", "replace")))
+        src, tid, seq = int(c.src[k]), int(rec["id"][k]), int(rec["chunk_seq"][k])
+        raw = rec["text"][k]
+        text = raw.split(b"\0", 1)[0].decode("utf-8", "replace")
+        prev = open_chunks.get((src, tid)) if tid else None
+        if prev is not None and seq == prev[1] + 1:
+            j = prev[0]
+            texts[j] = texts[j][:3] + (texts[j][3] + text,)
+        else:
+            texts.append((float(c.t_us[k]), src, int(rec["severity"][k]), text))
+            j = len(texts) - 1
+        if tid:
+            if len(raw) == 50 and b"\0" not in raw:  # a full chunk: more may follow
+                open_chunks[(src, tid)] = (j, seq)
+            else:
+                open_chunks.pop((src, tid), None)
     s = Streams(lpn=lpn, att=att, gpi=gpi, setpoints=setpoints, heartbeats=hb, dv=dv, nvf=nvf,
                 statustext=texts, statustext_dropped=max(0, len(rec) - MAX_EVENTS_TEXT),
                 other_dv=other_dv, other_nvf=other_nvf)
