@@ -192,7 +192,8 @@ def solve_histogram(flights, out: Path):
                 label=f"{_label(fa)}: median {np.median(v):.0f} us, max {np.max(v):.0f} us",
             )
     ax.set_xlabel("QP solve time (us)  [last bin: >= p99.9]")
-    ax.set_ylabel("steps")
+    ax.set_ylabel("steps (log scale)")
+    ax.set_yscale("log")
     ax.set_title("Solve-time histogram")
     ax.legend(fontsize=8)
     fig.tight_layout()
@@ -208,13 +209,15 @@ def setpoint_rate(flights, out: Path):
     for i, fa in enumerate(flights):
         t = fa.series.t_setpoints
         if len(t) > 1:
-            edges = np.arange(np.floor(t[0]), np.ceil(t[-1]) + 1.0, 1.0)
-            if len(edges) < 2:
-                edges = np.array([t[0], t[0] + 1.0])
+            # 1 s bins from the first setpoint; the last, partial bin is scaled to its width
+            edges = t[0] + np.arange(0.0, np.floor(t[-1] - t[0]) + 1.0)
+            if edges[-1] < t[-1]:
+                edges = np.append(edges, t[-1])
+            edges[-1] = np.nextafter(edges[-1], np.inf)
             cnt, _ = np.histogram(t, bins=edges)
             ax.step(
                 edges[:-1],
-                cnt,
+                cnt / np.diff(edges),
                 where="post",
                 color=COLORS[i % len(COLORS)],
                 lw=1,
