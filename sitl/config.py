@@ -159,6 +159,9 @@ class TelemetryConfig:
     local_position_ned_hz: float = field(50.0, doc="LOCAL_POSITION_NED", min=0.0)
     global_position_int_hz: float = field(5.0, doc="GLOBAL_POSITION_INT", min=0.0)
     odometry_hz: float = field(0.0, doc="ODOMETRY", min=0.0)
+    odometry_velocity_frame: str = field("ned", doc="ODOMETRY velocity: local NED with child_frame_id "
+                                         "LOCAL_NED (PX4 v1.14+) or body FRD with child_frame_id "
+                                         "BODY_FRD (older PX4)", choices=("ned", "body_frd"))
     attitude_target_hz: float = field(10.0, doc="ATTITUDE_TARGET", min=0.0)
     home_position_hz: float = field(0.5, doc="HOME_POSITION", min=0.0)
     ground_truth_hz: float = field(50.0, doc="DEBUG_VECT DTRU_LIN / DTRU_ANG (simulation only)",

@@ -130,14 +130,19 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
                                      _i16(u[0] * 100), _i16(u[1] * 100), _i16(u[2] * 100), hdg)
     elif mid == ODOMETRY:
         p, u, q, r = s["pos"], s["vel"], s["q"], s["rates"]
-        # PX4 streams ODOMETRY with the velocity in the child frame (body FRD)
-        w, x, y, z = q
-        bx = (1 - 2 * (y * y + z * z)) * u[0] + 2 * (x * y + w * z) * u[1] + 2 * (x * z - w * y) * u[2]
-        by = 2 * (x * y - w * z) * u[0] + (1 - 2 * (x * x + z * z)) * u[1] + 2 * (y * z + w * x) * u[2]
-        bz = 2 * (x * z + w * y) * u[0] + 2 * (y * z - w * x) * u[1] + (1 - 2 * (x * x + y * y)) * u[2]
-        mav.odometry_send(t_us, M.MAV_FRAME_LOCAL_NED, M.MAV_FRAME_BODY_FRD, p[0], p[1], p[2], list(q),
-                          bx, by, bz, r[0], r[1], r[2], NAN_COV, NAN_COV, 0,
-                          M.MAV_ESTIMATOR_TYPE_NAIVE, 100)
+        if v.cfg.telemetry.odometry_velocity_frame == "ned":
+            # PX4 v1.14+: child_frame_id names the velocity frame, the EKF's is local NED
+            child, vel = M.MAV_FRAME_LOCAL_NED, u
+        else:
+            # older PX4: velocity rotated into the body frame
+            w, x, y, z = q
+            child = M.MAV_FRAME_BODY_FRD
+            vel = ((1 - 2 * (y * y + z * z)) * u[0] + 2 * (x * y + w * z) * u[1] + 2 * (x * z - w * y) * u[2],
+                   2 * (x * y - w * z) * u[0] + (1 - 2 * (x * x + z * z)) * u[1] + 2 * (y * z + w * x) * u[2],
+                   2 * (x * z + w * y) * u[0] + 2 * (y * z - w * x) * u[1] + (1 - 2 * (x * x + y * y)) * u[2])
+        mav.odometry_send(t_us, M.MAV_FRAME_LOCAL_NED, child, p[0], p[1], p[2], list(q),
+                          vel[0], vel[1], vel[2], r[0], r[1], r[2], NAN_COV, NAN_COV, 0,
+                          M.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
     elif mid == SYS_STATUS:
         scale = v.plant.thrust_scale()
         volt = int(ap.battery_cells * 4.0 * min(1.05, scale) * 1000)
@@ -147,7 +152,7 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
         mav.sys_status_send(SENSORS, SENSORS, SENSORS | M.MAV_SYS_STATUS_GEOFENCE, 100, volt, current,
                             remaining, 0, 0, 0, 0, 0, 0)
     elif mid == EXTENDED_SYS_STATE:
-        mav.extended_sys_state_send(M.MAV_VTOL_STATE_MC, v.landed_state())
+        mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state())
     elif mid == ATTITUDE_TARGET:
         q = v.att_sp_q
         r = v.inner.rate_sp

@@ -408,3 +408,21 @@ def test_sensor_noise_is_on_the_published_state_only():
     v.reset(pos_ned=(0.0, 0.0, -3.0))
     xs = np.array([v.measured()["pos"][0] for _ in range(2000)])
     assert xs.std() == pytest.approx(0.05, rel=0.1) and v.plant.p[0] == 0.0
+
+
+def test_odometry_velocity_frames():
+    from sitl import telemetry as tm
+
+    class Rec:
+        def odometry_send(self, *a):
+            self.args = a
+
+    for frame, child, expect in (("ned", 1, (1.0, 0.0, 0.0)), ("body_frd", 12, (0.0, -1.0, 0.0))):
+        cfg = load_sitl_config("configs/sitl_calm.toml", {"telemetry": {"odometry_velocity_frame": frame}})
+        v = Vehicle(cfg)
+        v.reset(pos_ned=(0, 0, -5), yaw_rad=math.pi / 2)     # facing east
+        v.plant.v = [1.0, 0.0, 0.0]                          # moving north = to the left
+        r = Rec()
+        assert tm.send_message(r, tm.ODOMETRY, v)
+        assert r.args[1] == 1 and r.args[2] == child         # frame_id LOCAL_NED
+        assert r.args[7:10] == pytest.approx(expect, abs=1e-12)

@@ -293,6 +293,8 @@ def test_set_message_interval_and_telemetry_dropout(start):
     t_lpn = [m.time_boot_ms for t, m in c.log if t == "LOCAL_POSITION_NED"]
     t_att = [m.time_boot_ms for t, m in c.log if t == "ATTITUDE"]
     t_odo = [m.time_usec // 1000 for t, m in c.log if t == "ODOMETRY"]
+    odo = [m for t, m in c.log if t == "ODOMETRY"]
+    assert all((m.frame_id, m.child_frame_id) == (1, 1) for m in odo)   # LOCAL_NED, velocity NED
     assert not any(t == "ATTITUDE_QUATERNION" for t, _m in c.log)
     # ODOMETRY every period too (the first/last may fall outside the recording window)
     assert set(t_lpn[1:-1]) <= set(t_odo) and set(t_odo[1:-1]) <= set(t_lpn)
