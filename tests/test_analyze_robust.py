@@ -182,3 +182,21 @@ def test_progress_callback_counts_every_byte(tmp_path):
     got = []
     scan(path, {}, progress=got.append)
     assert sum(got) == path.stat().st_size and len(got) > 1
+
+
+def test_newer_dialect_extension_bytes_are_accepted(tmp_path):
+    import struct
+
+    from pymavlink.generator.mavcrc import x25crc
+
+    ml = mavutil.mavlink
+    payload = struct.pack("<Iffffff", 1234, 1.5, -2.5, -3.0, 0.0, 0.0, 0.0) + b"\x01\x02\x03\x04"
+    hdr = bytes([0xFD, len(payload), 0, 0, 7, 1, 1]) + (32).to_bytes(3, "little")
+    crc = x25crc(hdr[1:] + payload)
+    crc.accumulate(bytes([ml.MAVLink_local_position_ned_message.crc_extra]))
+    frame = hdr + payload + crc.crc.to_bytes(2, "little")
+    p = tmp_path / "ext.tlog"
+    p.write_bytes(b"".join((1_765_600_000_000_000 + k * 20_000).to_bytes(8, "big") + frame for k in range(5)))
+    fa = analyze_tlog(p)
+    assert fa.records == 5 and fa.skipped == []
+    assert fa.series.pos[0] == pytest.approx([1.5, -2.5, -3.0])

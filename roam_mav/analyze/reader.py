@@ -16,7 +16,8 @@ message ids the analysis wants:
   record's does not is a damaged timestamp: the record is kept with the previous timestamp and
   reported in ``ScanReport.timestamp_repairs``;
 * payloads of MAVLink 2 frames (trailing zeros trimmed) are zero-padded to the full length
-  before they are handed to a handler, so handlers can ``struct.unpack`` them directly.
+  before they are handed to a handler, so handlers can ``struct.unpack`` them directly; a
+  payload longer than our dialect's (extension fields of a newer one) is cut to our length.
 
 The file is read in 1 MiB chunks; nothing but the handlers' own arrays grows with the file.
 """
@@ -251,8 +252,6 @@ def scan(path, handlers: dict | None = None, progress=None, report: ScanReport |
                         if ex is not None:
                             if crc(ex, crc(buf[i + 9 : pend])) != (buf[pend] | (buf[pend + 1] << 8)):
                                 reason = f"bad CRC (msgid {mid})"
-                            elif plen > flen_of(mid):
-                                reason = f"payload too long for msgid {mid}"
                         elif bad_start is not None:
                             reason = f"unknown msgid {mid} while resynchronising"
                         elif mid > MAX_UNKNOWN_ID:
@@ -302,17 +301,21 @@ def scan(path, handlers: dict | None = None, progress=None, report: ScanReport |
             c = col_of(mid)
             if c is not None:
                 pe, ta, sa, fl = c
-                pe(buf[p0:pend])
-                if plen < fl:
+                if plen == fl:
+                    pe(buf[p0:pend])
+                elif plen < fl:
+                    pe(buf[p0:pend])
                     pe(zeros[fl - plen])
+                else:  # a newer dialect's extension fields: ours are the first fl bytes
+                    pe(buf[p0 : p0 + fl])
                 ta(t)
                 sa((buf[so] << 8) | buf[so + 1])
                 i = end
                 continue
             h = handler_of(mid)
             if h is not None:
-                payload = buf[p0:pend]
                 fl = flen_of(mid)
+                payload = buf[p0 : p0 + min(plen, fl)]
                 if plen < fl:
                     payload += bytes(fl - plen)
                 h(t, (buf[so] << 8) | buf[so + 1], payload)
