@@ -1,13 +1,19 @@
-"""Flight analysis from tlogs (``roam-mav analyze``); see :mod:`roam_mav.analyze.core` for the
-definitions of the figures.
+"""Flight analysis from tlogs (``roam-mav analyze``). The definitions of the figures are in
+:mod:`roam_mav.analyze.core`; the damage-tolerant reader in :mod:`roam_mav.analyze.reader`.
 
 Library API::
 
     from roam_mav.analyze import analyze_tlog, npe_from_samples, main
-    fa = analyze_tlog("flight.tlog")        # -> FlightAnalysis (dataclass)
-    fa.npe_avg_m, fa.to_dict(), fa.to_json()
+    fa = analyze_tlog("flight.tlog")        # -> FlightAnalysis (dataclass); TlogError if not a tlog
+    fa.npe_avg_m, fa.npe_terminal_m, fa.setpoint_rate_hz, fa.events, fa.unavailable
+    fa.to_dict(), fa.to_json()              # JSON: null for what the log cannot tell
+    fa.series                               # numpy arrays behind the plots (FlightSeries)
     npe_from_samples(positions_ned, ref_points_ned)   # -> NpeResult(errors, avg_m, terminal_m)
-    main(["flight.tlog", "--out", "dir"])   # the CLI, returns the exit code
+    main(["flight.tlog", "--out", "dir", "--json", "f.json", "--compare", "other.tlog"])  # CLI
+
+The service's live figure should be ``npe_from_samples(its engaged LOCAL_POSITION_NED samples,
+the REF_NED points it sent)`` so that it and ``analyze``'s ``npe_avg_m`` agree by construction.
+Benchmark: ``python -m roam_mav.analyze.bench`` (one hour at 50 Hz; ``--tlog PATH`` for a real one).
 """
 
 from __future__ import annotations
