@@ -103,7 +103,8 @@ class EngageConfig:
     auto_engage: bool = field(False, doc="true: stream, then ask for OFFBOARD / GUIDED_NOGPS "
                               "ourselves; false: wait for the pilot to switch")
     arm: bool = field(False, doc="with auto_engage: arm the vehicle if it is disarmed")
-    prime_s: float = field(1.2, doc="setpoint stream before asking for the mode (PX4 needs > 1 s)",
+    prime_s: float = field(1.2, doc="setpoint stream (vehicle time) before asking for the mode (PX4 "
+                           "needs > 1 s)",
                            min=0.0)
     min_altitude_m: float = field(1.0, doc="auto_engage only above this height over the local "
                                   "origin (0: anywhere, also on the ground)", min=0.0)

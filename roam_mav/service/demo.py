@@ -130,68 +130,125 @@ class Gcs:
         self.conn.close()
 
 
-def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
-        service_config: str | None = None, extra_service: list[str] | None = None,
-        extra_sitl: list[str] | None = None, quiet: bool = False) -> dict:
-    """One flight: SITL + service + this ground station. Returns the figures and paths."""
-    run_dir = out_dir / controller
-    log_dir = run_dir / "tlogs"
-    log_dir.mkdir(parents=True, exist_ok=True)
-    port = free_udp_port()
-    gcs = Gcs()
-    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
-    scfg = service_config or str(ROOT / "configs" / "service_demo.toml")
-    svc_cmd = [sys.executable, "-m", "roam_mav.cli", "run", "--config", scfg,
-               "--connect", f"udpin:127.0.0.1:{port}", "--log-dir", str(log_dir),
-               "--controller", controller, *(extra_service or [])]
-    sitl_cmd = [sys.executable, "-m", "sitl.main", "--lockstep", "--seed", str(seed),
-                "--link", f"udpout:127.0.0.1:{port}", "--link", f"udpout:127.0.0.1:{gcs.port}",
-                *(["--config", sitl_config] if sitl_config else []), *(extra_sitl or [])]
-    svc = sitl = None
-    t_wall0 = time.monotonic()
-    try:
-        svc = Proc(svc_cmd, run_dir / "service.log")
-        # the service imports torch and builds its QPs (~2 s); the SITL waits for nobody
+class Flight:
+    """SITL + service + this ground station, as separate processes over loopback UDP.
+    ``with Flight(...) as f: f.start(); f.takeoff(); f.wait_engaged(); f.fly(10)``; leaving
+    the block stops everything (SIGTERM, then kill)."""
+
+    def __init__(self, controller: str, run_dir: Path, seed: int = 0, sitl_config: str | None = None,
+                 service_config: str | None = None, extra_service=(), extra_sitl=()):
+        self.controller = controller
+        self.run_dir = Path(run_dir)
+        self.log_dir = self.run_dir / "tlogs"
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.port = free_udp_port()
+        self.gcs = Gcs()
+        self.seed = seed
+        self.sitl_config = sitl_config
+        self.service_config = service_config or str(ROOT / "configs" / "service_demo.toml")
+        self.extra_service = list(extra_service)
+        self.extra_sitl = list(extra_sitl)
+        self.svc: Proc | None = None
+        self.sitl: Proc | None = None
+        self.n_services = 0
+        self.t_engage_sim = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def start_service(self) -> Proc:
+        cmd = [sys.executable, "-m", "roam_mav.cli", "run", "--config", self.service_config,
+               "--connect", f"udpin:127.0.0.1:{self.port}", "--log-dir", str(self.log_dir),
+               "--controller", self.controller, *self.extra_service]
+        self.n_services += 1
+        svc = Proc(cmd, self.run_dir / f"service{'' if self.n_services == 1 else self.n_services}.log")
+        # the service imports torch and builds its QPs (~2 s) before it listens
         deadline = time.monotonic() + 60
         while "roam-mav " not in svc.output() and svc.alive() and time.monotonic() < deadline:
             time.sleep(0.05)
         if not svc.alive():
             raise RuntimeError(f"service exited:\n{svc.output()}")
-        sitl = Proc(sitl_cmd, run_dir / "sitl.log")
+        self.svc = svc
+        return svc
+
+    def start(self) -> None:
+        self.start_service()
+        cmd = [sys.executable, "-m", "sitl.main", "--lockstep", "--seed", str(self.seed),
+               "--link", f"udpout:127.0.0.1:{self.port}", "--link", f"udpout:127.0.0.1:{self.gcs.port}",
+               *(["--config", self.sitl_config] if self.sitl_config else []), *self.extra_sitl]
+        self.sitl = Proc(cmd, self.run_dir / "sitl.log")
+        gcs = self.gcs
         gcs.wait(lambda: gcs.hb is not None, 20, "the SITL's heartbeat")
         # keep the ground-station link light: position at 10 Hz, no attitude, no ground truth
         light = ((mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 10), (mavlink.MAVLINK_MSG_ID_ATTITUDE, 0),
                  (mavlink.MAVLINK_MSG_ID_DEBUG_VECT, 0), (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0))
         for mid, hz in light:
             gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, (1e6 / hz) if hz else -1)
+
+    def takeoff(self) -> None:
+        gcs = self.gcs
         a = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if a.result != mavlink.MAV_RESULT_ACCEPTED:
             raise RuntimeError(f"arming rejected ({a.result}): {gcs.texts[-3:]}")
-        a = gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, float("nan"), float("nan"),
-                        float("nan"), float("nan"))
-        t_takeoff = time.monotonic()
-        gcs.wait(gcs.offboard, 60, "the service to engage OFFBOARD")
-        t_engage_sim = gcs.sim_t
-        say(f"  {controller}: engaged OFFBOARD at sim t = {t_engage_sim:.2f} s "
-            f"({time.monotonic() - t_takeoff:.1f} s after takeoff); flying {duration_s:g} s")
-        t_fly0 = time.monotonic()
-        gcs.wait(lambda: gcs.sim_t >= t_engage_sim + duration_s or not gcs.offboard(),
+        nan = float("nan")
+        gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan)
+
+    def wait_engaged(self, timeout: float = 60.0) -> float:
+        self.gcs.wait(self.gcs.offboard, timeout, "the service to engage OFFBOARD")
+        self.t_engage_sim = self.gcs.sim_t
+        return self.t_engage_sim
+
+    def fly(self, duration_s: float) -> tuple[float, float]:
+        """Until ``duration_s`` of sim time after the engagement; (sim flown, wall) seconds."""
+        gcs = self.gcs
+        t0 = time.monotonic()
+        gcs.wait(lambda: gcs.sim_t >= self.t_engage_sim + duration_s or not gcs.offboard(),
                  max(60.0, duration_s * 5), "the flight")
-        fly_wall = time.monotonic() - t_fly0
+        wall = time.monotonic() - t0
         if not gcs.offboard():
             raise RuntimeError(f"left OFFBOARD during the flight: {gcs.texts[-5:]}")
-        sim_flown = gcs.sim_t - t_engage_sim
-    finally:
-        if svc is not None:
-            svc.stop()
-        if sitl is not None:
-            sitl.stop()
-        gcs.close()
-    tlogs = sorted(log_dir.glob("*.tlog"), key=lambda p: p.stat().st_mtime)
-    if not tlogs:
-        raise RuntimeError(f"no tlog in {log_dir}:\n{svc.output()[-2000:]}")
-    tlog = tlogs[-1]
-    summ = json.loads(next(log_dir.glob(f"{tlog.stem}.summary.json")).read_text())
+        return gcs.sim_t - self.t_engage_sim, wall
+
+    def stop_service(self, sig=signal.SIGTERM) -> int:
+        rc = self.svc.stop(sig) if self.svc is not None else None
+        return rc
+
+    def tlog(self) -> Path:
+        tlogs = sorted(self.log_dir.glob("*.tlog"), key=lambda p: p.stat().st_mtime)
+        if not tlogs:
+            raise RuntimeError(f"no tlog in {self.log_dir}")
+        return tlogs[-1]
+
+    def close(self) -> None:
+        for p in (self.svc, self.sitl):
+            if p is not None:
+                p.stop()
+        self.gcs.close()
+
+
+def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
+        service_config: str | None = None, extra_service=(), extra_sitl=(), quiet: bool = False) -> dict:
+    """One flight: take off, engage, fly, stop. Returns the figures and paths."""
+    say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
+    t_wall0 = time.monotonic()
+    with Flight(controller, Path(out_dir) / controller, seed, sitl_config, service_config,
+                extra_service, extra_sitl) as f:
+        f.start()
+        f.takeoff()
+        t_takeoff = time.monotonic()
+        f.wait_engaged()
+        say(f"  {controller}: engaged OFFBOARD at sim t = {f.t_engage_sim:.2f} s "
+            f"({time.monotonic() - t_takeoff:.1f} s after takeoff); flying {duration_s:g} s")
+        sim_flown, fly_wall = f.fly(duration_s)
+        rc = f.stop_service()
+        if rc != 0:
+            raise RuntimeError(f"service exited with {rc}:\n{f.svc.output()[-2000:]}")
+        tlog = f.tlog()
+        run_dir = f.run_dir
+    summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
     fig = figures_from_tlog(tlog)
     fig.update({
         "tlog": str(tlog),
@@ -201,6 +258,7 @@ def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_c
         "flight_wall_s": fly_wall,
         "lockstep_speedup": sim_flown / fly_wall if fly_wall > 0 else None,
         "wall_s": time.monotonic() - t_wall0,
+        "service_cpu_fraction": summ.get("cpu_fraction"),
         "service_counters": summ.get("counters", {}),
         "link_counters": summ.get("link", {}),
     })

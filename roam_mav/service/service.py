@@ -353,7 +353,7 @@ class Service:
             return
         if phase == PRIMING:
             if self.prime_since is None:
-                self.prime_since = t_rx
+                self.prime_since = t_s  # vehicle time: what the autopilot counts
             engage_now = self.ap_engaged_mode and (
                 self.pilot_engage_edge or (self.scfg.engage.auto_engage and not self.auto_suppressed))
             if engage_now and self.ap_armed:
@@ -524,7 +524,7 @@ class Service:
 
     def _auto_engage(self, now: float) -> None:
         ecfg = self.scfg.engage
-        if self.prime_since is None or now - self.prime_since < ecfg.prime_s:
+        if self.prime_since is None or (self.state.t_s or 0.0) - self.prime_since < ecfg.prime_s:
             return
         if not self.ap_armed:
             if ecfg.arm and not self.commands.pending("arm"):

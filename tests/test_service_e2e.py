@@ -1,0 +1,81 @@
+"""End to end: roam-sitl (lockstep) and roam-mav run as two processes over loopback UDP, with
+this test as the ground station on the SITL's second link (roam_mav.service.demo.Flight).
+Children are always stopped (the Flight context)."""
+
+from __future__ import annotations
+
+import signal
+import time
+
+import pytest
+
+from roam_mav.config import load_config
+from roam_mav.service.demo import Flight, figures_from_tlog, fly
+from roam_mav.sim import simulate
+
+FLIGHT_S = 12.0
+
+
+@pytest.fixture(scope="module")
+def flights(tmp_path_factory):
+    out = tmp_path_factory.mktemp("e2e")
+    return {name: fly(name, FLIGHT_S, out, quiet=True) for name in ("roam", "baseline")}
+
+
+def test_paper_path_roam_within_reproduce_and_better_than_baseline(flights):
+    cfg = load_config("tuned")
+    reproduce = simulate(cfg, "roam").metrics(cfg)["npe_avg_m"]  # the in-process 30 s figure
+    roam, base = flights["roam"], flights["baseline"]
+    assert roam["npe_avg_m"] <= 1.5 * reproduce, (roam["npe_avg_m"], reproduce)
+    assert roam["npe_avg_m"] < base["npe_avg_m"]
+    for r in (roam, base):
+        assert r["engaged_samples"] >= FLIGHT_S / 0.02 * 0.9
+        assert r["setpoint_rate_hz"] == pytest.approx(50.0, rel=0.05)
+        assert r["loop_latency_us"]["median"] is not None
+        c = r["service_counters"]
+        assert c.get("step_errors", 0) == 0 and c.get("nonfinite_setpoints", 0) == 0
+
+
+def test_kill_triggers_offboard_loss_and_a_restart_reengages(tmp_path):
+    with Flight("roam", tmp_path / "kill") as f:
+        f.start()
+        f.takeoff()
+        f.wait_engaged()
+        f.fly(2.0)
+        f.stop_service(signal.SIGKILL)
+        gcs = f.gcs
+        gcs.wait(lambda: any("Failsafe" in t and "offboard" in t for t in gcs.texts), 30,
+                 "the SITL's offboard-loss failsafe")
+        gcs.wait(lambda: not gcs.offboard(), 10, "the failsafe mode")
+        n_texts = len(gcs.texts)
+        f.start_service()
+        t0 = gcs.sim_t
+        f.wait_engaged(60)
+        assert any("OFFBOARD" in t for t in gcs.texts[n_texts:])
+        f.fly(1.0)
+        assert gcs.offboard() and gcs.sim_t > t0
+        assert f.stop_service() == 0  # SIGTERM: clean exit
+
+
+def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):
+    extra = ["--set", "faults.telemetry_dropout_start_s=[9.0]",
+             "--set", "faults.telemetry_dropout_duration_s=[2.0]"]
+    with Flight("roam", tmp_path / "dropout", extra_sitl=extra) as f:
+        f.start()
+        f.takeoff()
+        t_eng = f.wait_engaged()
+        assert t_eng < 9.0, "engaged after the dropout window: the test needs a later window"
+        gcs = f.gcs
+        gcs.wait(lambda: any("Failsafe" in t and "offboard" in t for t in gcs.texts), 60,
+                 "the offboard-loss failsafe after the service stopped streaming")
+        # telemetry returns at 11 s: the service re-engages (auto) only after priming again
+        gcs.wait(lambda: gcs.sim_t > 11.5 and gcs.offboard(), 60, "the re-engagement")
+        time.sleep(0.2)
+        assert f.stop_service() == 0
+        log = f.svc.output()
+        tlog = f.tlog()
+    assert "engaged -> stale_state: state stale" in log
+    assert "stale_state -> idle: state is back" in log
+    assert log.count("-> engaged") >= 2
+    fig = figures_from_tlog(tlog)
+    assert fig["engaged_samples"] > 0
