@@ -38,8 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="roam-sitl", description="Simulated PX4 quadrotor speaking "
                                  "MAVLink (software in the loop).")
     ap.add_argument("--config", help="SITL config TOML (default configs/sitl.toml)")
-    ap.add_argument("--link", action="append", metavar="URL", help="pymavlink connection string; "
-                    "repeatable; replaces the config's links (default udpout:127.0.0.1:14540 and "
+    ap.add_argument("--link", action="extend", nargs="+", metavar="URL", help="pymavlink connection "
+                    "string(s); repeatable; replaces the config's links (default udpout:127.0.0.1:14540 and "
                     "udpout:127.0.0.1:14550)")
     ap.add_argument("--lockstep", action="store_true", help="advance one control period per setpoint")
     ap.add_argument("--speed", type=float, default=1.0, help="real-time mode: sim time per wall time")

@@ -161,6 +161,7 @@ class Vehicle:
         self.att_sp_thrust = 0.0
         self.rotor_cmd = [0.0] * 4
         self.home_ned = tuple(self.plant.p)
+        self._meas = None
 
     @property
     def t(self) -> float:
@@ -367,7 +368,17 @@ class Vehicle:
 
     # ------------------------------------------------------------------ observation
     def measured(self) -> dict:
-        """The published state (with the configured sensor noise), NED/FRD."""
+        """The published state (with the configured sensor noise), NED/FRD.
+
+        One noise draw per sim instant: every message sent at the same time shows the same
+        measured state."""
+        if self._meas is not None and self._meas[0] == self.plant.t_us:
+            return self._meas[1]
+        out = self._measure()
+        self._meas = (self.plant.t_us, out)
+        return out
+
+    def _measure(self) -> dict:
         p = self.plant
         sc = self.cfg.sensors
         pos, vel, rates = list(p.p), list(p.v), list(p.w)

@@ -406,8 +406,12 @@ def test_sensor_noise_is_on_the_published_state_only():
     cfg = load_sitl_config("configs/sitl_calm.toml", {"sensors": {"position_std_m": 0.05}})
     v = Vehicle(cfg, seed=0)
     v.reset(pos_ned=(0.0, 0.0, -3.0))
-    xs = np.array([v.measured()["pos"][0] for _ in range(2000)])
-    assert xs.std() == pytest.approx(0.05, rel=0.1) and v.plant.p[0] == 0.0
+    assert v.measured() is v.measured()                      # one draw per sim instant
+    xs = []
+    for _ in range(2000):
+        v.plant.t_us += 1000
+        xs.append(v.measured()["pos"][0])
+    assert np.std(xs) == pytest.approx(0.05, rel=0.1) and v.plant.p[0] == 0.0
 
 
 def test_odometry_velocity_frames():

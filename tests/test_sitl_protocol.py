@@ -385,3 +385,12 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     t_fs = c.last["LOCAL_POSITION_NED"].time_boot_ms
     assert 300 <= t_fs - t_last <= 400
     heartbeat_after(c, lambda h: h.custom_mode == LAND and h.system_status == 5)
+
+
+def test_bench_prints_plant_and_lockstep_figures():
+    """Smoke test of ``python -m sitl.bench`` (the figures, not the speed: that is the bench's job)."""
+    r = subprocess.run([sys.executable, "-m", "sitl.bench", "--sim-s", "1"], cwd=ROOT, capture_output=True,
+                       text=True, timeout=120)
+    assert "plant alone: per period median" in r.stdout and "lockstep over UDP: per period median" in r.stdout
+    assert "p99" in r.stdout and "targets:" in r.stdout
+    assert r.returncode in (0, 1), r.stderr
