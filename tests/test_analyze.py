@@ -77,6 +77,7 @@ def test_known_positions_give_known_errors(tmp_path):
     assert fa.latency_ms["median"] == pytest.approx(2.0, abs=1e-6)
     assert fa.latency_ms["max"] == pytest.approx(2.0, abs=1e-6)
     assert fa.duration_s == pytest.approx(1.45, abs=1e-9)
+    assert fa.state_rate_hz == pytest.approx(10.0) and fa.state_max_gap_ms == pytest.approx(100.0)
 
 
 def test_events_modes_arming_service_statustext(tmp_path):
@@ -281,6 +282,8 @@ def test_lockstep_clock_ratio_is_noted(tmp_path):
     assert fa.setpoint_max_gap_ms == pytest.approx(80.0)
     assert fa.latency_ms["median"] == pytest.approx(2.0, abs=1e-6)  # latency: log clock
     assert fa.series.t_pos[-1] == pytest.approx(3.96)
+    assert fa.state_rate_hz == pytest.approx(25.0) and fa.state_max_gap_ms == pytest.approx(40.0)
+    assert fa.state_max_gap_log_ms == pytest.approx(10.0)
 
 
 def test_bench_runs_and_reports_time_and_rss(tmp_path, capsys):

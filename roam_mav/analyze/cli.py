@@ -58,6 +58,11 @@ def summary_text(fa: FlightAnalysis, max_events: int = 40) -> str:
         f"{fa.attitude_samples} attitude; engaged {_f(fa.engaged_s, '{:.1f}', ' s')} "
         f"({fa.engaged_samples} samples; {fa.engaged_source})"
     )
+    if fa.state_rate_hz is not None:
+        L.append(
+            f"  state stream: {fa.state_rate_hz:.2f} Hz, max gap {fa.state_max_gap_ms:.1f} ms"
+            + ("" if fa.time_base == "log" else f" ({fa.state_max_gap_log_ms:.1f} ms of log time)")
+        )
     if fa.npe_avg_m is not None:
         s = fa.npe_summary_m
         L.append(

@@ -20,6 +20,8 @@ Definitions (the service's live figure uses the same ones, through :func:`npe_fr
 * **Setpoints**: the SET_ATTITUDE_TARGET / SET_POSITION_TARGET_* / SET_ACTUATOR_CONTROL_TARGET
   messages in the log; rate = (n - 1) / span; a gap is an interval over 1.5x the median
   interval (the 20 largest are listed); jitter = standard deviation of the intervals.
+* **State stream**: rate and largest interval of the position samples (``state_max_gap_log_ms``
+  on the log clock: what a staleness watchdog on the companion sees).
 * **Latency**: for each setpoint, the age of the newest logged state (LOCAL_POSITION_NED)
   at the moment it was logged - meaningful when both ends are logged by the same writer, as
   our service does; RM_STEPUS is the service's own measure of the same thing.
@@ -260,6 +262,9 @@ class FlightAnalysis:
     observer_rmse: dict | None
     clock_ratio: float | None
     attitude_samples: int
+    state_rate_hz: float | None
+    state_max_gap_ms: float | None
+    state_max_gap_log_ms: float | None
     events: list
     unavailable: dict
     notes: list = field(default_factory=list)
@@ -490,6 +495,14 @@ def analyze_streams(
         asrc = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
         if len(srcs) > 1:
             att = att[att[:, 1] == asrc]
+
+    state_rate = state_gap = state_gap_log = None
+    if len(t_pos_us) >= 2 and t_pos_us[-1] > t_pos_us[0]:
+        tpb = tb(t_pos_us)
+        if tpb[-1] > tpb[0]:
+            state_rate = float((len(tpb) - 1) / ((tpb[-1] - tpb[0]) * us))
+        state_gap = float(np.max(np.diff(tpb)) * 1e-3)
+        state_gap_log = float(np.max(np.diff(t_pos_us)) * 1e-3)
 
     # ---- engagement -----------------------------------------------------------------------
     fs = _sorted(s.nvf[tm.FAILSAFE])
@@ -799,6 +812,9 @@ def analyze_streams(
         observer_rmse=observer,
         clock_ratio=clock_ratio,
         attitude_samples=len(att),
+        state_rate_hz=state_rate,
+        state_max_gap_ms=state_gap,
+        state_max_gap_log_ms=state_gap_log,
         events=events,
         unavailable=unavailable,
         notes=notes,
