@@ -30,7 +30,7 @@ from . import params  # noqa: E402
 from . import telemetry as tm  # noqa: E402
 from .config import SitlConfig  # noqa: E402
 from .link import Link  # noqa: E402
-from .vehicle import ACCEPTED, DENIED, UNSUPPORTED, Vehicle  # noqa: E402
+from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Vehicle  # noqa: E402
 
 M = mavlink
 SEVERITY_NAMES = {0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WARNING", 5: "NOTICE",
@@ -186,27 +186,31 @@ class SitlServer:
         else:
             p = [msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z]
         after = None
-        if cmd == CMD_ARM:
-            res = v.command_arm(p[0], p[1])
-        elif cmd == CMD_DO_SET_MODE:
-            res = v.command_set_mode(p[0], p[1], p[2])
-        elif cmd == CMD_TAKEOFF:
-            res = v.command_takeoff(p[6])
-        elif cmd == CMD_LAND:
-            res = v.command_land()
-        elif cmd == CMD_SET_MESSAGE_INTERVAL:
-            res = DENIED
-            if math.isfinite(p[0]) and math.isfinite(p[1]) and p[1] >= -1:
-                if self.streams[link_i].set_interval(int(p[0]), p[1], v.t_us):
-                    res = ACCEPTED
-        elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES):
-            mid = tm.AUTOPILOT_VERSION if cmd == CMD_REQUEST_CAPABILITIES else (
-                int(p[0]) if math.isfinite(p[0]) else -1)
-            res = ACCEPTED if (mid in tm.STREAMS or mid in tm.ON_REQUEST) else DENIED
-            if res == ACCEPTED:
-                after = mid
-        else:
-            res = UNSUPPORTED
+        try:
+            if cmd == CMD_ARM:
+                res = v.command_arm(p[0], p[1])
+            elif cmd == CMD_DO_SET_MODE:
+                res = v.command_set_mode(p[0], p[1], p[2])
+            elif cmd == CMD_TAKEOFF:
+                res = v.command_takeoff(p[6])
+            elif cmd == CMD_LAND:
+                res = v.command_land()
+            elif cmd == CMD_SET_MESSAGE_INTERVAL:
+                res = DENIED
+                if math.isfinite(p[0]) and math.isfinite(p[1]) and p[1] >= -1:
+                    if self.streams[link_i].set_interval(int(p[0]), p[1], v.t_us):
+                        res = ACCEPTED
+            elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES):
+                mid = tm.AUTOPILOT_VERSION if cmd == CMD_REQUEST_CAPABILITIES else (
+                    int(p[0]) if math.isfinite(p[0]) else -1)
+                res = ACCEPTED if (mid in tm.STREAMS or mid in tm.ON_REQUEST) else DENIED
+                if res == ACCEPTED:
+                    after = mid
+            else:
+                res = UNSUPPORTED
+        except Exception as e:  # noqa: BLE001 - a bad command must still get its ACK
+            res, after = FAILED, None
+            self.log(f"[{v.t:9.3f}] WARNING: command {cmd} failed: {e!r}")
         self._drain_events()  # STATUSTEXT explaining a denial goes out before the ACK
         link.mav.command_ack_send(cmd, res, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         if after is not None:

@@ -248,7 +248,8 @@ class Vehicle:
         if arm == 0.0:
             if not self.armed:
                 return ACCEPTED
-            if not self.plant.on_ground and int(force) != FORCE_DISARM_MAGIC:
+            forced = math.isfinite(force) and int(force) == FORCE_DISARM_MAGIC
+            if not self.plant.on_ground and not forced:
                 self.event(R.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")
                 return DENIED
             self.disarm("external command")

@@ -307,6 +307,7 @@ def test_disarm_in_air_is_denied_unless_forced():
     v.command_arm(1, 0)
     v.advance(2.0)
     assert v.command_arm(0, 0) == 2 and v.armed
+    assert v.command_arm(0, math.nan) == 2 and v.command_arm(math.nan, 0) == 2 and v.armed
     assert v.command_arm(0, 21196) == 0 and not v.armed
 
 

@@ -131,6 +131,13 @@ def test_every_command_gets_its_ack(start):
     c.mav.command_int_send(1, 1, 1, 511, 0, 0, 32, 40000, 0, 0, 0, 0, 0)
     c.wait(lambda: any(a.command == 511 for a in c.acks[n0:]), 3, "COMMAND_INT ack")
     assert c.acks[-1].result == ACCEPTED and c.acks[-1].target_component == 191
+    # NaN in every parameter: still exactly one ACK each, and the vehicle stays armed
+    # (22 takes NaN as "the default takeoff altitude", as PX4)
+    expect = {400: DENIED, 176: DENIED, 22: ACCEPTED, 511: DENIED, 512: DENIED, 520: ACCEPTED,
+              31000: UNSUPPORTED}
+    for cmd, result in expect.items():
+        assert c.command(cmd, *([math.nan] * 7)).result == result, cmd
+    heartbeat_after(c, lambda h: h.base_mode & 128)
 
 
 def test_offboard_granted_after_stream_then_failsafe_on_loss(start):
