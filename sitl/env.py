@@ -2,6 +2,7 @@
 
     env = QuadrotorEnv(cfg)            # cfg: SitlConfig (default: configs/sitl.toml)
     obs, info = env.reset(seed=0)      # vehicle hovering at ``start_ned`` in OFFBOARD
+                                       # (no seed: a new one per episode, as Gymnasium)
     obs, reward, terminated, truncated, info = env.step(action)
 
 action: (roll, pitch, yaw, thrust) -- the attitude setpoint as ZYX Euler angles of NED -> FRD
@@ -45,6 +46,8 @@ class QuadrotorEnv:
         self.action_low = np.array([-math.pi / 2, -math.pi / 2, -math.pi, 0.0])
         self.action_high = np.array([math.pi / 2, math.pi / 2, math.pi, 1.0])
         self.k = 0
+        self._seeds: np.random.Generator | None = None
+        self.episode_seed: int | None = None
 
     def _obs(self) -> np.ndarray:
         s = self.vehicle.measured()
@@ -63,7 +66,18 @@ class QuadrotorEnv:
         """Start airborne at ``start_ned``, level, armed, in OFFBOARD with a hover setpoint."""
         v = self.vehicle
         yaw = float((options or {}).get("yaw", 0.0))
-        v.reset(seed=seed, pos_ned=self.start_ned, yaw_rad=yaw)
+        # Gymnasium semantics: a seed restarts the sequence (and the episode then equals a
+        # roam-sitl process run with --seed N); without one, each episode gets a new seed.
+        if seed is not None:
+            self._seeds = np.random.default_rng(seed)
+            ep = int(seed)
+        elif self._seeds is None:
+            self._seeds = np.random.default_rng(self.cfg.seed)
+            ep = self.cfg.seed
+        else:
+            ep = int(self._seeds.integers(0, 2**31 - 1))
+        self.episode_seed = ep
+        v.reset(seed=ep, pos_ned=self.start_ned, yaw_rad=yaw)
         v.plant.on_ground = False
         hover_rotor = self.cfg.vehicle.hover_thrust_n / 4.0
         v.plant.f = [hover_rotor] * 4

@@ -359,6 +359,13 @@ def test_same_seed_same_trajectory_different_seed_differs():
     assert np.array_equal(a, b) and np.array_equal(da, db)
     assert not np.array_equal(a, c)
     assert np.abs(a[-1, 0:3] - a[0, 0:3]).max() > 0.01          # the disturbance moves it
+    # Gymnasium semantics: without a seed every episode differs, a seed restarts the sequence
+    env = QuadrotorEnv(load_sitl_config("configs/sitl.toml"))
+    seeds = []
+    for s in (7, None, None, 7, None):
+        env.reset(seed=s)
+        seeds.append(env.episode_seed)
+    assert seeds[0] == seeds[3] == 7 and seeds[1] == seeds[4] and len({seeds[0], seeds[1], seeds[2]}) == 3
 
 
 def test_env_interface():
