@@ -15,7 +15,7 @@ obs (12,), NED/FRD: [x, y, z, vx, vy, vz, p, q, r, roll, pitch, yaw] (m, m/s, ra
 the published (noisy, if sensor noise is configured) state.
 reward: -(|p - target| + 0.1 |v|) per step; terminated when the vehicle touches the ground,
 tilts beyond 80 deg or leaves a 50 m box; truncated after ``max_steps``.
-info: t (s), the true disturbance ``d_true`` (6, ENU/FLU, as DEBUG_VECT DTRU_*), the true state
+info: t (s), the true disturbance d(t) ``d_true`` (6, ENU/FLU, as DEBUG_VECT DTRU_*), the true state
 ``x_true`` (12, NED/FRD), ``mode``, ``armed``, and ``rejected`` (True if the action was invalid
 and not applied).
 """
@@ -59,7 +59,7 @@ class QuadrotorEnv:
 
     def _info(self, rejected: bool = False) -> dict:
         v = self.vehicle
-        return {"t": v.t, "d_true": np.array(v.plant.d_enu_flu, float).copy(), "x_true": self._true(),
+        return {"t": v.t, "d_true": v.plant.true_disturbance(), "x_true": self._true(),
                 "mode": v.mode.name, "armed": v.armed, "rejected": rejected}
 
     def reset(self, seed: int | None = None, options: dict | None = None):

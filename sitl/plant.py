@@ -173,6 +173,13 @@ class Plant:
             return tuple(e)
         return (1.0, 1.0, 1.0, 1.0)
 
+    def true_disturbance(self) -> np.ndarray:
+        """d(t) now (6, linear world ENU m/s^2, angular body FLU rad/s^2): what acts on the plant
+        from this instant on; zero on the ground, where it is not applied."""
+        if self._dist_zero or self.on_ground:
+            return np.zeros(6)
+        return np.array(self.disturbance(self.t), float)
+
     def wind_ned(self) -> tuple[float, float, float]:
         wc = self.cfg.wind
         w = [wc.mean_ned_m_s[i] + self.turb[i] for i in range(3)]

@@ -8,7 +8,8 @@ are sim time: time_boot_ms = t_us // 1000, time_usec = t_us.
 
 Ground truth (SIMULATION ONLY, no real autopilot sends these): DEBUG_VECT "DTRU_LIN" (x, y, z =
 the true linear disturbance, world ENU, m/s^2) and "DTRU_ANG" (angular, body FLU, rad/s^2),
-time_usec = sim time, at ``telemetry.ground_truth_hz``; names from :mod:`roam_mav.telemetry`.
+time_usec = sim time t, the values d(t) of the disturbance model (zero on the ground, where it
+is not applied), at ``telemetry.ground_truth_hz``; names from :mod:`roam_mav.telemetry`.
 """
 
 from __future__ import annotations
@@ -163,7 +164,7 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
                                int(round(ap.home_alt_m * 1000)), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
                                0.0, 0.0, 0.0, t_us)
     elif mid == DEBUG_VECT:
-        d = v.plant.d_enu_flu
+        d = v.plant.true_disturbance()
         mav.debug_vect_send(names.DTRU_LIN.encode(), t_us, float(d[0]), float(d[1]), float(d[2]))
         mav.debug_vect_send(names.DTRU_ANG.encode(), t_us, float(d[3]), float(d[4]), float(d[5]))
     elif mid == AUTOPILOT_VERSION:

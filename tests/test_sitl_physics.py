@@ -438,3 +438,15 @@ def test_odometry_velocity_frames():
         assert tm.send_message(r, tm.ODOMETRY, v)
         assert r.args[1] == 1 and r.args[2] == child         # frame_id LOCAL_NED
         assert r.args[7:10] == pytest.approx(expect, abs=1e-12)
+
+
+def test_published_ground_truth_is_the_disturbance_model_at_sim_time():
+    from roam_mav.disturbance import Disturbance
+    cfg = load_sitl_config("configs/sitl.toml")
+    env = QuadrotorEnv(cfg)
+    _obs, info = env.reset(seed=11)
+    ref = Disturbance(cfg.disturbance, seed=11)
+    for _ in range(60):
+        _o, _r, _t, _tr, info = env.step([0, 0, 0, env.hover_thrust])
+        assert np.array_equal(info["d_true"], ref(info["t"]))
+    assert np.abs(info["d_true"]).max() > 0.1
