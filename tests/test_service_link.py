@@ -8,6 +8,7 @@ few tests inject faults into the controller library underneath it.
 
 from __future__ import annotations
 
+import math
 import os
 import socket
 import threading
@@ -41,7 +42,7 @@ def free_port() -> int:
 class Peer:
     """A scripted autopilot (or an intruder, with other ids) talking to the service's port."""
 
-    def __init__(self, port, sysid=1, compid=1, key=None, accept_modes=True):
+    def __init__(self, port, sysid=1, compid=1, key=None, accept_modes=True, ardupilot=False):
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid,
                                                source_component=compid)
         if key is not None:
@@ -51,14 +52,17 @@ class Peer:
         self.mode = POSCTL
         self.t_ms = 10_000
         self.accept_modes = accept_modes
+        self.ardupilot = ardupilot
+        if ardupilot:
+            self.mode = 5  # LOITER
         self.ack_result = {}
         self.msgs = []      # everything received from the service, in order
         self.commands = []
 
     def heartbeat(self):
         base = ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (ML.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
-        self.mav.heartbeat_send(ML.MAV_TYPE_QUADROTOR, ML.MAV_AUTOPILOT_PX4, base, self.mode,
-                                ML.MAV_STATE_ACTIVE)
+        ap = ML.MAV_AUTOPILOT_ARDUPILOTMEGA if self.ardupilot else ML.MAV_AUTOPILOT_PX4
+        self.mav.heartbeat_send(ML.MAV_TYPE_QUADROTOR, ap, base, self.mode, ML.MAV_STATE_ACTIVE)
 
     def state(self, pos=(0.0, 0.0, -2.0), vel=(0.0, 0.0, 0.0), rpy=(0.0, 0.0, 0.0),
               rates=(0.0, 0.0, 0.0)):
@@ -82,7 +86,7 @@ class Peer:
                 self.commands.append(m)
                 res = self.ack_result.get(m.command, ML.MAV_RESULT_ACCEPTED)
                 if m.command == ML.MAV_CMD_DO_SET_MODE and self.accept_modes and res == 0:
-                    self.mode = int(m.param2) << 16
+                    self.mode = int(m.param2) if self.ardupilot else int(m.param2) << 16
                 self.mav.command_ack_send(m.command, res, 0, 0, m.get_srcSystem(), m.get_srcComponent())
 
     def setpoints(self):
@@ -147,13 +151,13 @@ def running(tmp_path):
             r.stop()
 
 
-def connect(peer: Peer, svc: Service, timeout=5.0):
+def connect(peer: Peer, svc: Service, timeout=5.0, streams=2):
     """Heartbeats until the service knows the autopilot and has asked for its streams."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         peer.heartbeat()
         peer.pump(0.05)
-        if len([c for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]) >= 2:
+        if len([c for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]) >= streams:
             peer.pump(0.05)
             return
     raise TimeoutError("service never asked for the state streams")
@@ -483,3 +487,81 @@ def test_tlog_has_both_directions(running, tmp_path):
         seen.add((msg.get_type(), msg.get_srcComponent()))
     assert ("SET_ATTITUDE_TARGET", 191) in seen and ("HEARTBEAT", 191) in seen
     assert ("LOCAL_POSITION_NED", 1) in seen and ("ATTITUDE", 1) in seen and ("HEARTBEAT", 1) in seen
+
+
+def test_ardupilot_guided_nogps(running):
+    r = running(overrides={"autopilot": {"kind": "ardupilot"},
+                           "engage": {"auto_engage": True, "prime_s": 0.2}})
+    peer = Peer(r.port, ardupilot=True)
+    try:
+        connect(peer, r.svc)
+        t0 = time.monotonic()
+        while r.svc.phase != "engaged" and time.monotonic() - t0 < 5:
+            peer.step()
+            peer.heartbeat()
+        assert r.svc.phase == "engaged" and peer.mode == 20
+        cmd = [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE][0]
+        assert (cmd.param1, cmd.param2) == (1.0, 20.0)
+        sp = peer.step()
+        # ArduPilot: unit quaternion, all three rates given, thrust not ignored
+        assert abs(np.linalg.norm(sp.q) - 1.0) < 1e-3 and sp.type_mask & 0x47 == 0
+        peer.mode = 2  # ALT_HOLD: the pilot took over
+        peer.heartbeat()
+        t0 = time.monotonic()
+        while r.svc.phase == "engaged" and time.monotonic() - t0 < 2:
+            peer.pump(0.01)
+        assert r.svc.phase == "pilot_override"
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_odometry_state_source(running):
+    from roam_mav import frames
+
+    r = running(overrides={"state": {"source": "odometry"}})
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc, streams=1)
+        reqs = [int(c.param1) for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]
+        assert reqs[:1] == [ML.MAVLINK_MSG_ID_ODOMETRY]
+        q, _ = frames.attitude_setpoint_to_ned(0.05, -0.02, 1.0, 0.0, 0.0, 0.0)
+        v_ned = np.array([0.3, -0.2, 0.1])
+        v_frd = frames.rot_from_quat(q).T @ v_ned
+        for _ in range(5):
+            n0 = len(peer.setpoints())
+            peer.mav.odometry_send(peer.t_ms * 1000, 1, 12, 1.0, 2.0, -3.0, q, *v_frd, 0.01, 0.02, 0.03,
+                                   [math.nan] * 21, [math.nan] * 21)
+            peer.t_ms += 20
+            t0 = time.monotonic()
+            while len(peer.setpoints()) == n0 and time.monotonic() - t0 < 1:
+                peer.pump(0.005)
+            assert len(peer.setpoints()) > n0
+        x = r.svc.state.x
+        np.testing.assert_allclose(x[0:3], (2.0, 1.0, 3.0), atol=1e-6)
+        np.testing.assert_allclose(x[3:6], frames.ned_to_enu(v_ned), atol=1e-6)
+        np.testing.assert_allclose(x[9:12], (0.05, -0.02, 1.0), atol=1e-6)
+    finally:
+        r.stop()
+        peer.close()
+
+
+def test_a_new_tlog_per_flight(running, tmp_path):
+    r = running()
+    peer = Peer(r.port)
+    try:
+        connect(peer, r.svc)
+        prime(peer, 3)
+        peer.armed = False
+        peer.heartbeat()
+        peer.pump(0.1)
+        peer.armed = True
+        peer.heartbeat()
+        peer.pump(0.1)
+        prime(peer, 3)
+    finally:
+        r.stop()
+        peer.close()
+    tlogs = sorted((tmp_path / "tlogs").glob("*.tlog"))
+    assert len(tlogs) == 2 and len({p.name for p in tlogs}) == 2
+    assert all(p.stat().st_size > 0 for p in tlogs)

@@ -101,6 +101,25 @@ class Link:
                                    initial_timestamp=self._signing_now(), link_id=signing.link_id)
         self.mav.set_send_callback(self._on_send)
 
+    # -- batching -----------------------------------------------------------------------------
+    def begin_batch(self) -> None:
+        """Messages sent until :meth:`end_batch` go out as one write (one UDP datagram of whole
+        frames): one system call instead of one per message. Each is still logged alone."""
+        self._batch = []
+        self.mav.file = self
+
+    def write(self, buf) -> None:  # the mav's file while batching
+        self._batch.append(bytes(buf))
+
+    def end_batch(self) -> None:
+        self.mav.file = self.conn
+        if self._batch:
+            data = b"".join(self._batch)
+            self._batch = []
+            if self.datagrams and len(data) > 65000:
+                raise ValueError("batch too large for one datagram")
+            self.conn.write(data)
+
     # -- logging ------------------------------------------------------------------------------
     def set_tlog(self, writer) -> None:
         self.tlog = writer

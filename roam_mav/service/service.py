@@ -62,7 +62,8 @@ MAV_STATE = {IDLE: mavlink.MAV_STATE_STANDBY, PRIMING: mavlink.MAV_STATE_STANDBY
              ENGAGED: mavlink.MAV_STATE_ACTIVE, OVERRIDE: mavlink.MAV_STATE_STANDBY,
              STALE: mavlink.MAV_STATE_CRITICAL, STOPPED: mavlink.MAV_STATE_POWEROFF}
 QP_CODES = {"qp": 0, "qp_inexact": 0, "fallback_shift": 1, "fallback_unconstrained": 2}
-NPE_WINDOW_S = (5.0, 2.0)  # live NPE: the reference polyline from t - 5 s to t + 2 s
+NPE_WINDOW_S = (3.0, 1.0)  # live NPE: the reference polyline from t - 3 s to t + 1 s
+NPE_EVERY = 5              # live NPE every 5th telemetry step
 
 
 def polyline_distance(p: np.ndarray, v: np.ndarray) -> float:
@@ -190,6 +191,7 @@ class Service:
         self.consecutive_errors = 0
         self.last_statustext = {}
         self.step_k = 0
+        self.npe_k = 0
         self.x_model = None
         # timing
         self.latency_us: list[float] = []
@@ -265,6 +267,7 @@ class Service:
         self.ctrl.path = anchored(self.mission, self.engage_anchor)
         self.ctrl.reset(x)
         self.x_model = None
+        self.npe_k = NPE_EVERY - 1
         self.ref_hist.clear()
         self.consecutive_errors = 0
         self.auto_suppressed = False
@@ -434,7 +437,12 @@ class Service:
         self.engaged_setpoints += 1
         self.step_k += 1
         if self.step_k % self.scfg.logging.telemetry_every == 0:
-            self.send_internals(out, source, x, t, t_s)
+            link = self.link
+            link.begin_batch()
+            try:
+                self.send_internals(out, source, x, t, t_s)
+            finally:
+                link.end_batch()
 
     def send_setpoint(self, sp, t_rx: float, t_s) -> None:
         t_boot = int((time.perf_counter() - self.t_start) * 1000) & 0xFFFFFFFF
@@ -466,14 +474,17 @@ class Service:
         nv(t_ms, tm.WARM_START.encode(), float(tm.WARM_START_CODES.get(out.warm_source, 0)))
         nv(t_ms, tm.QP_STATUS.encode(), float(QP_CODES.get(source, 2)))
         nv(t_ms, tm.FAILSAFE.encode(), float(tm.FAILSAFE_CODES[self.phase]))
-        # live nearest-point error against the reference polyline around now
+        # live nearest-point error against the reference polyline around now (10 Hz)
         self.ref_hist.append(ref_enu)
         while len(self.ref_hist) > int(NPE_WINDOW_S[0] / self.ts) + 1:
             self.ref_hist.popleft()
-        ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
-        verts = np.vstack([np.array(self.ref_hist), ahead])
-        self.last_npe = polyline_distance(x[:3], verts)
-        nv(t_ms, tm.NPE.encode(), float(self.last_npe))
+        self.npe_k += 1
+        if self.npe_k >= NPE_EVERY:
+            self.npe_k = 0
+            ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
+            verts = np.vstack([np.array(self.ref_hist), ahead])
+            self.last_npe = polyline_distance(x[:3], verts)
+            nv(t_ms, tm.NPE.encode(), float(self.last_npe))
 
     # -- periodic ----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
