@@ -196,10 +196,13 @@ class SitlServer:
             elif cmd == CMD_LAND:
                 res = v.command_land()
             elif cmd == CMD_SET_MESSAGE_INTERVAL:
-                res = DENIED
-                if math.isfinite(p[0]) and math.isfinite(p[1]) and p[1] >= -1:
-                    if self.streams[link_i].set_interval(int(p[0]), p[1], v.t_us):
-                        res = ACCEPTED
+                # as PX4: an id it cannot stream, or HEARTBEAT (kept at 1 Hz), is FAILED
+                if not (math.isfinite(p[0]) and math.isfinite(p[1]) and p[1] >= -1):
+                    res = DENIED
+                elif int(p[0]) != tm.HEARTBEAT and self.streams[link_i].set_interval(int(p[0]), p[1], v.t_us):
+                    res = ACCEPTED
+                else:
+                    res = FAILED
             elif cmd in (CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES):
                 mid = tm.AUTOPILOT_VERSION if cmd == CMD_REQUEST_CAPABILITIES else (
                     int(p[0]) if math.isfinite(p[0]) else -1)

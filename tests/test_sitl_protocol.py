@@ -20,7 +20,7 @@ from sitl.testing import ROOT, Client, SitlProcess  # noqa: E402
 
 HOVER = 0.65 * 9.81 / 12.75
 POSCTL, OFFBOARD, HOLD, LAND = 3 << 16, 6 << 16, (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
-ACCEPTED, DENIED, UNSUPPORTED = 0, 2, 3
+ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
 
 
 @pytest.fixture
@@ -102,7 +102,8 @@ def test_heartbeat_identity_and_telemetry(start):
 def test_every_command_gets_its_ack(start):
     c, _p = start()
     assert c.command(511, 331, 20000).result == ACCEPTED          # ODOMETRY at 50 Hz
-    assert c.command(511, 9999, 20000).result == DENIED           # no such stream
+    assert c.command(511, 9999, 20000).result == FAILED           # no such stream (as PX4)
+    assert c.command(511, 0, 100000).result == FAILED             # HEARTBEAT stays at 1 Hz
     assert c.command(511, 30, math.nan).result == DENIED
     assert c.command(512, 148).result == ACCEPTED                 # AUTOPILOT_VERSION
     c.wait(lambda: "AUTOPILOT_VERSION" in c.last, 2, "AUTOPILOT_VERSION")
