@@ -355,7 +355,11 @@ def test_link_delay_and_reorder_in_sim_time():
         rx.close()
 
 
-def test_bad_config_exits_with_the_key_named(tmp_path):
+def test_console_script_and_bad_config_exit_with_the_key_named(tmp_path):
+    from pathlib import Path
+    script = Path(sys.executable).parent / "roam-sitl"   # the console script pyproject declares
+    r = subprocess.run([str(script), "--help"], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 0 and "--lockstep" in r.stdout and "--link" in r.stdout
     bad = tmp_path / "bad.toml"
     bad.write_text('[telemetry]\nattitude_hz = -5\n')
     r = subprocess.run([sys.executable, "-m", "sitl.main", "--config", str(bad)], cwd=ROOT,
