@@ -338,3 +338,21 @@ def test_long_statustext_chunks_are_joined(tmp_path):
     fa = analyze_tlog(fl.close())
     texts = [(round(e["t_s"], 1), e["text"]) for e in fa.events if e["type"] == "statustext"]
     assert texts == [(0.0, long), (0.1, "short one"), (0.3, "next")]
+
+
+def test_odometry_state_source(tmp_path):
+    ml = mavutil.mavlink
+    fl = FlightLog(tmp_path, prefix="odom")
+    nan21 = [float("nan")] * 21
+    for k in range(20):
+        t = 0.02 * k
+        frame = ml.MAV_FRAME_LOCAL_NED if k != 7 else ml.MAV_FRAME_BODY_FRD  # k = 7: not a local frame
+        m = ml.MAVLink_odometry_message(int(t * 1e6), frame, ml.MAV_FRAME_BODY_FRD, 0.1 * k, 0.25, -2.0,
+                                        [1, 0, 0, 0], 0, 0, 0, 0, 0, 0, nan21, nan21, 0, 0, 100)
+        fl._put(t, m, fl.ap)
+        fl.debug_vect(t + 0.001, tm.REF_NED, (0.1 * k, 0.0, -2.0))
+        fl.nvf(t + 0.001, tm.FAILSAFE, FS["engaged"])
+    fa = analyze_tlog(fl.close())
+    assert fa.position_source == "ODOMETRY from 1:1" and fa.position_samples == 19
+    assert fa.npe_avg_m == pytest.approx(0.25, abs=1e-6)
+    assert fa.state_rate_hz == pytest.approx(18 / 0.38)

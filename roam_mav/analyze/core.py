@@ -416,19 +416,24 @@ def analyze_streams(
     service_hb = bool(len(hb) and np.any(hb[:, 3] == 18))
 
     # ---- positions ------------------------------------------------------------------------
-    lpn = _sorted(s.lpn)
+    # LOCAL_POSITION_NED, else ODOMETRY in a local NED/FRD frame (same columns), both in the
+    # frame of REF_NED; else GLOBAL_POSITION_INT (trajectory only)
+    local_name = "LOCAL_POSITION_NED" if len(s.lpn) or not len(s.odom) else "ODOMETRY"
+    lpn = _sorted(s.lpn if local_name == "LOCAL_POSITION_NED" else s.odom)
     position_source = None
+    local_frame = False
     if len(lpn):
         srcs, cnt = np.unique(lpn[:, 1], return_counts=True)
         src = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
         if len(srcs) > 1:
-            notes.append(f"LOCAL_POSITION_NED from {len(srcs)} sources; using {_src_str(src)}")
+            notes.append(f"{local_name} from {len(srcs)} sources; using {_src_str(src)}")
         if len(srcs) > 1:  # no copy in the usual single-source case
             lpn = lpn[lpn[:, 1] == src]
         t_pos_us = lpn[:, 0]
         pos = lpn[:, 3:6]
         boot_ms = lpn[:, 2]
-        position_source = f"LOCAL_POSITION_NED from {_src_str(src)}"
+        position_source = f"{local_name} from {_src_str(src)}"
+        local_frame = True
     elif len(s.gpi):
         g = _sorted(s.gpi)
         srcs, cnt = np.unique(g[:, 1], return_counts=True)
@@ -534,8 +539,8 @@ def analyze_streams(
     t_axis = np.zeros(0)
     if not len(ref):
         unavailable["npe"] = "no REF_NED reference in the log"
-    elif position_source is None or not position_source.startswith("LOCAL_POSITION_NED"):
-        unavailable["npe"] = "no LOCAL_POSITION_NED (REF_NED is in local NED)"
+    elif not local_frame:
+        unavailable["npe"] = "no LOCAL_POSITION_NED or local ODOMETRY (REF_NED is in local NED)"
     elif n_eng == 0:
         unavailable["npe"] = f"no position samples while engaged ({engaged_source})"
     else:
@@ -616,13 +621,13 @@ def analyze_streams(
         unavailable["setpoint_rate"] = "fewer than two setpoint messages in the log"
 
     latency = None
-    if len(sp) and len(t_pos_us) and position_source and position_source.startswith("LOCAL"):
+    if len(sp) and len(t_pos_us) and local_frame:
         idx = np.searchsorted(t_pos_us, t_sp_us, side="right") - 1
         ok = idx >= 0
         if ok.any():
             latency = _ps((t_sp_us[ok] - t_pos_us[idx[ok]]), 1e-3)
     if latency is None:
-        unavailable["latency"] = "needs both LOCAL_POSITION_NED and setpoints in the log"
+        unavailable["latency"] = "needs both local positions and setpoints in the log"
 
     # ---- service internals ----------------------------------------------------------------------
     def nv(name):

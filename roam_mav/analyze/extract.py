@@ -32,6 +32,8 @@ SET_ACTUATOR_CONTROL_TARGET = 139
 DEBUG_VECT = 250
 NAMED_VALUE_FLOAT = 251
 STATUSTEXT = 253
+ODOMETRY = 331
+ODOMETRY_FRAMES = (1, 20)  # MAV_FRAME_LOCAL_NED, MAV_FRAME_LOCAL_FRD (as the service accepts)
 SETPOINT_IDS = (
     SET_ATTITUDE_TARGET,
     SET_POSITION_TARGET_LOCAL_NED,
@@ -48,6 +50,7 @@ class Streams:
     """Arrays extracted from one tlog (rows; column names in the comments)."""
 
     lpn: np.ndarray  # t, src, time_boot_ms, x, y, z, vx, vy, vz
+    odom: np.ndarray  # the same columns, from ODOMETRY in a local frame (time_usec / 1000)
     att: np.ndarray  # t, src, time_boot_ms, roll, pitch, yaw, p, q, r
     gpi: np.ndarray  # t, src, time_boot_ms, lat, lon, alt, relative_alt (degE7, mm)
     setpoints: np.ndarray  # t, src, msgid, a, b, c (82: thrust; 84: x, y, z)
@@ -103,7 +106,7 @@ def _cols(c: Collected, rec: np.ndarray, names, mask=None) -> np.ndarray:
     return out
 
 
-WANTED = (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, HEARTBEAT, *SETPOINT_IDS, DEBUG_VECT,
+WANTED = (LOCAL_POSITION_NED, ODOMETRY, ATTITUDE, GLOBAL_POSITION_INT, HEARTBEAT, *SETPOINT_IDS, DEBUG_VECT,
           NAMED_VALUE_FLOAT, STATUSTEXT)
 
 
@@ -120,6 +123,12 @@ def extract(path, progress=None) -> tuple[Streams, ScanReport]:
         return out
 
     lpn = take(LOCAL_POSITION_NED, ("time_boot_ms", "x", "y", "z", "vx", "vy", "vz"))
+    c = col.pop(ODOMETRY)
+    rec = _records(c)
+    odom = _cols(c, rec, ("time_usec", "x", "y", "z", "vx", "vy", "vz"),
+                 np.isin(rec["frame_id"], ODOMETRY_FRAMES) if len(rec) else None)
+    odom[:, 2] *= 1e-3  # us -> ms, like time_boot_ms
+    del c, rec
     att = take(ATTITUDE, ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"))
     gpi = take(GLOBAL_POSITION_INT, ("time_boot_ms", "lat", "lon", "alt", "relative_alt"))
     hb = take(HEARTBEAT, ("custom_mode", "type", "autopilot", "base_mode", "system_status"))
@@ -178,7 +187,7 @@ def extract(path, progress=None) -> tuple[Streams, ScanReport]:
                 open_chunks[(src, tid)] = (j, seq)
             else:
                 open_chunks.pop((src, tid), None)
-    s = Streams(lpn=lpn, att=att, gpi=gpi, setpoints=setpoints, heartbeats=hb, dv=dv, nvf=nvf,
+    s = Streams(lpn=lpn, odom=odom, att=att, gpi=gpi, setpoints=setpoints, heartbeats=hb, dv=dv, nvf=nvf,
                 statustext=texts, statustext_dropped=max(0, len(rec) - MAX_EVENTS_TEXT),
                 other_dv=other_dv, other_nvf=other_nvf)
     return s, rep
