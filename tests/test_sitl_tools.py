@@ -47,6 +47,7 @@ def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sit
         m.target_system, m.target_component = 1, 1
         m.arducopter_arm()
         seen: dict = {}
+        first = None                     # (wall, sim ms) of the first state, for the clock check
         last_sp = 0.0
         phase = "climb"
         t0 = time.monotonic()
@@ -56,6 +57,8 @@ def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sit
                 time.sleep(0.002)
             else:
                 seen[msg.get_type()] = msg
+                if first is None and msg.get_type() == "LOCAL_POSITION_NED":
+                    first = (time.monotonic(), msg.time_boot_ms)
             now = time.monotonic()
             if now - last_sp >= 0.05 and m.motors_armed():
                 m.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, HOVER)
@@ -72,6 +75,10 @@ def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sit
         assert seen["COMMAND_ACK"].result == 0
         lpn, att = seen["LOCAL_POSITION_NED"], seen["ATTITUDE"]
         assert lpn.z == pytest.approx(-1.0, abs=0.3) and abs(att.roll) < 0.05
+        # real time x2: sim time advanced twice as fast as the wall clock
+        sim_s = (lpn.time_boot_ms - first[1]) / 1000
+        wall_s = time.monotonic() - first[0]
+        assert sim_s == pytest.approx(2 * wall_s, rel=0.15, abs=0.1)
         # mavutil's own bookkeeping of the vehicle
         assert m.messages["HEARTBEAT"].type == mavutil.mavlink.MAV_TYPE_QUADROTOR
     finally:
