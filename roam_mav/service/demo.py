@@ -64,6 +64,14 @@ class Proc:
         self.fh.close()
         return self.p.returncode
 
+    def cpu_s(self) -> float | None:
+        """User + system CPU seconds of the child so far (Linux /proc)."""
+        try:
+            fields = Path(f"/proc/{self.p.pid}/stat").read_text().rsplit(")", 1)[1].split()
+            return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+        except (OSError, IndexError, ValueError):
+            return None
+
     def output(self) -> str:
         try:
             return self.log_path.read_text()
@@ -136,8 +144,10 @@ class Flight:
     the block stops everything (SIGTERM, then kill)."""
 
     def __init__(self, controller: str, run_dir: Path, seed: int = 0, sitl_config: str | None = None,
-                 service_config: str | None = None, extra_service=(), extra_sitl=()):
+                 service_config: str | None = None, extra_service=(), extra_sitl=(),
+                 lockstep: bool = True):
         self.controller = controller
+        self.lockstep = lockstep
         self.run_dir = Path(run_dir)
         self.log_dir = self.run_dir / "tlogs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -176,7 +186,8 @@ class Flight:
 
     def start(self) -> None:
         self.start_service()
-        cmd = [sys.executable, "-m", "sitl.main", "--lockstep", "--seed", str(self.seed),
+        cmd = [sys.executable, "-m", "sitl.main", *(["--lockstep"] if self.lockstep else []),
+               "--seed", str(self.seed),
                "--link", f"udpout:127.0.0.1:{self.port}", "--link", f"udpout:127.0.0.1:{self.gcs.port}",
                *(["--config", self.sitl_config] if self.sitl_config else []), *self.extra_sitl]
         self.sitl = Proc(cmd, self.run_dir / "sitl.log")
@@ -205,9 +216,12 @@ class Flight:
         """Until ``duration_s`` of sim time after the engagement; (sim flown, wall) seconds."""
         gcs = self.gcs
         t0 = time.monotonic()
+        cpu0 = self.svc.cpu_s()
         gcs.wait(lambda: gcs.sim_t >= self.t_engage_sim + duration_s or not gcs.offboard(),
                  max(60.0, duration_s * 5), "the flight")
         wall = time.monotonic() - t0
+        cpu1 = self.svc.cpu_s()
+        self.flight_cpu_fraction = (cpu1 - cpu0) / wall if cpu0 is not None and cpu1 is not None else None
         if not gcs.offboard():
             raise RuntimeError(f"left OFFBOARD during the flight: {gcs.texts[-5:]}")
         return gcs.sim_t - self.t_engage_sim, wall
@@ -230,12 +244,13 @@ class Flight:
 
 
 def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
-        service_config: str | None = None, extra_service=(), extra_sitl=(), quiet: bool = False) -> dict:
+        service_config: str | None = None, extra_service=(), extra_sitl=(), quiet: bool = False,
+        lockstep: bool = True) -> dict:
     """One flight: take off, engage, fly, stop. Returns the figures and paths."""
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     t_wall0 = time.monotonic()
     with Flight(controller, Path(out_dir) / controller, seed, sitl_config, service_config,
-                extra_service, extra_sitl) as f:
+                extra_service, extra_sitl, lockstep) as f:
         f.start()
         f.takeoff()
         t_takeoff = time.monotonic()
@@ -248,6 +263,7 @@ def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_c
             raise RuntimeError(f"service exited with {rc}:\n{f.svc.output()[-2000:]}")
         tlog = f.tlog()
         run_dir = f.run_dir
+        cpu_flight = f.flight_cpu_fraction
     summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
     fig = figures_from_tlog(tlog)
     fig.update({
@@ -258,7 +274,8 @@ def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_c
         "flight_wall_s": fly_wall,
         "lockstep_speedup": sim_flown / fly_wall if fly_wall > 0 else None,
         "wall_s": time.monotonic() - t_wall0,
-        "service_cpu_fraction": summ.get("cpu_fraction"),
+        "service_cpu_fraction": cpu_flight,
+        "loop_latency_cpu_us": summ.get("loop_latency_cpu_us"),
         "service_counters": summ.get("counters", {}),
         "link_counters": summ.get("link", {}),
     })

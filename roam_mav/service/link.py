@@ -92,6 +92,7 @@ class Link:
         self.ap_comp = cfg.autopilot_component
         self.counters: Counter = Counter()
         self.tlog = None
+        self.last_rx_cpu = 0.0
         self.signing = key is not None
         self.require_signed = bool(signing.require_signed)
         if key is not None:
@@ -176,6 +177,7 @@ class Link:
         if not data:
             return None
         t_rx = time.perf_counter()
+        self.last_rx_cpu = time.thread_time()  # CPU time of this thread, for the CPU latency
         self.counters["bytes_in"] += len(data)
         mav = self.mav
         msgs = mav.parse_buffer(data)

@@ -194,7 +194,8 @@ class Service:
         self.npe_k = 0
         self.x_model = None
         # timing
-        self.latency_us: list[float] = []
+        self.latency_us: list[float] = []      # wall time, state bytes read -> setpoint written
+        self.latency_cpu_us: list[float] = []  # the same span in this thread's CPU time
         self.engaged_setpoints = 0
         self.engaged_time_s = 0.0
         self.next_tick = 0.0
@@ -453,6 +454,7 @@ class Service:
         self.last_latency_us = lat
         if t_s is not None:
             self.latency_us.append(lat)
+            self.latency_cpu_us.append((time.thread_time() - self.link.last_rx_cpu) * 1e6)
         self.counters["setpoints"] += 1
 
     def send_internals(self, out, source: str, x: np.ndarray, t: float, t_s: float) -> None:
@@ -634,6 +636,7 @@ class Service:
 
     def summary(self) -> dict:
         lat = np.asarray(self.latency_us)
+        lat_cpu = np.asarray(self.latency_cpu_us)
         wall = time.perf_counter() - getattr(self, "t_wall0", self.t_start)
         cpu = time.process_time() - getattr(self, "t_cpu0", 0.0)
         return {
@@ -643,6 +646,9 @@ class Service:
             "engaged_setpoints": self.engaged_setpoints,
             "loop_latency_us": ({"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
                                  "max": float(lat.max()), "n": int(lat.size)} if lat.size else None),
+            "loop_latency_cpu_us": ({"median": float(np.median(lat_cpu)),
+                                     "p99": float(np.percentile(lat_cpu, 99)),
+                                     "max": float(lat_cpu.max())} if lat_cpu.size else None),
             "cpu_s": cpu, "wall_s": wall, "cpu_fraction": cpu / wall if wall > 0 else None,
             "counters": dict(self.counters), "link": dict(self.link.counters),
             "state": dict(self.state.counters),

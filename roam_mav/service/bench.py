@@ -1,0 +1,64 @@
+"""Service benchmarks: ``python -m roam_mav.service.bench [--json PATH]``.
+
+1. lockstep: SITL + service over loopback UDP, the paper's path for ``--duration`` s of sim
+   time: sim time / wall time of the engaged flight (target >= 20x) and the service's
+   state-received to setpoint-sent latency, wall clock (RM_STEPUS from the tlog) and in the
+   service thread's CPU time (target p99 <= 1 ms);
+2. real time: the SITL in real time at 50 Hz, the same flight: the service's CPU use over the
+   engaged flight (user + system, /proc) as a fraction of one core (target < 10 %).
+
+The figures depend on the machine's load: on a shared machine the wall-clock latency p99 and
+the lockstep speed-up include time the processes spent waiting for a CPU; the CPU-time
+latency does not.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from .demo import ROOT, fly
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.service.bench")
+    ap.add_argument("--duration", type=float, default=30.0)
+    ap.add_argument("--realtime-duration", type=float, default=20.0)
+    ap.add_argument("--controller", default="roam", choices=("roam", "baseline"))
+    ap.add_argument("--json")
+    args = ap.parse_args(argv)
+    out = ROOT / "out" / "bench" / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    load0 = os.getloadavg()
+    ls = fly(args.controller, args.duration, out / "lockstep", quiet=True)
+    rt = fly(args.controller, args.realtime_duration, out / "realtime", quiet=True, lockstep=False)
+    doc = {
+        "machine": {"cpus": os.cpu_count(), "loadavg_before": load0, "loadavg_after": os.getloadavg()},
+        "lockstep": {"speedup": ls["lockstep_speedup"], "sim_s": ls["sim_flown_s"],
+                     "wall_s": ls["flight_wall_s"], "latency_wall_us": ls["loop_latency_us"],
+                     "latency_cpu_us": ls["loop_latency_cpu_us"], "npe_avg_m": ls["npe_avg_m"],
+                     "tlog": ls["tlog"]},
+        "realtime": {"service_cpu_fraction": rt["service_cpu_fraction"],
+                     "setpoint_rate_hz": rt["setpoint_rate_wall_hz"],
+                     "latency_wall_us": rt["loop_latency_us"], "latency_cpu_us": rt["loop_latency_cpu_us"],
+                     "npe_avg_m": rt["npe_avg_m"], "tlog": rt["tlog"]},
+    }
+    lsd, rtd = doc["lockstep"], doc["realtime"]
+    print(f"lockstep: x{lsd['speedup']:.1f} real time ({lsd['sim_s']:.1f} s sim in {lsd['wall_s']:.2f} s); "
+          f"latency wall median {lsd['latency_wall_us']['median']:.0f} us p99 "
+          f"{lsd['latency_wall_us']['p99']:.0f} us; CPU median {lsd['latency_cpu_us']['median']:.0f} us "
+          f"p99 {lsd['latency_cpu_us']['p99']:.0f} us")
+    print(f"real time 50 Hz: service CPU {100 * rtd['service_cpu_fraction']:.1f} % of one core; "
+          f"setpoints {rtd['setpoint_rate_hz']:.1f} Hz; latency wall median "
+          f"{rtd['latency_wall_us']['median']:.0f} us p99 {rtd['latency_wall_us']['p99']:.0f} us")
+    print(f"load average before/after: {load0[0]:.2f} / {doc['machine']['loadavg_after'][0]:.2f} "
+          f"on {os.cpu_count()} CPUs")
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
