@@ -79,3 +79,12 @@ def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):
     assert log.count("-> engaged") >= 2
     fig = figures_from_tlog(tlog)
     assert fig["engaged_samples"] > 0
+    # and it said so to the ground station: STATUSTEXT from component 191 in its tlog
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog))
+    texts = []
+    while (msg := m.recv_match(type="STATUSTEXT")) is not None:
+        if msg.get_srcComponent() == 191:
+            texts.append(msg.text)
+    assert any("stale" in t for t in texts), texts
