@@ -1,5 +1,6 @@
 """Damaged and foreign input: truncation at every byte, byte flips, garbage, not-a-tlog."""
 
+import json
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -200,3 +201,40 @@ def test_newer_dialect_extension_bytes_are_accepted(tmp_path):
     fa = analyze_tlog(p)
     assert fa.records == 5 and fa.skipped == []
     assert fa.series.pos[0] == pytest.approx([1.5, -2.5, -3.0])
+
+
+@pytest.mark.parametrize("shape", ["one_record", "same_timestamps", "heartbeats_only", "reference_only",
+                                   "internals_without_states"])
+def test_degenerate_logs_give_figures_or_reasons(tmp_path, shape):
+    from roam_mav import telemetry as tm
+    from roam_mav.analyze.cli import compare_text, summary_text, write_report
+    from roam_mav.analyze.plots import make_all
+    from roam_mav.analyze.synth import ARMED, PX4_OFFBOARD, FlightLog
+
+    fl = FlightLog(tmp_path / "log")
+    n = 1 if shape == "one_record" else 5
+    for i in range(n):
+        t = 0.0 if shape == "same_timestamps" else 0.02 * i
+        if shape in ("one_record", "heartbeats_only", "same_timestamps"):
+            fl.heartbeat_ap(t, PX4_OFFBOARD, ARMED)
+        if shape == "same_timestamps":
+            fl.lpn(t, (0.1 * i, 0.0, -1.0), boot_ms=0)
+            fl.set_attitude_target(t)
+        if shape in ("reference_only", "internals_without_states"):
+            fl.debug_vect(t, tm.REF_NED, (0.1 * i, 0.0, -1.0))
+        if shape == "internals_without_states":
+            fl.nvf(t, tm.FAILSAFE, 2)
+            fl.nvf(t, tm.SOLVE_US, 100.0 + i)
+            fl.debug_vect(t, tm.DHAT_LIN, (1.0, 2.0, 3.0))
+    fa = analyze_tlog(fl.close())
+    d = json.loads(fa.to_json())
+    assert d["records"] == fa.records > 0
+    assert d["npe_avg_m"] is None and "npe" in d["unavailable"]
+    if shape == "same_timestamps":
+        assert fa.setpoint_rate_hz is None and "do not advance" in fa.unavailable["setpoint_rate"]
+    if shape == "internals_without_states":
+        assert fa.solve_us["n"] == 5 and "trajectory" in fa.unavailable
+    assert summary_text(fa) and compare_text([fa, fa])
+    figs = make_all([fa, fa], tmp_path / "out")
+    md, html = write_report([fa, fa], figs, tmp_path / "out")
+    assert md.exists() and html.exists()

@@ -618,7 +618,11 @@ def analyze_streams(
                 f"{len(big)} setpoint gaps over {1.5 * med * 1e3:.0f} ms; 20 largest listed"
             )
     else:
-        unavailable["setpoint_rate"] = "fewer than two setpoint messages in the log"
+        unavailable["setpoint_rate"] = (
+            "fewer than two setpoint messages in the log"
+            if len(sp) < 2
+            else "the setpoints' timestamps do not advance"
+        )
 
     latency = None
     if len(sp) and len(t_pos_us) and local_frame:

@@ -203,12 +203,16 @@ def solve_histogram(flights, out: Path):
 
 
 def setpoint_rate(flights, out: Path):
-    if not any(len(f.series.t_setpoints) > 1 for f in flights):
+    def usable(f):
+        t = f.series.t_setpoints
+        return len(t) > 1 and t[-1] > t[0] and f.setpoint_rate_hz is not None
+
+    if not any(usable(f) for f in flights):
         return None
     fig, ax = plt.subplots(figsize=(9, 3.5))
     for i, fa in enumerate(flights):
         t = fa.series.t_setpoints
-        if len(t) > 1:
+        if usable(fa):
             # 1 s bins from the first setpoint; the last, partial bin is scaled to its width
             edges = t[0] + np.arange(0.0, np.floor(t[-1] - t[0]) + 1.0)
             if edges[-1] < t[-1]:
