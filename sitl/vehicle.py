@@ -214,7 +214,7 @@ class Vehicle:
         p = self.plant
         if mode in POSITION_MODES or mode is LAND:
             if self.takeoff_target is None:
-                self.pos_sp = [p.p[0], p.p[1], p.p[2] if not p.on_ground else p.p[2]]
+                self.pos_sp = list(p.p)  # hold where it is
             self.yaw_sp = p.euler()[2]
         if mode is TAKEOFF and self.armed:
             self._start_takeoff(None)

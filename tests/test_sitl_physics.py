@@ -314,9 +314,6 @@ def test_disarm_in_air_is_denied_unless_forced():
 def test_takeoff_command_then_hold():
     v = Vehicle(load_sitl_config("configs/sitl_calm.toml"))
     assert v.command_takeoff(math.nan) == 2                    # disarmed
-    v.set_mode(v.mode)  # no-op
-    v.cfg.autopilot  # noqa: B018
-    v.armed = False
     assert v.command_set_mode(1, 4, 3) == 0                    # HOLD while on the ground
     assert v.command_arm(1, 0) == 0
     v.advance(0.1)
