@@ -141,6 +141,8 @@ class AutopilotConfig:
                                  positive=True)
     auto_disarm_s: float = field(2.0, doc="disarm after this long landed (COM_DISARM_LAND)",
                                  min=0.0)
+    disarm_preflight_s: float = field(10.0, doc="disarm when armed this long without taking off "
+                                      "(COM_DISARM_PRFLT; 0 = never)", min=0.0)
     home_lat_deg: float = field(47.397742, doc="home latitude (for GLOBAL_POSITION_INT)",
                                 min=-90.0, max=90.0)
     home_lon_deg: float = field(8.545594, doc="home longitude", min=-180.0, max=180.0)

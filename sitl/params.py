@@ -24,6 +24,7 @@ PARAMS = {
                        lambda v: 5 if v == "hold" else 4, lambda x: {5: "hold", 4: "land"}[int(x)]),
     "MIS_TAKEOFF_ALT": ("autopilot", "takeoff_alt_m", REAL32, None, None),
     "COM_DISARM_LAND": ("autopilot", "auto_disarm_s", REAL32, None, None),
+    "COM_DISARM_PRFLT": ("autopilot", "disarm_preflight_s", REAL32, None, None),
     "MPC_LAND_SPEED": ("position_loop", "land_speed_m_s", REAL32, None, None),
     "MAV_SYS_ID": ("autopilot", "system_id", INT32, None, None),
 }

@@ -156,6 +156,7 @@ class Vehicle:
         self.yaw_sp = yaw_rad
         self.takeoff_target: float | None = None
         self.has_flown = False
+        self.armed_at = 0.0
         self.landed_since: float | None = 0.0
         self.att_sp_q = self.plant.q
         self.att_sp_thrust = 0.0
@@ -238,6 +239,7 @@ class Vehicle:
                 self.event(R.MAV_SEVERITY_CRITICAL, "Arming denied: no offboard signal")
                 return DENIED
             self.armed = True
+            self.armed_at = self.t
             self.has_flown = False
             self.failsafe = False
             self.inner.reset()
@@ -353,6 +355,9 @@ class Vehicle:
                 and (self.has_flown or self.mode is LAND)
                 and self.t - self.landed_since >= self.cfg.autopilot.auto_disarm_s):
             self.disarm("auto disarm on land")
+        pre = self.cfg.autopilot.disarm_preflight_s
+        if self.armed and not self.has_flown and pre > 0 and self.t - self.armed_at >= pre:
+            self.disarm("auto disarm: no takeoff")
 
     def step(self) -> None:
         """One physics step (1 / physics_rate_hz) with the inner loop."""

@@ -311,6 +311,18 @@ def test_disarm_in_air_is_denied_unless_forced():
     assert v.command_arm(0, 21196) == 0 and not v.armed
 
 
+def test_armed_on_the_ground_without_takeoff_disarms_after_com_disarm_prflt():
+    v = Vehicle(load_sitl_config("configs/sitl_calm.toml"))
+    hover_stream(v, 1.2)
+    assert v.command_set_mode(1, 6, 0) == 0 and v.command_arm(1, 0) == 0
+    for _ in range(int(9.9 / 0.02)):                           # OFFBOARD at zero thrust: stays down
+        v.set_attitude_target(7, (1, 0, 0, 0), (0, 0, 0), 0.0)
+        v.advance(0.02)
+    assert v.armed and v.plant.on_ground
+    hover_stream(v, 0.2)
+    assert not v.armed and any("no takeoff" in t for _s, t in v.events)
+
+
 def test_takeoff_command_then_hold():
     v = Vehicle(load_sitl_config("configs/sitl_calm.toml"))
     assert v.command_takeoff(math.nan) == 2                    # disarmed

@@ -376,7 +376,7 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     values = {}
     c.handlers["PARAM_VALUE"] = lambda m: values.__setitem__(m.param_id, m)
     c.mav.param_request_list_send(1, 1)
-    c.wait(lambda: len(values) == 6, 3, "6 PARAM_VALUEs")
+    c.wait(lambda: len(values) == 7, 3, "7 PARAM_VALUEs")
     assert values["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
     as_int = struct.unpack("<i", struct.pack("<f", values["COM_OBL_RC_ACT"].param_value))[0]
     assert as_int == 5 and values["COM_OBL_RC_ACT"].param_type == 6      # Hold, INT32 byte-wise
