@@ -149,8 +149,11 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
         volt = int(ap.battery_cells * 4.0 * min(1.05, scale) * 1000)
         remaining = max(0, min(100, int(round(100 - v.t / 12.0))))
         current = int(sum(v.plant.f) * 50) if v.armed else 0  # cA, about 0.5 A per N
-        # the geofence health bit keeps MAVProxy from reporting a breach of a fence we do not have
-        mav.sys_status_send(SENSORS, SENSORS, SENSORS | M.MAV_SYS_STATUS_GEOFENCE, 100, volt, current,
+        # the geofence health bit keeps MAVProxy from reporting a breach of a fence we do not have;
+        # PREARM_CHECK healthy = arming would be accepted now (MAVSDK's health.is_armable)
+        pre = M.MAV_SYS_STATUS_PREARM_CHECK
+        health = SENSORS | M.MAV_SYS_STATUS_GEOFENCE | (pre if v.armable() else 0)
+        mav.sys_status_send(SENSORS | pre, SENSORS | pre, health, 100, volt, current,
                             remaining, 0, 0, 0, 0, 0, 0)
     elif mid == EXTENDED_SYS_STATE:
         mav.extended_sys_state_send(M.MAV_VTOL_STATE_UNDEFINED, v.landed_state())

@@ -228,6 +228,10 @@ class Vehicle:
         self.yaw_sp = p.euler()[2]
         self.pos.reset()
 
+    def armable(self) -> bool:
+        """Would an arm command be accepted now (the pre-arm check of SYS_STATUS)?"""
+        return not self.armed and self.mode is not LAND and (self.mode is not OFFBOARD or self.stream_ok())
+
     def command_arm(self, arm: float, force: float) -> int:
         if arm == 1.0:
             if self.armed:

@@ -113,6 +113,8 @@ def test_mavsdk_connects_arms_and_flies_offboard_attitude(realtime_sitl):
             await until(tel.flight_mode, lambda f: f == FlightMode.POSCTL)
             assert not await tel.armed()
             await until(tel.attitude_euler, lambda a: a.roll_deg == a.roll_deg)  # not NaN: streaming
+            health = await until(tel.health, lambda h: h.is_armable)    # standard MAVSDK pre-flight
+            assert health.is_local_position_ok and health.is_home_position_ok
             await act.arm()
             await until(tel.armed, bool)
             pv = await until(tel.position_velocity_ned, lambda pv: pv.position.down_m < -1.3)
