@@ -28,14 +28,18 @@ def main(argv=None) -> int:
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--realtime-duration", type=float, default=20.0)
     ap.add_argument("--controller", default="roam", choices=("roam", "baseline"))
+    ap.add_argument("--nice", type=int, default=0, help="run SITL and service at this nice "
+                    "value (the unit uses Nice=-10; negative values need privilege)")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     out = ROOT / "out" / "bench" / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     load0 = os.getloadavg()
-    ls = fly(args.controller, args.duration, out / "lockstep", quiet=True)
-    rt = fly(args.controller, args.realtime_duration, out / "realtime", quiet=True, lockstep=False)
+    ls = fly(args.controller, args.duration, out / "lockstep", quiet=True, nice=args.nice)
+    rt = fly(args.controller, args.realtime_duration, out / "realtime", quiet=True, lockstep=False,
+             nice=args.nice)
     doc = {
-        "machine": {"cpus": os.cpu_count(), "loadavg_before": load0, "loadavg_after": os.getloadavg()},
+        "machine": {"cpus": os.cpu_count(), "nice": args.nice, "loadavg_before": load0,
+                    "loadavg_after": os.getloadavg()},
         "lockstep": {"speedup": ls["lockstep_speedup"], "sim_s": ls["sim_flown_s"],
                      "wall_s": ls["flight_wall_s"], "latency_wall_us": ls["loop_latency_us"],
                      "latency_cpu_us": ls["loop_latency_cpu_us"], "npe_avg_m": ls["npe_avg_m"],

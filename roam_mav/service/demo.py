@@ -44,11 +44,13 @@ def free_udp_port() -> int:
 class Proc:
     """A child process whose output goes to a file; always stopped by ``stop``."""
 
-    def __init__(self, cmd: list[str], log_path: Path):
+    def __init__(self, cmd: list[str], log_path: Path, nice: int = 0):
         self.log_path = log_path
         self.fh = open(log_path, "w")  # noqa: SIM115
         env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
-        self.p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self.fh, stderr=subprocess.STDOUT)
+        pre = (lambda: os.nice(nice)) if nice else None  # like the unit's Nice= (needs privilege < 0)
+        self.p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self.fh, stderr=subprocess.STDOUT,
+                                  preexec_fn=pre)
 
     def alive(self) -> bool:
         return self.p.poll() is None
@@ -145,9 +147,10 @@ class Flight:
 
     def __init__(self, controller: str, run_dir: Path, seed: int = 0, sitl_config: str | None = None,
                  service_config: str | None = None, extra_service=(), extra_sitl=(),
-                 lockstep: bool = True):
+                 lockstep: bool = True, nice: int = 0):
         self.controller = controller
         self.lockstep = lockstep
+        self.nice = nice
         self.run_dir = Path(run_dir)
         self.log_dir = self.run_dir / "tlogs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
@@ -174,7 +177,8 @@ class Flight:
                "--connect", f"udpin:127.0.0.1:{self.port}", "--log-dir", str(self.log_dir),
                "--controller", self.controller, *self.extra_service]
         self.n_services += 1
-        svc = Proc(cmd, self.run_dir / f"service{'' if self.n_services == 1 else self.n_services}.log")
+        svc = Proc(cmd, self.run_dir / f"service{'' if self.n_services == 1 else self.n_services}.log",
+                   self.nice)
         # the service imports torch and builds its QPs (~2 s) before it listens
         deadline = time.monotonic() + 60
         while "roam-mav " not in svc.output() and svc.alive() and time.monotonic() < deadline:
@@ -190,7 +194,7 @@ class Flight:
                "--seed", str(self.seed),
                "--link", f"udpout:127.0.0.1:{self.port}", "--link", f"udpout:127.0.0.1:{self.gcs.port}",
                *(["--config", self.sitl_config] if self.sitl_config else []), *self.extra_sitl]
-        self.sitl = Proc(cmd, self.run_dir / "sitl.log")
+        self.sitl = Proc(cmd, self.run_dir / "sitl.log", self.nice)
         gcs = self.gcs
         gcs.wait(lambda: gcs.hb is not None, 20, "the SITL's heartbeat")
         # keep the ground-station link light: position at 10 Hz, no attitude, no ground truth
@@ -245,12 +249,12 @@ class Flight:
 
 def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
         service_config: str | None = None, extra_service=(), extra_sitl=(), quiet: bool = False,
-        lockstep: bool = True) -> dict:
+        lockstep: bool = True, nice: int = 0) -> dict:
     """One flight: take off, engage, fly, stop. Returns the figures and paths."""
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     t_wall0 = time.monotonic()
     with Flight(controller, Path(out_dir) / controller, seed, sitl_config, service_config,
-                extra_service, extra_sitl, lockstep) as f:
+                extra_service, extra_sitl, lockstep, nice) as f:
         f.start()
         f.takeoff()
         t_takeoff = time.monotonic()

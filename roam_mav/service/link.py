@@ -35,6 +35,9 @@ from .config import LinkConfig, SigningConfig  # noqa: E402
 
 mavlink = mavutil.mavlink
 log = logging.getLogger("roam_mav.service")
+if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported before MAVLINK20=1 was set
+    raise ImportError("pymavlink.mavutil was imported without MAVLINK20=1: its MAVLink 1 module "
+                      "lacks the extension fields; set MAVLINK20=1 before importing pymavlink")
 
 # MAVLink 2 signing epoch: 2015-01-01T00:00:00Z, in 10 us units
 SIGNING_EPOCH_S = 1420070400

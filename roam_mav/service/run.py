@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 
@@ -27,6 +28,7 @@ def parse_args(argv):
 
 
 def main(argv=None) -> int:
+    os.environ["MAVLINK20"] = "1"  # before anything imports pymavlink.mavutil
     args = parse_args(sys.argv[1:] if argv is None else argv)
     from ..config import load_config
     from .config import load_service_config
