@@ -352,9 +352,11 @@ class Vehicle:
         elif self.landed_since is None:
             self.landed_since = self.t
         if self.takeoff_target is not None and abs(p.p[2] - self.takeoff_target) < 0.15:
+            target = self.takeoff_target
             self.takeoff_target = None
             if self.mode is TAKEOFF:
                 self.set_mode(HOLD, "takeoff complete")
+                self.pos_sp[2] = target  # hold at the takeoff height, not where it was reached
         if (self.armed and p.on_ground and self.landed_since is not None
                 and (self.has_flown or self.mode is LAND)
                 and self.t - self.landed_since >= self.cfg.autopilot.auto_disarm_s):

@@ -332,7 +332,8 @@ def test_takeoff_command_then_hold():
     assert v.command_takeoff(488.0 + 4.0) == 0 and v.mode.name == "AUTO.TAKEOFF"
     v.advance(5.0)
     assert v.mode.name == "AUTO.LOITER"
-    assert v.plant.p[2] == pytest.approx(-4.0, abs=0.2)
+    v.advance(3.0)
+    assert v.plant.p[2] == pytest.approx(-4.0, abs=0.03)      # holds at the takeoff height
 
 
 # ---------------------------------------------------------------------- faults, determinism

@@ -135,3 +135,44 @@ def test_mavsdk_connects_arms_and_flies_offboard_attitude(realtime_sitl):
     asyncio.run(asyncio.wait_for(fly(), 60))
     assert p.close() == 0
     assert "Mode OFFBOARD" in p.output and "Armed by external command" in p.output
+
+
+def test_mavsdk_action_takeoff_and_land(realtime_sitl):
+    """The usual MAVSDK script: takeoff altitude parameter, arm, takeoff, hold, land, auto-disarm."""
+    from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+    from mavsdk.asyncio.plugins.action import ActionAsync
+    from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+
+    port, p = realtime_sitl("--speed", "4")
+
+    async def until(get, pred, timeout=10.0):
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            v = await get()
+            if pred(v):
+                return v
+            await asyncio.sleep(0.05)
+        raise TimeoutError(f"{get} never satisfied the condition; last {v}")
+
+    async def fly():
+        cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+        async with Mavsdk(cfg) as sdk:
+            await sdk.add_any_connection(f"udpin://127.0.0.1:{port}")
+            system = await sdk.first_autopilot(timeout_s=15.0)
+            tel, act = TelemetryAsync(system), ActionAsync(system)
+            await until(tel.health, lambda h: h.is_armable)
+            await act.set_takeoff_altitude(3.0)
+            assert await act.get_takeoff_altitude() == pytest.approx(3.0)
+            await act.arm()
+            await act.takeoff()
+            await until(tel.flight_mode, lambda f: f == FlightMode.HOLD)
+            pos = await until(tel.position, lambda q: abs(q.relative_altitude_m - 3.0) < 0.05, 5)
+            assert await tel.in_air()
+            await act.land()
+            await until(tel.landed_state, lambda s: s == LandedState.ON_GROUND, 10)
+            await until(tel.armed, lambda a: not a, 5)
+            return pos
+
+    asyncio.run(asyncio.wait_for(fly(), 60))
+    assert p.close() == 0
+    assert "Disarmed by auto disarm on land" in p.output
