@@ -144,11 +144,15 @@ def test_controller_refuses_or_falls_back(tiny_ckpt, monkeypatch):
         c = Controller(other, "roam", make_path(other.reference), warm_start="policy_then_shift")
     assert c.warm_mode == "shift" and c.policy is None
     assert any("falling back to the shift warm start" in str(x.message) for x in w)
-    # no shipped checkpoint for an unknown config: named in the error
+    # no checkpoint named and none shipped for this config: a warning and shift, or (=error)
+    # the error naming what is shipped
+    unknown = load_config("tuned", overrides={"vehicle": {"mass_kg": 0.7}})
     monkeypatch.delenv("ROAM_MAV_POLICY_ON_MISMATCH")
+    with pytest.warns(RuntimeWarning, match="no shipped checkpoint"):
+        assert policy_for_controller(unknown, "roam", "policy") == (None, "shift")
+    monkeypatch.setenv("ROAM_MAV_POLICY_ON_MISMATCH", "error")
     with pytest.raises(CheckpointMismatch, match="no shipped checkpoint"):
-        policy_for_controller(load_config("tuned", overrides={"vehicle": {"mass_kg": 0.7}}),
-                              "roam", "policy")
+        policy_for_controller(unknown, "roam", "policy")
 
 
 def test_unreadable_checkpoint(tmp_path):
@@ -288,6 +292,6 @@ def test_bench_layout():
                 assert math.isfinite(e[k]), (stage, src, k)
         assert "inference_us_median" in r["daqp"][stage]["policy"]
     a, info = anytime_bench(budgets=(5,), duration=0.4)
-    assert set(a["5"]) == {"cold", "shift", "policy"} and info["backend"] == "osqp"
+    assert {"cold", "shift", "policy"} <= set(a["5"]) and info["backend"] == "osqp"
     c = checks({"anytime": a})
     assert "anytime_tight_policy_better_ok" in c

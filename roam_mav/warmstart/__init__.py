@@ -19,7 +19,9 @@ the preset whose ``model_hash()`` the running config has (``roam_mav/data/policy
 A checkpoint trained for another vehicle/MPC config is refused with
 :class:`~.checkpoint.CheckpointMismatch`; with ``ROAM_MAV_POLICY_ON_MISMATCH=shift`` (or a
 ``policy_on_mismatch = "shift"`` controller config key, if the schema has one) it is a warning
-and the controller falls back to the shift warm start.
+and the controller falls back to the shift warm start. A config for which no checkpoint is
+shipped and none is named falls back to shift with a warning (``=error``: an error); see
+:func:`policy_for_controller`.
 """
 
 from __future__ import annotations
@@ -53,18 +55,31 @@ def load_policy(cfg, path: str | Path | None = None, penalize: str | None = None
 def policy_for_controller(cfg, which: str, warm_mode: str):
     """(policy, warm_mode) for a controller whose mode needs a policy and got none.
 
-    Mismatch or missing checkpoint: the error, or, where configured, a warning and
-    (None, "shift")."""
+    * ``policy_checkpoint`` names a checkpoint: loaded and checked; a mismatch (or a missing
+      file) is an error, or, with ``ROAM_MAV_POLICY_ON_MISMATCH=shift``, a warning and
+      (None, "shift").
+    * ``policy_checkpoint = ''``: the shipped checkpoint of the preset with this vehicle and
+      QP. A config no shipped checkpoint was trained for (a sweep, a test's variant of a
+      preset) gets a warning and the shift warm start - no checkpoint is loaded, so none can
+      be wrong; ``ROAM_MAV_POLICY_ON_MISMATCH=error`` makes that an error too. (That a preset
+      and its shipped checkpoint still agree is a test, tests/test_warmstart.py.)
+    """
     ccfg = cfg.controller(which)
     on_mismatch = getattr(ccfg, "policy_on_mismatch", None) or os.environ.get(
-        "ROAM_MAV_POLICY_ON_MISMATCH", "error")
-    if on_mismatch not in ("error", "shift"):
+        "ROAM_MAV_POLICY_ON_MISMATCH", "")
+    if on_mismatch not in ("", "error", "shift"):
         raise CheckpointError("ROAM_MAV_POLICY_ON_MISMATCH",
                               f"must be 'error' or 'shift', got {on_mismatch!r}")
+    explicit = bool(ccfg.policy_checkpoint)
+    fallback = on_mismatch == "shift" or (not explicit and on_mismatch != "error")
     try:
-        pol = load_policy(cfg, ccfg.policy_checkpoint or None, ccfg.penalize)
+        if explicit:
+            pol = load_policy(cfg, ccfg.policy_checkpoint, ccfg.penalize)
+        else:
+            path = shipped_checkpoint(cfg)  # CheckpointMismatch when none fits
+            pol = load_policy(cfg, path, ccfg.penalize)
     except CheckpointError as e:
-        if on_mismatch == "shift":
+        if fallback:
             warnings.warn(f"controllers.{which}: {e}; falling back to the shift warm start",
                           RuntimeWarning, stacklevel=3)
             return None, "shift"

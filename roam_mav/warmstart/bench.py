@@ -14,8 +14,8 @@
     controller (observer + disturbance-aware MPC) on the nonlinear plant, same seed.
 ``anytime.<budget>.<source>.npe_avg_m``  the QP cut at a fixed iteration budget (OSQP on the
     tuned preset, inexact iterates projected onto the constraints): the one setting in which
-    a warm start changes tracking and not only speed (PAPER_NOTES 10); ``anytime_info`` says
-    which preset, backend and duration.
+    a warm start changes tracking and not only speed (PAPER_NOTES 10); sources as above plus
+    the two attribution ablations; ``anytime_info`` says which preset, backend and duration.
 ``checks``  the issue's must-hold figures computed from the above, with ``ok`` flags.
 ``host``  load average and CPU count when measured (timings are wall clock on a shared host).
 """
@@ -117,8 +117,11 @@ def anytime_bench(preset="tuned", backend="osqp", budgets=BUDGETS_OSQP, duration
     out = {}
     for b in budgets:
         row = {}
-        for src, (mode, _) in SOURCES.items():
-            r = _run(cfg, backend, mode, pol if mode == "policy" else None, duration, max_iter=b)
+        extra = {"policy_primal_only": ("policy", load_policy(cfg, duals="none")),
+                 "unconstrained_eq13": ("policy", _Eq13())}
+        for src, (mode, p) in {**{k: (m, pol if m == "policy" else None)
+                                  for k, (m, _) in SOURCES.items()}, **extra}.items():
+            r = _run(cfg, backend, mode, p, duration, max_iter=b)
             m = r.metrics(cfg)
             row[src] = {"npe_avg_m": m["npe_avg_m"], "npe_terminal_m": m["npe_terminal_m"],
                         "solution_sources": m["solution_sources"]}

@@ -376,9 +376,14 @@ class WarmStartPolicy:
         c = self._cache_for(prob)
         z, y = self._kkt(c, prob, raw, U, np.asarray(x, float), W, d_hat, np.asarray(u_prev, float))
         if self.primal == "kkt":
-            from ..mpc import project_feasible
+            up = np.asarray(u_prev, float)
+            Z = z.reshape(self.M, NU)
+            inc = np.diff(np.vstack([up[None, :], Z]), axis=0)
+            if (np.any(np.abs(inc) > c.du) or np.any(Z < c.lb) or np.any(Z > c.ub)):
+                from ..mpc import project_feasible
 
-            U0 = project_feasible(z, np.asarray(u_prev, float), prob.lb, prob.ub, prob.du, self.M)
+                z = project_feasible(z, up, prob.lb, prob.ub, prob.du, self.M)
+            U0 = z
         return U0, y
 
     def calibrate(self, cfg, penalize: str | None = None, backend: str | None = None) -> dict:
