@@ -58,6 +58,18 @@ class CheckpointMismatch(CheckpointError):
 SOLVER_ONLY = ("backend", "osqp", "daqp")
 
 
+class NoShippedCheckpoint(CheckpointMismatch):
+    """No checkpoint named, and none shipped for the running vehicle/MPC config."""
+
+    def __init__(self, cfg):
+        self.differences = []
+        known = ", ".join(f"{n} ({DATA_DIR / f})" for n, f in SHIPPED.items())
+        CheckpointError.__init__(
+            self, DATA_DIR, f"no shipped checkpoint for this vehicle/MPC config (hash "
+            f"{cfg.model_hash()}; shipped: {known}); train one with `roam-mav train --config "
+            "<this config> --out <path>` and name it in controllers.<name>.policy_checkpoint")
+
+
 def config_blob(cfg) -> dict:
     return {"vehicle": to_dict(cfg.vehicle), "mpc": to_dict(cfg.mpc)}
 
@@ -144,9 +156,7 @@ def shipped_checkpoint(cfg) -> Path:
             continue
         if pc.model_hash() == cfg.model_hash() or policy_blob(config_blob(pc)) == want:
             return DATA_DIR / fname
-    known = ", ".join(f"{n} -> {DATA_DIR / f}" for n, f in SHIPPED.items())
-    raise CheckpointMismatch(DATA_DIR, [f"no shipped checkpoint for this vehicle/MPC config "
-                                        f"(shipped: {known})"], "-", cfg.model_hash())
+    raise NoShippedCheckpoint(cfg)
 
 
 def to_numpy(t) -> np.ndarray:
