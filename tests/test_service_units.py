@@ -163,3 +163,33 @@ def test_sdnotify_datagrams(tmp_path):
     off = Notifier({})
     assert not off.enabled
     off.ready()  # a no-op outside systemd
+
+
+def test_fast_packer_is_byte_identical_to_pymavlink():
+    import os
+
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    from roam_mav.service.link import FastPacker
+
+    ml = mavutil.mavlink
+    a, b = ml.MAVLink(None, 1, 191), ml.MAVLink(None, 1, 191)
+    a.seq = b.seq = 250
+    fp = FastPacker(a)
+    rng = np.random.default_rng(1)
+    for k in range(20):
+        v = float(rng.normal()) if k % 3 else 0.0
+        got = fp.named_value_float(1234 + k, b"RM_STEPUS", v)
+        want = b.named_value_float_encode(1234 + k, b"RM_STEPUS", v).pack(b)
+        b.seq = (b.seq + 1) % 256
+        assert got == want
+        got = fp.debug_vect(b"REF_NED", 10**9 + k, 0.0, v, -2.0 * k)
+        want = b.debug_vect_encode(b"REF_NED", 10**9 + k, 0.0, v, -2.0 * k).pack(b)
+        b.seq = (b.seq + 1) % 256
+        assert got == want
+    assert a.seq == b.seq
+    # and a parser reads them back
+    c = ml.MAVLink(None, 2, 1)
+    msgs = c.parse_buffer(fp.debug_vect(b"DHAT_LIN", 5, 1.0, 2.0, 3.0))
+    assert msgs[0].get_type() == "DEBUG_VECT" and msgs[0].name == "DHAT_LIN" and msgs[0].z == 3.0

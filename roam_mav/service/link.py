@@ -23,6 +23,7 @@ import logging
 import os
 import select
 import stat
+import struct
 import time
 from collections import Counter
 from pathlib import Path
@@ -73,6 +74,73 @@ def load_signing_key(cfg: SigningConfig, source: str | None = None, base: Path |
                       f"{len(data)} bytes", source)
 
 
+try:
+    from pymavlink.generator.mavcrc import mcrf4xx as _crc  # fastcrc's C function
+except ImportError:  # pragma: no cover
+    _crc = None
+
+_NVF = struct.Struct("<If10s")
+_DBG = struct.Struct("<Qfff10s")
+_HDR = struct.Struct("<BBBBBBBHB")
+
+
+class FastPacker:
+    """NAMED_VALUE_FLOAT and DEBUG_VECT frames built with struct and the C CRC, byte for byte
+    what pymavlink's MAVLink 2 pack gives (pinned by a test), at a fraction of its cost: the
+    service sends ten of them per control step. Not for signed links (pymavlink signs)."""
+
+    def __init__(self, mav):
+        self.mav = mav
+
+    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
+        mav = self.mav
+        payload = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 trims trailing zeros
+        seq = mav.seq
+        mav.seq = (seq + 1) % 256
+        mav.total_packets_sent += 1
+        hdr = _HDR.pack(0xFD, len(payload), 0, 0, seq, mav.srcSystem, mav.srcComponent,
+                        msgid & 0xFFFF, msgid >> 16)
+        body = hdr[1:] + payload
+        crc = _crc(body + bytes((crc_extra,)))
+        return hdr[:1] + body + struct.pack("<H", crc)
+
+    def named_value_float(self, t_ms: int, name: bytes, value: float) -> bytes:
+        return self._frame(251, 170, _NVF.pack(t_ms, value, name))
+
+    def debug_vect(self, name: bytes, t_us: int, x: float, y: float, z: float) -> bytes:
+        return self._frame(250, 49, _DBG.pack(t_us, x, y, z, name))
+
+
+# the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
+USED_IDS = frozenset((0, 30, 32, 77, 331))
+
+
+def split_frames(data: bytes):
+    """(offset, size, msgid, sysid, compid) of each MAVLink frame in ``data`` when it is a
+    sequence of whole v1/v2 frames (as a UDP datagram is), from the headers alone; None when it
+    is not (garbage, a partial frame): then the caller parses it byte by byte."""
+    out = []
+    i = 0
+    n = len(data)
+    while i < n:
+        magic = data[i]
+        if magic == 0xFD:
+            if i + 10 > n:
+                return None
+            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
+            out.append((i, size, data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, data[i + 5],
+                        data[i + 6]))
+        elif magic == 0xFE:
+            if i + 6 > n:
+                return None
+            size = 8 + data[i + 1]
+            out.append((i, size, data[i + 5], data[i + 3], data[i + 4]))
+        else:
+            return None
+        i += size
+    return out if i == n else None
+
+
 class Link:
     """One MAVLink connection to the autopilot, as ``link.system_id/component_id``."""
 
@@ -104,6 +172,7 @@ class Link:
                                    allow_unsigned_callback=self._allow_unsigned,
                                    initial_timestamp=self._signing_now(), link_id=signing.link_id)
         self.mav.set_send_callback(self._on_send)
+        self.fast = FastPacker(self.mav) if (key is None and _crc is not None) else None
 
     # -- batching -----------------------------------------------------------------------------
     def begin_batch(self) -> None:
@@ -114,6 +183,16 @@ class Link:
 
     def write(self, buf) -> None:  # the mav's file while batching
         self._batch.append(bytes(buf))
+
+    def send_frame(self, frame: bytes) -> None:
+        """A frame from :class:`FastPacker`: logged, then batched or written."""
+        self.counters["sent"] += 1
+        if self.tlog is not None:
+            self.tlog.write(frame)
+        if self.mav.file is self:
+            self._batch.append(frame)
+        else:
+            self.conn.write(frame)
 
     def end_batch(self) -> None:
         self.mav.file = self.conn
@@ -182,6 +261,34 @@ class Link:
         t_rx = time.perf_counter()
         self.last_rx_cpu = time.thread_time()  # CPU time of this thread, for the CPU latency
         self.counters["bytes_in"] += len(data)
+        if self.datagrams:
+            frames = split_frames(data)
+            if frames is not None:
+                return self._read_frames(data, frames), t_rx
+        return self._parse(data), t_rx
+
+    def _read_frames(self, data: bytes, frames) -> list:
+        """Fast path for a datagram of whole frames: a frame from anyone but the autopilot, or
+        of a type the service does not use, is logged as it came and not decoded (pymavlink's
+        decode is most of the receive cost); the rest is decoded (CRC, signature) one by one."""
+        w = self.tlog
+        out = []
+        c = self.counters
+        for off, size, msgid, sysid, compid in frames:
+            if sysid != self.ap_sys or compid != self.ap_comp:
+                c["foreign"] += 1
+                if w is not None:
+                    w.write(data[off:off + size])
+                continue
+            if msgid not in USED_IDS:
+                c["unused"] += 1
+                if w is not None:
+                    w.write(data[off:off + size])
+                continue
+            out.extend(self._parse(data[off:off + size]))
+        return out
+
+    def _parse(self, data: bytes) -> list:
         mav = self.mav
         msgs = mav.parse_buffer(data)
         if self.datagrams and mav.buf_len() > 0:
@@ -191,7 +298,7 @@ class Link:
             mav.expected_length = mavlink.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
         if not msgs:
-            return [], t_rx
+            return []
         accepted = []
         w = self.tlog
         for m in msgs:
@@ -207,7 +314,7 @@ class Link:
                 continue
             self.counters["accepted"] += 1
             accepted.append(m)
-        return accepted, t_rx
+        return accepted
 
     def close(self) -> None:
         try:

@@ -64,6 +64,10 @@ MAV_STATE = {IDLE: mavlink.MAV_STATE_STANDBY, PRIMING: mavlink.MAV_STATE_STANDBY
 QP_CODES = {"qp": 0, "qp_inexact": 0, "fallback_shift": 1, "fallback_unconstrained": 2}
 NPE_WINDOW_S = (3.0, 1.0)  # live NPE: the reference polyline from t - 3 s to t + 1 s
 NPE_EVERY = 5              # live NPE every 5th telemetry step
+B_REF, B_DLIN, B_DANG = tm.REF_NED.encode(), tm.DHAT_LIN.encode(), tm.DHAT_ANG.encode()
+B_STEP, B_SOLVE, B_ITERS = tm.STEP_US.encode(), tm.SOLVE_US.encode(), tm.ITERS.encode()
+B_WS, B_QP, B_FS, B_NPE = (tm.WARM_START.encode(), tm.QP_STATUS.encode(), tm.FAILSAFE.encode(),
+                           tm.NPE.encode())
 
 
 def polyline_distance(p: np.ndarray, v: np.ndarray) -> float:
@@ -458,24 +462,33 @@ class Service:
         self.counters["setpoints"] += 1
 
     def send_internals(self, out, source: str, x: np.ndarray, t: float, t_s: float) -> None:
-        mav = self.link.mav
+        link = self.link
         t_us = int(t_s * 1e6)
         t_ms = int(t_s * 1000) & 0xFFFFFFFF
         ref_enu = self.ctrl.path.eval(np.array([t]))[0][0]
         rn = enu_to_ned(ref_enu)
-        mav.debug_vect_send(tm.REF_NED.encode(), t_us, rn[0], rn[1], rn[2])
+        fast = link.fast
+        if fast is not None:  # unsigned link: frames built directly (a tenth of the cost)
+            def nv(ms, name, value):
+                link.send_frame(fast.named_value_float(ms, name, value))
+
+            def dv(name, us, a, b, c):
+                link.send_frame(fast.debug_vect(name, us, a, b, c))
+        else:
+            nv = link.mav.named_value_float_send
+            dv = link.mav.debug_vect_send
+        dv(B_REF, t_us, rn[0], rn[1], rn[2])
         if out.d_hat is not None:
             d = out.d_hat
-            mav.debug_vect_send(tm.DHAT_LIN.encode(), t_us, d[0], d[1], d[2])
-            mav.debug_vect_send(tm.DHAT_ANG.encode(), t_us, d[3], d[4], d[5])
+            dv(B_DLIN, t_us, d[0], d[1], d[2])
+            dv(B_DANG, t_us, d[3], d[4], d[5])
         qp = out.qp
-        nv = mav.named_value_float_send
-        nv(t_ms, tm.STEP_US.encode(), float(self.last_latency_us))
-        nv(t_ms, tm.SOLVE_US.encode(), float(qp.solve_time_s * 1e6))
-        nv(t_ms, tm.ITERS.encode(), float(qp.iterations))
-        nv(t_ms, tm.WARM_START.encode(), float(tm.WARM_START_CODES.get(out.warm_source, 0)))
-        nv(t_ms, tm.QP_STATUS.encode(), float(QP_CODES.get(source, 2)))
-        nv(t_ms, tm.FAILSAFE.encode(), float(tm.FAILSAFE_CODES[self.phase]))
+        nv(t_ms, B_STEP, float(self.last_latency_us))
+        nv(t_ms, B_SOLVE, float(qp.solve_time_s * 1e6))
+        nv(t_ms, B_ITERS, float(qp.iterations))
+        nv(t_ms, B_WS, float(tm.WARM_START_CODES.get(out.warm_source, 0)))
+        nv(t_ms, B_QP, float(QP_CODES.get(source, 2)))
+        nv(t_ms, B_FS, float(tm.FAILSAFE_CODES[self.phase]))
         # live nearest-point error against the reference polyline around now (10 Hz)
         self.ref_hist.append(ref_enu)
         while len(self.ref_hist) > int(NPE_WINDOW_S[0] / self.ts) + 1:
@@ -486,7 +499,7 @@ class Service:
             ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
             verts = np.vstack([np.array(self.ref_hist), ahead])
             self.last_npe = polyline_distance(x[:3], verts)
-            nv(t_ms, tm.NPE.encode(), float(self.last_npe))
+            nv(t_ms, B_NPE, float(self.last_npe))
 
     # -- periodic ----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
