@@ -204,6 +204,7 @@ class Service:
         self.engaged_time_s = 0.0
         self.next_tick = 0.0
         self.next_hb = 0.0
+        self.next_rate_check = self.t_start + 5.0
         self.next_status = self.t_start + (scfg.logging.status_every_s or 1e12)
         self.ref_hist: deque = deque()
         self.tlog: TlogWriter | None = None
@@ -535,6 +536,15 @@ class Service:
             self._maybe_prime(now)
         if self.phase == PRIMING and ecfg.auto_engage and not self.auto_suppressed:
             self._auto_engage(now)
+        if now >= self.next_rate_check:
+            self.next_rate_check = now + 5.0
+            rate = self.state.rate_hz()
+            if rate is not None and rate < 0.8 / self.ts:
+                self.counters["slow_state_rate"] += 1
+                log.warning("state rate %.1f Hz in vehicle time, below the control rate %.0f Hz: "
+                            "the MPC's model assumes %.0f ms steps", rate, 1 / self.ts, self.ts * 1e3)
+                self.statustext(f"roam-mav: state {rate:.0f} Hz < {1 / self.ts:.0f} Hz",
+                                mavlink.MAV_SEVERITY_WARNING)
         if now >= self.next_status:
             self.next_status = now + self.scfg.logging.status_every_s
             log.info(self.status_line())

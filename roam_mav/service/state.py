@@ -15,7 +15,7 @@ business: :attr:`StateInput.last_fresh_wall`. Conversion to the controller's fra
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, deque
 
 import numpy as np
 
@@ -51,6 +51,7 @@ class StateInput:
         self.last_fresh_wall = None   # perf_counter of the last fresh state
         self.x = None
         self.t_s = None
+        self.times = deque(maxlen=50)  # vehicle times of the last fresh states
 
     def _check_time(self, t_ms: float, last: float | None, kind: str) -> bool:
         if last is None or t_ms > last:
@@ -131,8 +132,15 @@ class StateInput:
         self.last_fresh_wall = now
         self.x = x
         self.t_s = t / 1000.0
+        self.times.append(self.t_s)
         self.counters["states"] += 1
         return x, t / 1000.0
+
+    def rate_hz(self) -> float | None:
+        """Fresh states per second of vehicle time over the last 50."""
+        if len(self.times) < 10 or self.times[-1] <= self.times[0]:
+            return None
+        return (len(self.times) - 1) / (self.times[-1] - self.times[0])
 
     def position_ned(self):
         return None if self.pos is None else self.pos[1]
