@@ -156,10 +156,11 @@ def test_offboard_granted_after_stream_then_failsafe_on_loss(start):
     stream(c, 40, q=quat_from_euler(0.0, 0.15, 0.0), thrust=HOVER / math.cos(0.15))
     assert c.last["ATTITUDE"].pitch == pytest.approx(0.15, abs=0.02)
     assert c.last["LOCAL_POSITION_NED"].vx < -0.3 and c.last["LOCAL_POSITION_NED"].x < x0
+    at_text = []                                                # sim time when each text arrived
+    c.handlers["STATUSTEXT"] = lambda m: at_text.append((m.text, c.last["LOCAL_POSITION_NED"].time_boot_ms))
     t_last = stream(c, 20)                                      # level again, then silence
-    n0 = len(c.texts)
-    c.wait(lambda: any("Failsafe" in t for t in c.texts[n0:]), 10, "the failsafe STATUSTEXT")
-    t_fs = c.last["LOCAL_POSITION_NED"].time_boot_ms
+    c.wait(lambda: any("Failsafe" in t for t, _ in at_text), 10, "the failsafe STATUSTEXT")
+    t_fs = next(ms for t, ms in at_text if "Failsafe" in t)
     assert 1000 <= t_fs - t_last <= 1100                        # COM_OF_LOSS_T = 1 s of sim time
     hb = heartbeat_after(c, lambda h: h.custom_mode == HOLD)
     assert hb.system_status == 5 and hb.base_mode & 128          # CRITICAL, still armed
@@ -243,8 +244,9 @@ def run_scripted(seed: int):
     """Stream hover setpoints from the first state on, arm at sim time 0.5 s, take off in
     POSCTL, switch to OFFBOARD at 3 s and tilt; record the state by sim time until 5 s."""
     c = Client()
+    # a long lockstep timeout: only the client's setpoints advance the plant, even on a loaded host
     p = SitlProcess(c, "--seed", str(seed), "--set", "autopilot.takeoff_alt_m=1.5",
-                    config="configs/sitl.toml")
+                    "--set", "timing.lockstep_timeout_s=5.0", config="configs/sitl.toml")
     states: dict = {}
     truth: dict = {}
     att: dict = {}
@@ -266,8 +268,6 @@ def run_scripted(seed: int):
     c.handlers["ATTITUDE"] = lambda m: att.__setitem__(m.time_boot_ms, (m.roll, m.pitch, m.yaw))
     c.handlers["DEBUG_VECT"] = lambda m: truth.__setitem__((m.name, m.time_usec), (m.x, m.y, m.z))
     try:
-        c.wait(lambda: "LOCAL_POSITION_NED" in c.last, 15, "telemetry")
-        c.mav.set_attitude_target_send(0, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, HOVER)
         c.wait(lambda: max(states, default=0) >= 5000, 30, "5 s of sim time")
         assert c.last["HEARTBEAT"].custom_mode == OFFBOARD
         return ({t: v for t, v in states.items() if t >= 500},
@@ -392,9 +392,11 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     assert c.command(400, 1).result == ACCEPTED
     stream(c, 110)
     assert c.command(176, 1, 6).result == ACCEPTED
+    at_text = []
+    c.handlers["STATUSTEXT"] = lambda m: at_text.append((m.text, c.last["LOCAL_POSITION_NED"].time_boot_ms))
     t_last = stream(c, 5)
-    c.wait(lambda: any("landing" in t for t in c.texts), 10, "the LAND failsafe")
-    t_fs = c.last["LOCAL_POSITION_NED"].time_boot_ms
+    c.wait(lambda: any("landing" in t for t, _ in at_text), 10, "the LAND failsafe")
+    t_fs = next(ms for t, ms in at_text if "landing" in t)
     assert 300 <= t_fs - t_last <= 400
     heartbeat_after(c, lambda h: h.custom_mode == LAND and h.system_status == 5)
 

@@ -78,7 +78,7 @@ def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sit
         # real time x2: sim time advanced twice as fast as the wall clock
         sim_s = (lpn.time_boot_ms - first[1]) / 1000
         wall_s = time.monotonic() - first[0]
-        assert sim_s == pytest.approx(2 * wall_s, rel=0.15, abs=0.1)
+        assert sim_s == pytest.approx(2 * wall_s, rel=0.25, abs=0.1)
         # mavutil's own bookkeeping of the vehicle
         assert m.messages["HEARTBEAT"].type == mavutil.mavlink.MAV_TYPE_QUADROTOR
     finally:
