@@ -13,7 +13,7 @@ from roam_mav.config import load_config
 from roam_mav.service.demo import Flight, figures_from_tlog, fly
 from roam_mav.sim import simulate
 
-FLIGHT_S = 12.0
+FLIGHT_S = 15.0
 
 
 @pytest.fixture(scope="module")
