@@ -63,6 +63,9 @@ class InnerLoop:
         self.frame = frame
         self.J = tuple(cfg.vehicle.inertia_kg_m2)
         self.thrust_max = cfg.vehicle.thrust_max_n
+        self._att_p, self._rmax = tuple(c.attitude_p), tuple(c.rate_max_rad_s)
+        self._kp, self._ki, self._kd = tuple(c.rate_p), tuple(c.rate_i), tuple(c.rate_d)
+        self._ilim = tuple(c.rate_i_limit)
         self.reset()
 
     def reset(self) -> None:
@@ -73,37 +76,41 @@ class InnerLoop:
 
     def rate_setpoint(self, q, q_sp) -> tuple[float, float, float]:
         qe = quat_mul(quat_conj(q), q_sp)
-        sgn = 1.0 if qe[0] >= 0 else -1.0
-        c = self.cfg
+        k = 2.0 if qe[0] >= 0 else -2.0
         out = []
         for i in range(3):
-            r = c.attitude_p[i] * 2.0 * sgn * qe[i + 1]
-            out.append(min(max(r, -c.rate_max_rad_s[i]), c.rate_max_rad_s[i]))
+            r = self._att_p[i] * k * qe[i + 1]
+            lim = self._rmax[i]
+            out.append(lim if r > lim else (-lim if r < -lim else r))
         return tuple(out)
 
     def update(self, dt: float, q, w, thrust_norm: float, q_sp=None, rates_sp=None,
                landed: bool = False) -> list[float]:
         """One inner-loop step. Either ``q_sp`` (attitude, NED->FRD) or ``rates_sp`` (FRD)."""
-        c = self.cfg
+        rmax = self._rmax
         if q_sp is not None:
             rs = self.rate_setpoint(q, q_sp)
         else:
-            rs = tuple(min(max(rates_sp[i], -c.rate_max_rad_s[i]), c.rate_max_rad_s[i]) for i in range(3))
+            rs = tuple(min(max(rates_sp[i], -rmax[i]), rmax[i]) for i in range(3))
         self.rate_sp = rs
-        wd = (0.0, 0.0, 0.0) if self.w_prev is None else tuple((w[i] - self.w_prev[i]) / dt for i in range(3))
-        self.w_prev = tuple(w)
-        tau = []
+        wp = self.w_prev
+        self.w_prev = (w[0], w[1], w[2])
+        integ = self.integ
+        tau = [0.0, 0.0, 0.0]
         for i in range(3):
             e = rs[i] - w[i]
             if landed:
-                self.integ[i] = 0.0
+                integ[i] = 0.0
             else:
-                lim = c.rate_i_limit[i]
-                self.integ[i] = min(max(self.integ[i] + c.rate_i[i] * e * dt, -lim), lim)
-            alpha = c.rate_p[i] * e + self.integ[i] - c.rate_d[i] * wd[i]
-            tau.append(self.J[i] * alpha)
-        self.torque = tuple(tau)
-        T = min(max(thrust_norm, 0.0), 1.0) * self.thrust_max
+                lim = self._ilim[i]
+                x = integ[i] + self._ki[i] * e * dt
+                integ[i] = lim if x > lim else (-lim if x < -lim else x)
+            alpha = self._kp[i] * e + integ[i]
+            if wp is not None:
+                alpha -= self._kd[i] * (w[i] - wp[i]) / dt
+            tau[i] = self.J[i] * alpha
+        self.torque = (tau[0], tau[1], tau[2])
+        T = (0.0 if thrust_norm < 0.0 else (1.0 if thrust_norm > 1.0 else thrust_norm)) * self.thrust_max
         return self.frame.mix(T, tau[0], tau[1], tau[2])
 
 

@@ -126,6 +126,13 @@ class Plant:
         self.tau_m = v.motor_tau_s
         self._dist_zero = not any(any(getattr(cfg.disturbance, n)) for n in
                                   ("amplitude", "noise_std", "constant", "gust"))
+        # fast paths for the common constant cases (evaluated once, not per step)
+        wc = cfg.wind
+        self._has_turb = any(wc.turbulence_std_m_s)
+        self._wind_const = None if (self._has_turb or wc.gust_duration_s > 0) else tuple(wc.mean_ned_m_s)
+        ts = cfg.thrust_scale
+        self._scale_const = max(ts.minimum, ts.initial) if ts.rate_per_s == 0 else None
+        self._no_failure = cfg.faults.motor_failure_index == 0
         self.reset(seed=cfg.seed if seed is None else seed)
 
     # ------------------------------------------------------------------ state
@@ -223,18 +230,21 @@ class Plant:
             c = cmd[i]
             c = 0.0 if not (c == c) else min(max(c, 0.0), fr.f_max)
             self.f[i] += (c - self.f[i]) * alpha
-        scale = self.thrust_scale()
-        eff = self.rotor_efficiency()
-        fa = [self.f[i] * scale * eff[i] for i in range(4)]
+        scale = self._scale_const if self._scale_const is not None else self.thrust_scale()
+        if self._no_failure:
+            fa = [f * scale for f in self.f]
+        else:
+            eff = self.rotor_efficiency()
+            fa = [self.f[i] * scale * eff[i] for i in range(4)]
         T, tx, ty, tz = fr.wrench(fa)
         # environment
         wc = self.cfg.wind
-        if any(wc.turbulence_std_m_s):
+        if self._has_turb:
             a = math.exp(-dt / wc.turbulence_tau_s)
             n = self.rng.standard_normal(3)
             for i in range(3):
                 self.turb[i] = a * self.turb[i] + wc.turbulence_std_m_s[i] * math.sqrt(1 - a * a) * n[i]
-        wind = self.wind_ned()
+        wind = self._wind_const if self._wind_const is not None else self.wind_ned()
         if self._dist_zero:
             dl = da = (0.0, 0.0, 0.0)
         else:
