@@ -46,3 +46,52 @@ def test_systemd_analyze_verify(tmp_path):
     assert line, r.stdout + r.stderr
     level = float(line[0].split(":")[1].split()[0])
     assert level <= 2.5, line[0]
+
+
+def test_notify_watchdog_and_sigterm(tmp_path):
+    """roam-mav run as a child with a notify socket: READY=1, WATCHDOG=1 from the loop, STATUS=,
+    and on SIGTERM STOPPING=1, exit 0, the tlog closed."""
+    import os
+    import signal
+    import socket
+    import time
+
+    sock_path = str(tmp_path / "notify")
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(sock_path)
+    srv.settimeout(0.2)
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="400000", MAVLINK20="1")
+    env.pop("WATCHDOG_PID", None)
+    p = subprocess.Popen([sys.executable, "-m", "roam_mav.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
+                          "--log-dir", str(tmp_path / "tlogs")], env=env, stdout=subprocess.PIPE,
+                         stderr=subprocess.STDOUT, text=True)
+    got = []
+    try:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and sum(m == "WATCHDOG=1" for m in got) < 5:
+            try:
+                got.append(srv.recv(4096).decode())
+            except TimeoutError:
+                pass
+        p.send_signal(signal.SIGTERM)
+        out, _ = p.communicate(timeout=15)
+        while True:
+            try:
+                got.append(srv.recv(4096).decode())
+            except TimeoutError:
+                break
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait()
+        srv.close()
+    assert p.returncode == 0, out
+    assert got[0].startswith("READY=1")
+    assert sum(m == "WATCHDOG=1" for m in got) >= 5
+    assert "STOPPING=1" in got and any(m.startswith("STATUS=stopped") for m in got)
+    tlogs = list((tmp_path / "tlogs").glob("*.tlog"))
+    assert len(tlogs) == 1 and "stopped; tlogs:" in out
