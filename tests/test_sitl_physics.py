@@ -460,3 +460,19 @@ def test_published_ground_truth_is_the_disturbance_model_at_sim_time():
         _o, _r, _t, _tr, info = env.step([0, 0, 0, env.hover_thrust])
         assert np.array_equal(info["d_true"], ref(info["t"]))
     assert np.abs(info["d_true"]).max() > 0.1
+
+
+def test_rotor_drag_opposes_airspeed_in_the_body_plane():
+    def speed_after(c_rotor):
+        cfg = calm(vehicle={"rotor_drag_n_s_m": c_rotor, "drag_n_s_m": [0.0, 0.0, 0.0]})
+        p = Plant(cfg, seed=0)
+        p.reset(pos_ned=(0, 0, -50), vel_ned=(2.0, 0.0, 0.0))
+        hover = 0.65 * 9.81 / 4
+        p.f = [hover] * 4
+        for _ in range(250):
+            p.step(0.004, [hover] * 4)
+        return p.v[0]
+
+    assert speed_after(0.0) == pytest.approx(2.0, abs=1e-9)
+    # F = -c T v / m per unit: dv/dt = -c (m g) v / m = -c g v, so v = 2 exp(-c g t)
+    assert speed_after(0.02) == pytest.approx(2.0 * math.exp(-0.02 * 9.81 * 1.0), rel=1e-3)
