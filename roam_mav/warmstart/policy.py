@@ -19,9 +19,12 @@
      box or du - and the equality-constrained QP on that active set (kkt_on_active_set),
      whose multipliers are the dual warm start; with ``primal="kkt"`` (default) the primal is
      that KKT point projected onto the bounds (primal and dual consistent), with
-     ``primal="policy"`` the policy's plan itself. OSQP hardly moves from a primal guess with
-     zero duals (``duals="none"``): with the exact solution as primal and zero duals it still
-     needed 80 % of a cold start's iterations on the tuned QP, with exact duals too 5.
+     ``primal="policy"`` the policy's plan itself (``duals="none"``: zero duals).
+     What OSQP (ADMM, eps 1e-7) needs, measured on the 50 QPs of the tuned preset's first
+     second (median iterations; cold 628): the exact solution with exact duals 5, with zero
+     duals 258; primal and duals both off by a relative 1e-3: 140, 1e-2: 270, 1e-1: 458; the
+     KKT point of the true active set with one constraint wrong: 168, two: 265. A learnt plan
+     (~15 % error against the expert) lands near the 1e-1 row, so the reduction is modest.
      ``duals="predicted"`` uses the optional dual head of a checkpoint trained with it.
    * DAQP: the plan; its clipped entries are DAQP's initial active set (y0 = None).
 
