@@ -193,7 +193,6 @@ class Service:
         self.engage_anchor = None
         self.last_mode_request = -1e9
         self.consecutive_errors = 0
-        self.last_statustext = {}
         self.step_k = 0
         self.npe_k = 0
         self.x_model = None
