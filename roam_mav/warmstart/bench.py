@@ -149,6 +149,8 @@ def checks(ws: dict) -> dict:
         out["anytime_tight_npe_cold_m"] = a[tight]["cold"]["npe_avg_m"]
         out["anytime_tight_policy_better_ok"] = bool(a[tight]["policy"]["npe_avg_m"]
                                                      < a[tight]["cold"]["npe_avg_m"])
+        out["anytime_policy_better_than_cold"] = {
+            b: bool(a[b]["policy"]["npe_avg_m"] < a[b]["cold"]["npe_avg_m"]) for b in a}
     return out
 
 
