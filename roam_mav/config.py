@@ -9,11 +9,18 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from .configio import ConfigError, field, from_dict, merge, read_toml, to_dict
+from .configio import (  # noqa: F401  (config_dirs, preset_path: used by importers)
+    ConfigError,
+    config_dirs,
+    config_path,
+    field,
+    load_typed,
+    preset_path,
+    to_dict,
+)
 
 ZERO6 = (0.0,) * 6
 
@@ -213,43 +220,7 @@ class RoamConfig:
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def config_dirs() -> list[Path]:
-    dirs = []
-    if os.environ.get("ROAM_MAV_CONFIG_DIR"):
-        dirs.append(Path(os.environ["ROAM_MAV_CONFIG_DIR"]))
-    dirs.append(Path(__file__).resolve().parent.parent / "configs")
-    dirs.append(Path("/etc/roam-mav"))
-    return dirs
-
-
-def preset_path(name: str) -> Path:
-    for d in config_dirs():
-        p = d / f"{name}.toml"
-        if p.is_file():
-            return p
-    raise ConfigError("preset", f"no preset {name!r} in {', '.join(str(d) for d in config_dirs())}")
-
-
-def _load_raw(path: Path, depth: int = 0) -> dict:
-    raw = read_toml(path)
-    base = raw.pop("base", None)
-    if base is None:
-        return raw
-    if depth > 4:
-        raise ConfigError("base", "base chain too deep", str(path))
-    if not isinstance(base, str):
-        raise ConfigError("base", "expected a preset name or a path", str(path))
-    bp = (path.parent / base) if base.endswith(".toml") else preset_path(base)
-    return merge(_load_raw(bp, depth + 1), raw)
-
-
 def load_config(path_or_preset: str | Path, overrides: dict | None = None) -> RoamConfig:
     """Load a preset by name (``paper``, ``tuned``) or a TOML file by path."""
-    s = str(path_or_preset)
-    path = Path(s) if (s.endswith(".toml") or os.sep in s) else preset_path(s)
-    raw = _load_raw(path)
-    if overrides:
-        raw = merge(raw, overrides)
-    raw.setdefault("name", path.stem)
-    raw["source"] = str(path)
-    return from_dict(RoamConfig, raw, file=str(path))
+    path = config_path(path_or_preset)
+    return load_typed(RoamConfig, path, overrides, defaults={"name": path.stem})

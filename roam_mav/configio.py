@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 import types
 import typing
@@ -151,3 +152,55 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError("<file>", "config file not found", str(p)) from None
     except tomllib.TOMLDecodeError as e:
         raise ConfigError("<syntax>", f"not valid TOML: {e}", str(p)) from None
+
+
+def config_dirs() -> list[Path]:
+    """Where presets are looked up: $ROAM_MAV_CONFIG_DIR, the repository's configs/, then
+    /etc/roam-mav."""
+    dirs = []
+    if os.environ.get("ROAM_MAV_CONFIG_DIR"):
+        dirs.append(Path(os.environ["ROAM_MAV_CONFIG_DIR"]))
+    dirs.append(Path(__file__).resolve().parent.parent / "configs")
+    dirs.append(Path("/etc/roam-mav"))
+    return dirs
+
+
+def preset_path(name: str, key: str = "preset") -> Path:
+    for d in config_dirs():
+        p = d / f"{name}.toml"
+        if p.is_file():
+            return p
+    raise ConfigError(key, f"no preset {name!r} in {', '.join(str(d) for d in config_dirs())}")
+
+
+def config_path(path_or_preset: str | os.PathLike) -> Path:
+    """A path for anything that looks like one (ends in .toml or has a separator), else a preset."""
+    s = str(path_or_preset)
+    return Path(s) if (s.endswith(".toml") or os.sep in s) else preset_path(s)
+
+
+def load_raw(path: Path, depth: int = 0) -> dict:
+    """Read a TOML file, following ``base = "preset"`` or ``base = "other.toml"`` (relative to
+    the file) and overriding the base's keys with the file's own."""
+    raw = read_toml(path)
+    base = raw.pop("base", None)
+    if base is None:
+        return raw
+    if depth > 4:
+        raise ConfigError("base", "base chain too deep", str(path))
+    if not isinstance(base, str):
+        raise ConfigError("base", "expected a preset name or a path", str(path))
+    bp = (path.parent / base) if base.endswith(".toml") else preset_path(base, "base")
+    return merge(load_raw(bp, depth + 1), raw)
+
+
+def load_typed(cls: type, path: Path, overrides: dict | None = None, defaults: dict | None = None) -> Any:
+    """Build ``cls`` from the file at ``path`` (with its base chain) and ``overrides``;
+    ``defaults`` fill keys neither gives. ``source`` is set to the file."""
+    raw = load_raw(path)
+    if overrides:
+        raw = merge(raw, overrides)
+    for k, v in (defaults or {}).items():
+        raw.setdefault(k, v)
+    raw["source"] = str(path)
+    return from_dict(cls, raw, file=str(path))

@@ -15,10 +15,9 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 from roam_mav.config import DisturbanceConfig
-from roam_mav.configio import ConfigError, field, from_dict, merge, read_toml
+from roam_mav.configio import ConfigError, config_path, field, from_dict, load_typed, preset_path
 
 ZERO3 = (0.0, 0.0, 0.0)
 
@@ -239,36 +238,14 @@ class SitlConfig:
     source: str = field("", doc="the file this was loaded from")
 
 
-def _configs_dir() -> Path:
-    return Path(__file__).resolve().parent.parent / "configs"
-
-
-def _load_raw(path: Path, depth: int = 0) -> dict:
-    raw = read_toml(path)
-    base = raw.pop("base", None)
-    if base is None:
-        return raw
-    if depth > 4:
-        raise ConfigError("base", "base chain too deep", str(path))
-    if not isinstance(base, str):
-        raise ConfigError("base", "expected a preset name or a path", str(path))
-    bp = (path.parent / base) if base.endswith(".toml") else _configs_dir() / f"{base}.toml"
-    if not bp.is_file():
-        raise ConfigError("base", f"no such preset or file: {base!r}", str(path))
-    return merge(_load_raw(bp, depth + 1), raw)
-
-
 def load_sitl_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> SitlConfig:
-    """Load ``path`` (default: ``configs/sitl.toml``, else the built-in defaults)."""
+    """Load ``path`` (default: the ``sitl`` preset, configs/sitl.toml, else the built-in
+    defaults)."""
     if path is None:
-        p = _configs_dir() / "sitl.toml"
-        if not p.is_file():
+        try:
+            p = preset_path("sitl")
+        except ConfigError:
             return from_dict(SitlConfig, overrides or {})
     else:
-        s = str(path)
-        p = Path(s) if (s.endswith(".toml") or os.sep in s) else _configs_dir() / f"{s}.toml"
-    raw = _load_raw(p)
-    if overrides:
-        raw = merge(raw, overrides)
-    raw["source"] = str(p)
-    return from_dict(SitlConfig, raw, file=str(p))
+        p = config_path(path)
+    return load_typed(SitlConfig, p, overrides)

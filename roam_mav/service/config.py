@@ -17,8 +17,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..config import config_dirs
-from ..configio import ConfigError, field, from_dict, merge, read_toml
+from ..configio import ConfigError, config_path, field, load_typed
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -185,37 +184,7 @@ class ServiceConfig:
         return Path(self.source).resolve().parent / p
 
 
-def _preset(name: str) -> Path:
-    for d in config_dirs():
-        p = d / f"{name}.toml"
-        if p.is_file():
-            return p
-    raise ConfigError("base", f"no service preset {name!r} in {', '.join(map(str, config_dirs()))}")
-
-
-def _load_raw(path: Path, depth: int = 0) -> dict:
-    raw = read_toml(path)
-    base = raw.pop("base", None)
-    if base is None:
-        return raw
-    if depth > 4:
-        raise ConfigError("base", "base chain too deep", str(path))
-    if not isinstance(base, str):
-        raise ConfigError("base", "expected a preset name or a path", str(path))
-    bp = (path.parent / base) if base.endswith(".toml") else _preset(base)
-    return merge(_load_raw(bp, depth + 1), raw)
-
-
 def load_service_config(path: str | os.PathLike | None = None, overrides: dict | None = None
                         ) -> ServiceConfig:
     """Load ``path`` (default: the ``service`` preset, configs/service.toml)."""
-    if path is None:
-        p = _preset("service")
-    else:
-        s = str(path)
-        p = Path(s) if (s.endswith(".toml") or os.sep in s) else _preset(s)
-    raw = _load_raw(p)
-    if overrides:
-        raw = merge(raw, overrides)
-    raw["source"] = str(p)
-    return from_dict(ServiceConfig, raw, file=str(p))
+    return load_typed(ServiceConfig, config_path("service" if path is None else path), overrides)
