@@ -137,6 +137,11 @@ class ControllerConfig:
     warm_start: str = field("shift", doc="QP warm start source",
                             choices=("none", "shift", "policy", "policy_then_shift"))
     policy_checkpoint: str = field("", doc="policy checkpoint path ('' = the shipped default)")
+    policy_on_mismatch: str = field(
+        "auto", doc="a checkpoint that does not fit this config: error, or shift (a warning and "
+        "the shift warm start); auto: error for a named checkpoint, shift when none is shipped "
+        "for this config ($ROAM_MAV_POLICY_ON_MISMATCH overrides auto)",
+        choices=("auto", "error", "shift"))
 
 
 @dataclass(frozen=True, kw_only=True)

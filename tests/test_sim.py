@@ -78,6 +78,6 @@ def test_divergence_is_reported_not_a_crash():
     cfg = load_config("paper", {"mpc": {"linearize_yaw": "reference", "q_diag": list(tuned.mpc.q_diag),
                                         "r_diag": list(tuned.mpc.r_diag), "prediction_horizon": 50,
                                         "control_horizon": 10},
-                                "controllers": {"roam": {"observer": "kf"}}})
+                                "controllers": {"roam": {"observer": "kf", "warm_start": "shift"}}})
     with pytest.raises(SimulationDiverged, match="flipped|diverged"):
         simulate(cfg, "roam", backend="daqp", duration_s=10.0)

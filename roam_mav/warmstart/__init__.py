@@ -18,7 +18,7 @@ Which checkpoint: ``controllers.<name>.policy_checkpoint``, or '' for the shippe
 the preset whose ``model_hash()`` the running config has (``roam_mav/data/policy_<preset>.pt``).
 A checkpoint trained for another vehicle/MPC config is refused with
 :class:`~.checkpoint.CheckpointMismatch`; with ``ROAM_MAV_POLICY_ON_MISMATCH=shift`` (or a
-``policy_on_mismatch = "shift"`` controller config key, if the schema has one) it is a warning
+``policy_on_mismatch = "shift"`` in the controller's config) it is a warning
 and the controller falls back to the shift warm start. A config for which no checkpoint is
 shipped and none is named falls back to shift with a warning (``=error``: an error); see
 :func:`policy_for_controller`.
@@ -65,8 +65,9 @@ def policy_for_controller(cfg, which: str, warm_mode: str):
       and its shipped checkpoint still agree is a test, tests/test_warmstart.py.)
     """
     ccfg = cfg.controller(which)
-    on_mismatch = getattr(ccfg, "policy_on_mismatch", None) or os.environ.get(
-        "ROAM_MAV_POLICY_ON_MISMATCH", "")
+    on_mismatch = ccfg.policy_on_mismatch
+    if on_mismatch == "auto":
+        on_mismatch = os.environ.get("ROAM_MAV_POLICY_ON_MISMATCH", "")
     if on_mismatch not in ("", "error", "shift"):
         raise CheckpointError("ROAM_MAV_POLICY_ON_MISMATCH",
                               f"must be 'error' or 'shift', got {on_mismatch!r}")
