@@ -69,6 +69,10 @@ class OsqpConfig:
 class DaqpConfig:
     primal_tol: float = field(1e-6, doc="DAQP primal feasibility tolerance", positive=True)
     iter_limit: int = field(1000, doc="DAQP iteration limit", min=1)
+    active_set_warm_start: bool = field(
+        False, doc="hand a warm start to DAQP as an initial active set. Off: measured on both "
+        "presets it left the iterations unchanged and made each solve slower (tuned, whole run: "
+        "19 us shifted against 12 us cold)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -219,9 +223,10 @@ class RoamConfig:
         return getattr(self.controllers, name)
 
     def model_hash(self) -> str:
-        """Hash of what a warm-start policy depends on: vehicle, MPC and weights."""
-        blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": to_dict(self.mpc)},
-                          sort_keys=True)
+        """Hash of what a warm-start policy depends on: the vehicle and the QP (model, horizons,
+        weights, bounds), not the choice or settings of the solver, which leave its answer be."""
+        mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in ("backend", "osqp", "daqp")}
+        blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": mpc}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

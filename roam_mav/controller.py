@@ -90,6 +90,8 @@ class Controller:
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
         self._uses_duals = self.mpc.backend_name == "osqp"
+        # DAQP takes a warm start only as an initial active set, and only when configured
+        self._backend_warms = self._uses_duals or cfg.mpc.daqp.active_set_warm_start
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
         self.reset()
 
@@ -150,7 +152,7 @@ class Controller:
         mode = self.warm_mode
         if mode == "policy_then_shift":
             mode = "policy" if (self.k < self.policy_steps or self.plan is None) else "shift"
-        if mode == "none":
+        if mode == "none" or not self._backend_warms:
             return None, "none", 0.0
         if mode == "shift":
             if self.plan is None:

@@ -115,16 +115,18 @@ class OsqpBackend(QPBackend):
 class DaqpBackend(QPBackend):
     """DAQP, an exact dual active-set solver; one workspace reused across solves.
 
-    A primal warm start is handed over as an initial active set: the constraints that the
-    guess holds at a bound are marked active (DAQP's ``sense`` flag 1).
+    With ``active_set_warm_start``, a primal warm start is handed over as an initial active set:
+    the constraints that the guess holds at a bound are marked active (DAQP's ``sense`` flag 1).
+    Off by default (it did not pay, see DaqpConfig); otherwise every solve is cold.
     """
 
     name = "daqp"
 
-    def __init__(self, H, C, primal_tol=1e-6, iter_limit=1000):
+    def __init__(self, H, C, primal_tol=1e-6, iter_limit=1000, active_set_warm_start=False):
         super().__init__(H, C)
         import daqp
 
+        self.active_set_warm_start = active_set_warm_start
         self.model = daqp.Model()
         self._bu = np.full(self.n + self.nc, 1e20)
         self._bl = -self._bu.copy()
@@ -154,7 +156,7 @@ class DaqpBackend(QPBackend):
         self._bl[:n], self._bl[n:] = lb, lc
         self._bu[:n], self._bu[n:] = ub, uc
         t0 = time.perf_counter()
-        if x0 is not None:
+        if x0 is not None and self.active_set_warm_start:
             sense = self._active_guess(np.asarray(x0))
         else:
             self._sense[:] = 0
@@ -185,6 +187,7 @@ def make_backend(name: str, H: np.ndarray, C: np.ndarray, mpc_cfg=None) -> QPBac
     if name == "daqp":
         kw = {}
         if mpc_cfg is not None:
-            kw = dict(primal_tol=mpc_cfg.daqp.primal_tol, iter_limit=mpc_cfg.daqp.iter_limit)
+            kw = dict(primal_tol=mpc_cfg.daqp.primal_tol, iter_limit=mpc_cfg.daqp.iter_limit,
+                      active_set_warm_start=mpc_cfg.daqp.active_set_warm_start)
         return DaqpBackend(H, C, **kw)
     raise ValueError(f"mpc.backend: unknown QP backend {name!r} (osqp or daqp)")

@@ -62,3 +62,11 @@ def test_override_changes_hash():
     a, b = load_config("tuned"), load_config("tuned", {"mpc": {"r_diag": [1.0, 1.0, 1.0, 1.0]}})
     assert a.model_hash() != b.model_hash()
     assert a.model_hash() == load_config("tuned").model_hash()
+
+
+def test_solver_settings_leave_the_model_hash():
+    """The hash names the QP a policy imitates, not how it is solved."""
+    a = load_config("tuned")
+    b = load_config("tuned", {"mpc": {"backend": "osqp", "osqp": {"eps_abs": 1e-5},
+                                      "daqp": {"active_set_warm_start": True}}})
+    assert a.model_hash() == b.model_hash()

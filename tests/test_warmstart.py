@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import warnings
@@ -44,9 +45,10 @@ def tiny_ckpt(tmp_path_factory, small_cfg, capsys_module=None):
 
 
 def _problem(cfg, yaw=0.0, backend="osqp"):
+    """The QP, with DAQP taking warm starts (as an initial active set; off in the presets)."""
     p = Params.from_config(cfg.vehicle)
-    return build_problem(linearize(p, yaw, cfg.mpc.ts_s), cfg.mpc, cfg.controllers.roam.penalize,
-                         backend)
+    mpc = dataclasses.replace(cfg.mpc, daqp=dataclasses.replace(cfg.mpc.daqp, active_set_warm_start=True))
+    return build_problem(linearize(p, yaw, cfg.mpc.ts_s), mpc, cfg.controllers.roam.penalize, backend)
 
 
 def test_checkpoint_carries_everything(tiny_ckpt):

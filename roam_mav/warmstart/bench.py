@@ -73,7 +73,8 @@ def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None 
     from ..config import load_config
     from . import load_policy
 
-    cfg = load_config(preset)
+    # DAQP takes warm starts as an initial active set only when asked to (off in the presets)
+    cfg = load_config(preset, {"mpc": {"daqp": {"active_set_warm_start": True}}})
     duration = cfg.sim.duration_s if duration is None else duration
     n_early = int(round(1.0 / cfg.mpc.ts_s))
     base = load_policy(cfg)
