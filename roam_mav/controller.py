@@ -29,19 +29,22 @@ class ControlOutput:
     d_hat: np.ndarray | None
     solution: MPCSolution
     warm_source: str         # the source used this step: none / shift / policy
-    reference: np.ndarray    # (P, 12) reference over the horizon
+    reference: np.ndarray    # (P, 12) reference over the horizon, t + Ts ... t + P Ts
     inference_s: float = 0.0
+    reference_now: np.ndarray | None = None  # (12,) the reference at t itself
 
     @property
     def qp(self):
         return self.solution.qp
 
-    def predicted_next(self, x: np.ndarray) -> np.ndarray:
-        """x(k+1) predicted by the MPC's model for the chosen input (12,)."""
+    def predicted_next(self, x: np.ndarray, steps: int = 1, U: np.ndarray | None = None) -> np.ndarray:
+        """x(k+steps) predicted by the MPC's model for the plan U (default: the solution's),
+        1 <= steps <= P (12,)."""
         prob = self.solution.problem
-        xn = prob.F[:NX] @ x + prob.G[:NX] @ self.solution.U
+        r = slice((steps - 1) * NX, steps * NX)
+        xn = prob.F[r] @ x + prob.G[r] @ (self.solution.U if U is None else U)
         if self.d_hat is not None:
-            xn += prob.Hd[:NX] @ self.d_hat
+            xn += prob.Hd[r] @ self.d_hat
         return xn
 
 
@@ -76,6 +79,8 @@ class Controller:
         self._ref_block: np.ndarray | None = None
         self._ref_k0 = 0
         self.offsets = self.ts * np.arange(1, self.P + 1)
+        self._offsets0 = self.ts * np.arange(0, self.P + 1)
+        self.ref_now = np.zeros(12)
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
@@ -116,29 +121,31 @@ class Controller:
     REF_BLOCK = 500
 
     def reference(self, t: float, yaw_now: float) -> np.ndarray:
-        """(P, 12) reference at t + Ts, ..., t + P Ts. On the control grid (t = k Ts, as in the
-        simulation and in lockstep) rows come from a block evaluated once per REF_BLOCK steps;
-        elsewhere the path is evaluated at the exact times."""
+        """(P, 12) reference at t + Ts, ..., t + P Ts; the reference at t itself is left in
+        ``self.ref_now``. On the control grid (t = k Ts, as in the simulation and in lockstep)
+        rows come from a block evaluated once per REF_BLOCK steps; elsewhere the path is
+        evaluated at the exact times."""
         k = int(round(t / self.ts))
         if k >= 0 and abs(t - k * self.ts) < 1e-9:
-            i = k + 1 - self._ref_k0
+            i = k - self._ref_k0
             blk = self._ref_block
-            if blk is None or i < 0 or i + self.P > len(blk):
-                self._ref_k0 = k + 1
-                ks = np.arange(k + 1, k + 1 + self.REF_BLOCK + self.P)
+            if blk is None or i < 0 or i + self.P + 1 > len(blk):
+                self._ref_k0 = k
+                ks = np.arange(k, k + 1 + self.REF_BLOCK + self.P)
                 blk = full_state_reference(self._path, ks * self.ts, self.params.g)
                 blk[:, 11] = np.unwrap(blk[:, 11])
                 self._ref_block = blk
                 i = 0
-            W = blk[i:i + self.P].copy()
+            Wf = blk[i:i + self.P + 1].copy()
         else:
-            W = full_state_reference(self._path, t + self.offsets, self.params.g)
-            W[:, 11] = np.unwrap(W[:, 11])
+            Wf = full_state_reference(self._path, t + self._offsets0, self.params.g)
+            Wf[:, 11] = np.unwrap(Wf[:, 11])
         # the (continuous) reference yaw on the branch nearest the measured yaw
-        n = round((W[0, 11] - yaw_now) / (2 * math.pi))
+        n = round((Wf[1, 11] - yaw_now) / (2 * math.pi))
         if n:
-            W[:, 11] -= 2 * math.pi * n
-        return W
+            Wf[:, 11] -= 2 * math.pi * n
+        self.ref_now = Wf[0]
+        return Wf[1:]
 
     def linearization_yaw(self, x: np.ndarray, W: np.ndarray) -> float:
         mode = self.cfg.mpc.linearize_yaw
@@ -183,4 +190,4 @@ class Controller:
         self.dual = sol.qp.y if sol.source == "qp" else None
         self.k += 1
         return ControlOutput(sol.u + self.trim, sol.u, None if d_hat is None else d_hat.copy(),
-                             sol, source, W, t_inf)
+                             sol, source, W, t_inf, self.ref_now)

@@ -135,3 +135,19 @@ def test_yaw_models_are_cached_per_bin(tuned):
     assert mpc.problem_for_yaw(0.02) is a
     b = mpc.problem_for_yaw(math.radians(45))
     assert b is not a and b.model.yaw == pytest.approx(math.radians(45))
+
+
+def test_reference_rows_on_and_off_the_control_grid(tuned):
+    from roam_mav.paths import full_state_reference
+
+    path = make_path(tuned.reference)
+    ctrl = Controller(tuned, "roam", path)
+    ts, P = tuned.mpc.ts_s, tuned.mpc.prediction_horizon
+    for t in (0.0, 0.02 * 7, 0.02 * 499, 0.02 * 500, 3.013):  # cached block, its edge, off grid
+        W = ctrl.reference(t, 0.0)
+        exact = full_state_reference(path, t + ts * np.arange(0, P + 1), 9.81)
+        np.testing.assert_allclose(W, exact[1:], atol=1e-12)
+        np.testing.assert_allclose(ctrl.ref_now, exact[0], atol=1e-12)
+    # the reference yaw is put on the branch of the measured yaw
+    W = ctrl.reference(0.0, 2 * np.pi + 0.1)
+    assert abs(W[0, 11] - (2 * np.pi + np.pi / 4)) < 1e-12

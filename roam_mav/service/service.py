@@ -397,8 +397,9 @@ class Service:
         if spc.attitude_state == "model":
             xm = self.x_model
             if xm is not None:
-                err = np.abs(np.r_[x[9:11] - xm[9:11], (x[11] - xm[11] + math.pi) % (2 * math.pi) - math.pi])
-                if np.max(err) <= spc.resync_rad:
+                err = max(abs(float(x[9] - xm[9])), abs(float(x[10] - xm[10])),
+                          abs((float(x[11] - xm[11]) + math.pi) % (2 * math.pi) - math.pi))
+                if err <= spc.resync_rad:
                     x = x.copy()
                     x[6:12] = xm[6:12]
                 else:
@@ -423,15 +424,9 @@ class Service:
                     ctrl.dual = None
         lead = spc.lead_steps
         prob = sol.problem
-        if lead == 1 and U is sol.U:
-            x_pred = out.predicted_next(x)
-            x_next = x_pred
-            thrust_n = float(out.u[0])
-        else:
-            X = prob.predict(x, U, out.d_hat)
-            x_pred = X[min(lead, prob.P) - 1]
-            x_next = X[0]
-            thrust_n = float(U[0] + ctrl.trim[0])
+        x_next = out.predicted_next(x, 1, U)
+        x_pred = x_next if lead == 1 else out.predicted_next(x, min(lead, prob.P), U)
+        thrust_n = float(U[0] + ctrl.trim[0])
         self.x_model = x_next
         sp = self.builder.build(x_pred, thrust_n)
         self.send_setpoint(sp, t_rx, t_s)
@@ -465,7 +460,7 @@ class Service:
         link = self.link
         t_us = int(t_s * 1e6)
         t_ms = int(t_s * 1000) & 0xFFFFFFFF
-        ref_enu = self.ctrl.path.eval(np.array([t]))[0][0]
+        ref_enu = out.reference_now[:3]
         rn = enu_to_ned(ref_enu)
         fast = link.fast
         if fast is not None:  # unsigned link: frames built directly (a tenth of the cost)
