@@ -175,7 +175,7 @@ class Controller:
 
     def step(self, t: float, x: np.ndarray) -> ControlOutput:
         x = np.asarray(x, float)
-        if x.shape != (NX,) or not np.all(np.isfinite(x)):
+        if x.shape != (NX,) or not math.isfinite(float(x.sum())):
             raise ValueError(f"state must be 12 finite values, got {x!r}")
         if self.x0 is None:
             self.x0 = x.copy()

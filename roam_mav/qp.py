@@ -15,6 +15,7 @@ A result carries status, iterations and wall-clock solve time; callers must chec
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -93,21 +94,22 @@ class OsqpBackend(QPBackend):
         res = self.solver.solve(raise_error=False)
         dt = time.perf_counter() - t0
         info = res.info
-        st = str(info.status).lower()
-        ok = info.status_val in (1,)  # OSQP_SOLVED
-        if "max" in st and "iter" in st:
-            status = "max_iter"
-        elif "infeasible" in st:
-            status = "infeasible"
-        elif ok:
+        ok = info.status_val == 1  # OSQP_SOLVED
+        if ok:
             status = "solved"
-        elif "time" in st:
-            status = "time_limit"
         else:
-            status = st or "error"
+            st = str(info.status).lower()
+            if "max" in st and "iter" in st:
+                status = "max_iter"
+            elif "infeasible" in st:
+                status = "infeasible"
+            elif "time" in st:
+                status = "time_limit"
+            else:
+                status = st or "error"
         x = None if res.x is None else np.array(res.x)
         y = None if res.y is None else np.array(res.y)
-        if x is not None and not np.all(np.isfinite(x)):
+        if x is not None and not math.isfinite(float(x.sum())):
             ok, status = False, "non_finite"
         return QPResult(x, y, status, ok, int(info.iter), dt, float(info.solve_time))
 
