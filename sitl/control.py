@@ -19,20 +19,11 @@ from __future__ import annotations
 import math
 
 from .config import SitlConfig
-from .plant import Airframe
+from .plant import Airframe, quat_mul
 
 
 def quat_conj(q):
     return (q[0], -q[1], -q[2], -q[3])
-
-
-def quat_mul(a, b):
-    aw, ax, ay, az = a
-    bw, bx, by, bz = b
-    return (aw * bw - ax * bx - ay * by - az * bz,
-            aw * bx + ax * bw + ay * bz - az * by,
-            aw * by - ax * bz + ay * bw + az * bx,
-            aw * bz + ax * by - ay * bx + az * bw)
 
 
 def quat_from_rot(R) -> tuple[float, float, float, float]:

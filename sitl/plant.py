@@ -97,7 +97,8 @@ class Airframe:
         return [min(max(a + rp[i] + g * yw[i], lo), hi) for i in range(4)]
 
 
-def _quat_mul(a, b):
+def quat_mul(a, b):
+    """Hamilton product of (w, x, y, z) tuples."""
     aw, ax, ay, az = a
     bw, bx, by, bz = b
     return (aw * bw - ax * bx - ay * by - az * bz,
