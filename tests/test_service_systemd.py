@@ -30,11 +30,17 @@ def test_unit_settings():
     assert "roam-mav run" in s["ExecStart"]
 
 
-@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
 def test_systemd_analyze_verify(tmp_path):
+    """In CI (CI set) this must run; elsewhere it is skipped where systemd is not installed."""
+    import os
+
     exe = Path(sys.executable).with_name("roam-mav")
-    if not exe.exists():
-        pytest.skip("roam-mav console script not installed in this environment")
+    missing = [what for what, ok in (("systemd-analyze", shutil.which("systemd-analyze")),
+                                     ("the roam-mav console script", exe.exists())) if not ok]
+    if missing:
+        if os.environ.get("CI"):
+            pytest.fail(f"CI must verify the unit, but {' and '.join(missing)} is missing")
+        pytest.skip(f"{' and '.join(missing)} not installed")
     unit = tmp_path / "roam-mav.service"
     unit.write_text(UNIT.read_text().replace("/opt/roam-mav/.venv/bin/roam-mav", str(exe)))
     r = subprocess.run(["systemd-analyze", "verify", str(unit)], capture_output=True, text=True,

@@ -9,19 +9,17 @@ import warnings
 
 import numpy as np
 import pytest
+import torch  # a dependency: its absence must fail the tests, not skip them
 
 from roam_mav.config import load_config
 from roam_mav.model import NU, Params, linearize
 from roam_mav.mpc import build_problem, is_feasible, project_feasible
-
-torch = pytest.importorskip("torch")
-
-from roam_mav.warmstart import CheckpointMismatch, load_policy, policy_for_controller  # noqa: E402
-from roam_mav.warmstart.checkpoint import SHIPPED, CheckpointError, read_checkpoint  # noqa: E402
-from roam_mav.warmstart.features import observations  # noqa: E402
-from roam_mav.warmstart.policy import WarmStartPolicy, kkt_on_active_set  # noqa: E402
-from roam_mav.warmstart.train import Task, Trainer  # noqa: E402
-from roam_mav.warmstart.train import main as train_main  # noqa: E402
+from roam_mav.warmstart import CheckpointMismatch, load_policy, policy_for_controller
+from roam_mav.warmstart.checkpoint import SHIPPED, CheckpointError, read_checkpoint
+from roam_mav.warmstart.features import observations
+from roam_mav.warmstart.policy import WarmStartPolicy, kkt_on_active_set
+from roam_mav.warmstart.train import Task, Trainer
+from roam_mav.warmstart.train import main as train_main
 
 # a small MPC so that the tiny training takes a few seconds
 SMALL = {"mpc": {"prediction_horizon": 20, "control_horizon": 5}}
