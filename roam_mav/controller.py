@@ -9,6 +9,7 @@ in the MAVLink service.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -85,7 +86,13 @@ class Controller:
         if self.warm_mode not in WARM_SOURCES:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
         self.policy = policy
-        if self.warm_mode in ("policy", "policy_then_shift") and policy is None:
+        self._uses_duals = self.mpc.backend_name == "osqp"
+        # DAQP takes a warm start only as an initial active set, and only when configured; a
+        # backend that takes none needs no policy (nor torch, nor the checkpoint in memory),
+        # but a checkpoint named in the config is still loaded and checked against it
+        self._backend_warms = self._uses_duals or cfg.mpc.daqp.active_set_warm_start
+        if (self.warm_mode in ("policy", "policy_then_shift") and policy is None
+                and (self._backend_warms or ccfg.policy_checkpoint)):
             # ccfg.policy_checkpoint or the shipped default, refused if trained for another
             # config (or a warning and "shift" where configured): roam_mav.warmstart
             from .warmstart import policy_for_controller
@@ -94,9 +101,6 @@ class Controller:
         # policy_then_shift: the policy warm-starts the first steps (early stage), the shifted
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
-        self._uses_duals = self.mpc.backend_name == "osqp"
-        # DAQP takes a warm start only as an initial active set, and only when configured
-        self._backend_warms = self._uses_duals or cfg.mpc.daqp.active_set_warm_start
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
         self.reset()
 
@@ -166,7 +170,6 @@ class Controller:
                 return None, "none", 0.0
             duals = shift_duals(self.dual, len(self.plan)) if self._uses_duals else None
             return (shift_plan(self.plan), duals), "shift", 0.0
-        import time
         t0 = time.perf_counter()
         ws = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
                                     self.u_prev)

@@ -151,3 +151,17 @@ def test_reference_rows_on_and_off_the_control_grid(tuned):
     # the reference yaw is put on the branch of the measured yaw
     W = ctrl.reference(0.0, 2 * np.pi + 0.1)
     assert abs(W[0, 11] - (2 * np.pi + np.pi / 4)) < 1e-12
+
+
+def test_a_backend_without_warm_starts_loads_no_policy(tuned):
+    """DAQP (no active-set warm start, the tuned default) never uses the shipped policy, so it
+    is not loaded; OSQP gets it."""
+    c = Controller(tuned, "roam", make_path(tuned.reference), backend="daqp")
+    assert c.policy is None
+    x = np.zeros(12)
+    c.reset(x)
+    assert c.step(0.0, x).warm_source == "none"
+    c = Controller(tuned, "roam", make_path(tuned.reference), backend="osqp")
+    assert c.policy is not None
+    c.reset(x)
+    assert c.step(0.0, x).warm_source == "policy"
