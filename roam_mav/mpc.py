@@ -260,14 +260,23 @@ class MPC:
             U = project_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M)
             st.inexact += 1
             return MPCSolution(U[:NU].copy(), U, "qp_inexact", res, prob)
-        if prev_plan is not None and len(prev_plan) == M * NU:
-            U = shift_plan(prev_plan)
-            if is_feasible(U, u_prev, prob.lb, prob.ub, prob.du_tiled, M):
-                st.fallback_shift += 1
-                return MPCSolution(U[:NU].copy(), U, "fallback_shift", res, prob)
+        U = shifted_plan_if_feasible(prob, prev_plan, u_prev)
+        if U is not None:
+            st.fallback_shift += 1
+            return MPCSolution(U[:NU].copy(), U, "fallback_shift", res, prob)
         U = project_feasible(-(prob.H_inv @ f), u_prev, prob.lb, prob.ub, prob.du, M)
         st.fallback_unconstrained += 1
         return MPCSolution(U[:NU].copy(), U, "fallback_unconstrained", res, prob)
+
+
+def shifted_plan_if_feasible(prob: MPCProblem, plan: np.ndarray | None, u_prev: np.ndarray
+                             ) -> np.ndarray | None:
+    """The first fallback: the previous plan shifted by one step, if it still meets every bound
+    from the input applied last (else None)."""
+    if plan is None or len(plan) != prob.M * NU:
+        return None
+    U = shift_plan(plan)
+    return U if is_feasible(U, u_prev, prob.lb, prob.ub, prob.du_tiled, prob.M) else None
 
 
 def shift_plan(U: np.ndarray) -> np.ndarray:

@@ -23,20 +23,13 @@ from pymavlink import mavutil  # noqa: E402
 from roam_mav import telemetry as tm  # noqa: E402
 from roam_mav.config import load_config  # noqa: E402
 from roam_mav.service.config import load_service_config  # noqa: E402
+from roam_mav.service.demo import free_udp_port  # noqa: E402
 from roam_mav.service.service import Service  # noqa: E402
 
 ML = mavutil.mavlink
 POSCTL = 3 << 16
 OFFBOARD = 6 << 16
 KEY = bytes(range(32))
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    p = s.getsockname()[1]
-    s.close()
-    return p
 
 
 class Peer:
@@ -119,7 +112,7 @@ class Running:
     """A Service on a free port, its loop in a thread."""
 
     def __init__(self, tmp_path, overrides=None, controller="roam"):
-        self.port = free_port()
+        self.port = free_udp_port()
         ov = {"link": {"connect": f"udpin:127.0.0.1:{self.port}"},
               "logging": {"status_every_s": 0.0}, "engage": {"min_altitude_m": 0.0}}
         for k, v in (overrides or {}).items():
@@ -166,6 +159,13 @@ def connect(peer: Peer, svc: Service, timeout=5.0, streams=2):
 def prime(peer: Peer, n=10):
     for _ in range(n):
         assert peer.step() is not None
+
+
+def bring_to_engaged(peer: Peer, svc: Service) -> None:
+    """Handshake, a priming stream, then OFFBOARD: the service is flying."""
+    connect(peer, svc)
+    prime(peer)
+    engage(peer, svc)
 
 
 def engage(peer: Peer, svc: Service):
@@ -289,9 +289,7 @@ def test_stale_state_stops_streaming_and_needs_reengage(running):
     r = running()
     peer = Peer(r.port)
     try:
-        connect(peer, r.svc)
-        prime(peer)
-        engage(peer, r.svc)
+        bring_to_engaged(peer, r.svc)
         for _ in range(10):
             assert peer.step() is not None
         n = len(peer.setpoints())
@@ -380,9 +378,7 @@ def test_signing_required_drops_unsigned(running, tmp_path):
     unsigned = Peer(r.port)          # the autopilot's ids, no key
     wrong = Peer(r.port, key=bytes(32))  # the autopilot's ids, wrong key
     try:
-        connect(peer, r.svc)
-        prime(peer)
-        engage(peer, r.svc)
+        bring_to_engaged(peer, r.svc)
         sps = []
         for _ in range(15):
             for fake in (unsigned, wrong):
@@ -411,9 +407,7 @@ def test_deadline_miss_sends_the_fallback_plan(running):
     r = running(overrides={"setpoint": {"deadline_s": 1e-6}})
     peer = Peer(r.port)
     try:
-        connect(peer, r.svc)
-        prime(peer)
-        engage(peer, r.svc)
+        bring_to_engaged(peer, r.svc)
         for _ in range(10):
             sp = peer.step()
             assert sp is not None and np.all(np.isfinite(sp.q))
@@ -430,9 +424,7 @@ def test_step_exceptions_and_nan_never_kill_the_link(running):
     r = running()
     peer = Peer(r.port)
     try:
-        connect(peer, r.svc)
-        prime(peer)
-        engage(peer, r.svc)
+        bring_to_engaged(peer, r.svc)
         assert peer.step() is not None
         real_step = r.svc.ctrl.step
         calls = {"n": 0}

@@ -86,6 +86,18 @@ def test_pymavlink_mavutil_sees_a_px4_vehicle_and_flies_it_offboard(realtime_sit
     assert p.close() == 0
 
 
+async def until(get, pred, timeout=10.0):
+    """Poll a MAVSDK getter until ``pred`` holds of its value."""
+    t0 = time.monotonic()
+    v = None
+    while time.monotonic() - t0 < timeout:
+        v = await get()
+        if pred(v):
+            return v
+        await asyncio.sleep(0.05)
+    raise TimeoutError(f"{get} never satisfied the condition; last {v}")
+
+
 def test_mavsdk_connects_arms_and_flies_offboard_attitude(realtime_sitl):
     from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
     from mavsdk.asyncio.plugins.action import ActionAsync
@@ -93,15 +105,6 @@ def test_mavsdk_connects_arms_and_flies_offboard_attitude(realtime_sitl):
     from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 
     port, p = realtime_sitl("--set", "autopilot.takeoff_alt_m=1.5")
-
-    async def until(get, pred, timeout=10.0):
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            v = await get()
-            if pred(v):
-                return v
-            await asyncio.sleep(0.05)
-        raise TimeoutError(f"{get} never satisfied the condition; last {v}")
 
     async def fly():
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
@@ -144,15 +147,6 @@ def test_mavsdk_action_takeoff_and_land(realtime_sitl):
     from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
     port, p = realtime_sitl("--speed", "4")
-
-    async def until(get, pred, timeout=10.0):
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < timeout:
-            v = await get()
-            if pred(v):
-                return v
-            await asyncio.sleep(0.05)
-        raise TimeoutError(f"{get} never satisfied the condition; last {v}")
 
     async def fly():
         cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)

@@ -44,7 +44,7 @@ from .. import telemetry as tm
 from ..config import RoamConfig
 from ..controller import Controller
 from ..frames import enu_to_ned
-from ..mpc import is_feasible, shift_plan
+from ..mpc import shifted_plan_if_feasible
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .config import ServiceConfig
@@ -413,15 +413,13 @@ class Service:
         if time.perf_counter() - t_rx > self.scfg.setpoint.deadline_s:
             # late: the explicit fallback is the previous plan shifted (when it is feasible)
             self.counters["deadline_miss"] += 1
-            prob = sol.problem
-            if plan_before is not None:
-                Ufb = shift_plan(plan_before)
-                if is_feasible(Ufb, u_prev_before, prob.lb, prob.ub, prob.du, prob.M):
-                    U = Ufb
-                    source = "fallback_shift"
-                    ctrl.u_prev = U[:4].copy()
-                    ctrl.plan = U
-                    ctrl.dual = None
+            Ufb = shifted_plan_if_feasible(sol.problem, plan_before, u_prev_before)
+            if Ufb is not None:
+                U = Ufb
+                source = "fallback_shift"
+                ctrl.u_prev = U[:4].copy()
+                ctrl.plan = U
+                ctrl.dual = None
         lead = spc.lead_steps
         prob = sol.problem
         x_next = out.predicted_next(x, 1, U)
