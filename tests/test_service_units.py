@@ -193,3 +193,50 @@ def test_fast_packer_is_byte_identical_to_pymavlink():
     c = ml.MAVLink(None, 2, 1)
     msgs = c.parse_buffer(fp.debug_vect(b"DHAT_LIN", 5, 1.0, 2.0, 3.0))
     assert msgs[0].get_type() == "DEBUG_VECT" and msgs[0].name == "DHAT_LIN" and msgs[0].z == 3.0
+
+
+def test_fast_setpoint_and_state_frames_match_pymavlink():
+    import os
+
+    os.environ["MAVLINK20"] = "1"
+    from pymavlink import mavutil
+
+    from roam_mav.service.link import FastPacker, decode_state_frame
+
+    ml = mavutil.mavlink
+    a, b = ml.MAVLink(None, 1, 191), ml.MAVLink(None, 1, 191)
+    a.seq = b.seq = 255
+    fp = FastPacker(a)
+    rng = np.random.default_rng(2)
+    for k in range(20):
+        q = [float(v) for v in rng.normal(size=4)]
+        r = [0.0 if k % 4 == 0 else float(v) for v in rng.normal(size=3)]
+        got = fp.set_attitude_target(1000 + k, 1, 1, 0b00000111, q, *r, 0.0 if k % 5 == 0 else 0.6)
+        want = b.set_attitude_target_encode(1000 + k, 1, 1, 0b00000111, q, *r,
+                                            0.0 if k % 5 == 0 else 0.6).pack(b)
+        b.seq = (b.seq + 1) % 256
+        assert got == want
+    # state frames: decoded field for field as pymavlink decodes them, trailing zeros included
+    src = ml.MAVLink(None, 1, 1)
+    for k in range(30):
+        v = [0.0 if (k + i) % 3 == 0 else float(rng.normal()) for i in range(6)]
+        if k % 7 == 0:
+            v = [0.0] * 6  # all zero: the payload is trimmed to the time field
+        for msg in (src.attitude_encode(5000 + k, *v), src.local_position_ned_encode(5000 + k, *v)):
+            frame = bytes(msg.pack(src))
+            got = decode_state_frame(frame)
+            ref = ml.MAVLink(None, 2, 1).parse_buffer(frame)[0]
+            assert got is not None and got.get_type() == ref.get_type()
+            for name in ref.get_fieldnames():
+                assert getattr(got, name) == getattr(ref, name), name
+            bad = bytearray(frame)
+            bad[12] ^= 0x40  # a flipped bit: CRC mismatch -> not decoded here
+            assert decode_state_frame(bytes(bad)) is None
+    # other messages, signed frames and truncated frames are left to pymavlink
+    hb = bytes(src.heartbeat_encode(2, 12, 0, 0, 0).pack(src))
+    assert decode_state_frame(hb) is None
+    frame = bytes(src.attitude_encode(1, 0.1, 0.2, 0.3, 0.0, 0.0, 0.0).pack(src))
+    signed = bytearray(frame)
+    signed[2] |= 1
+    assert decode_state_frame(bytes(signed)) is None
+    assert decode_state_frame(frame[:-1]) is None

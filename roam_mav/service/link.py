@@ -81,7 +81,9 @@ except ImportError:  # pragma: no cover
 
 _NVF = struct.Struct("<If10s")
 _DBG = struct.Struct("<Qfff10s")
+_SAT = struct.Struct("<I4fffffBBB")
 _HDR = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
 
 
 class FastPacker:
@@ -109,6 +111,57 @@ class FastPacker:
 
     def debug_vect(self, name: bytes, t_us: int, x: float, y: float, z: float) -> bytes:
         return self._frame(250, 49, _DBG.pack(t_us, x, y, z, name))
+
+    def set_attitude_target(self, t_ms: int, target_system: int, target_component: int,
+                            type_mask: int, q, roll_rate: float, pitch_rate: float,
+                            yaw_rate: float, thrust: float) -> bytes:
+        return self._frame(82, 49, _SAT.pack(t_ms, *q, roll_rate, pitch_rate, yaw_rate, thrust,
+                                             target_system, target_component, type_mask))
+
+
+class StateMsg:
+    """ATTITUDE or LOCAL_POSITION_NED decoded by :func:`decode_state_frame`: the fields the
+    service reads, under pymavlink's names, and ``get_type()``."""
+
+    __slots__ = ("_type", "time_boot_ms", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch",
+                 "yaw", "rollspeed", "pitchspeed", "yawspeed")
+
+    def get_type(self) -> str:
+        return self._type
+
+
+# msgid: (name, crc_extra, payload length, field names after time_boot_ms)
+_STATE_FRAMES = {
+    30: ("ATTITUDE", 39, 28, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
+    32: ("LOCAL_POSITION_NED", 185, 28, ("x", "y", "z", "vx", "vy", "vz")),
+}
+_STATE_BODY = struct.Struct("<Iffffff")
+
+
+def decode_state_frame(frame: bytes) -> StateMsg | None:
+    """An unsigned MAVLink 2 ATTITUDE or LOCAL_POSITION_NED frame decoded with struct and the
+    C CRC, as pymavlink decodes it (trailing zeros restored; pinned by a test) at a fraction
+    of the cost. None for any other frame, a bad CRC or a signed frame: the caller then hands
+    the frame to pymavlink, which judges it."""
+    if len(frame) < 12 or frame[0] != 0xFD or frame[2] != 0:
+        return None
+    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+    spec = _STATE_FRAMES.get(msgid)
+    n = frame[1]
+    if spec is None or len(frame) != 12 + n or n > spec[2] or n == 0:
+        return None
+    if _CRC.unpack_from(frame, 10 + n)[0] != _crc(frame[1:10 + n] + bytes((spec[1],))):
+        return None
+    payload = frame[10:10 + n]
+    if n < spec[2]:
+        payload += bytes(spec[2] - n)
+    vals = _STATE_BODY.unpack(payload)
+    m = StateMsg()
+    m._type = spec[0]
+    m.time_boot_ms = vals[0]
+    for name, v in zip(spec[3], vals[1:], strict=True):
+        setattr(m, name, v)
+    return m
 
 
 # the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
@@ -187,12 +240,12 @@ class Link:
     def send_frame(self, frame: bytes) -> None:
         """A frame from :class:`FastPacker`: logged, then batched or written."""
         self.counters["sent"] += 1
-        if self.tlog is not None:
-            self.tlog.write(frame)
         if self.mav.file is self:
             self._batch.append(frame)
         else:
-            self.conn.write(frame)
+            self.conn.write(frame)  # out first, logged right after (the tlog is buffered)
+        if self.tlog is not None:
+            self.tlog.write(frame)
 
     def end_batch(self) -> None:
         self.mav.file = self.conn
@@ -274,6 +327,7 @@ class Link:
         w = self.tlog
         out = []
         c = self.counters
+        fast = self.fast is not None  # an unsigned link: the state frames decoded directly
         for off, size, msgid, sysid, compid in frames:
             if sysid != self.ap_sys or compid != self.ap_comp:
                 c["foreign"] += 1
@@ -285,7 +339,16 @@ class Link:
                 if w is not None:
                     w.write(data[off:off + size])
                 continue
-            out.extend(self._parse(data[off:off + size]))
+            frame = data[off:off + size]
+            if fast and msgid in _STATE_FRAMES:
+                m = decode_state_frame(frame)
+                if m is not None:
+                    if w is not None:
+                        w.write(frame)
+                    c["accepted"] += 1
+                    out.append(m)
+                    continue
+            out.extend(self._parse(frame))
         return out
 
     def _parse(self, data: bytes) -> list:

@@ -444,9 +444,15 @@ class Service:
 
     def send_setpoint(self, sp, t_rx: float, t_s) -> None:
         t_boot = int((time.perf_counter() - self.t_start) * 1000) & 0xFFFFFFFF
-        self.link.mav.set_attitude_target_send(t_boot, self.target[0], self.target[1], sp.type_mask,
-                                               sp.q, sp.rates_frd[0], sp.rates_frd[1],
-                                               sp.rates_frd[2], sp.thrust)
+        link = self.link
+        fast = link.fast
+        if fast is not None:  # unsigned: the frame built directly, as pymavlink packs it
+            link.send_frame(fast.set_attitude_target(t_boot, self.target[0], self.target[1],
+                                                     sp.type_mask, sp.q, *sp.rates_frd, sp.thrust))
+        else:
+            link.mav.set_attitude_target_send(t_boot, self.target[0], self.target[1], sp.type_mask,
+                                              sp.q, sp.rates_frd[0], sp.rates_frd[1],
+                                              sp.rates_frd[2], sp.thrust)
         lat = (time.perf_counter() - t_rx) * 1e6
         self.last_latency_us = lat
         if t_s is not None:
