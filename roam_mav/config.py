@@ -76,6 +76,21 @@ class DaqpConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class AttitudeLoopConfig:
+    """The autopilot's attitude loop as the MPC models it with ``input_model = "attitude"``:
+    roll and pitch, rate setpoint = attitude_p (angle setpoint - angle) as PX4's mc_att_control;
+    yaw, the yaw rate setpoint is the input itself; each rate follows its setpoint to first order,
+    d(omega)/dt = (rate setpoint - omega) / rate_tau_s, the closed rate loop (PX4's rate PID with
+    P gain kp and D gain kd on the measured rate gives rate_tau_s = (1 + kd) / kp)."""
+    attitude_p: tuple[float, ...] = field((6.5, 6.5, 2.8), doc="attitude P roll, pitch, yaw, rate "
+                                          "setpoint per rad of error (PX4 MC_ROLL_P, MC_PITCH_P, "
+                                          "MC_YAW_P); the yaw gain turns the yaw rate input into "
+                                          "the yaw of the attitude setpoint", length=3, positive=True)
+    rate_tau_s: tuple[float, ...] = field((0.07, 0.07, 0.1), doc="response time of the closed "
+                                          "rate loop roll, pitch, yaw", length=3, positive=True)
+
+
+@dataclass(frozen=True, kw_only=True)
 class MPCConfig:
     ts_s: float = field(doc="control period (the paper: 0.02 s, 50 Hz)", positive=True)
     prediction_horizon: int = field(doc="P, steps predicted", min=1)
@@ -85,14 +100,21 @@ class MPCConfig:
                                       positive=True)
     bounds_on: str = field("absolute", doc="u bounds on the absolute input or on the deviation "
                            "from hover trim", choices=("absolute", "deviation"))
-    u_min: tuple[float, ...] = field(doc="input lower bounds [N, N m, N m, N m]", length=4)
-    u_max: tuple[float, ...] = field(doc="input upper bounds [N, N m, N m, N m]", length=4)
+    u_min: tuple[float, ...] = field(doc="input lower bounds [N, N m, N m, N m] (input_model "
+                                     "attitude: [N, rad, rad, rad/s])", length=4)
+    u_max: tuple[float, ...] = field(doc="input upper bounds, units as u_min", length=4)
     du_max: tuple[float, ...] = field(doc="|u(k) - u(k-1)| per control period", length=4,
                                       positive=True)
     linearize_yaw: str = field("reference", doc="yaw of the linearization: zero (the paper's "
                                "Eq. 4), reference or measured", choices=("zero", "reference", "measured"))
     yaw_bin_deg: float = field(5.0, doc="models are cached per yaw bin of this width", positive=True)
     backend: str = field("daqp", doc="QP solver", choices=("osqp", "daqp"))
+    input_model: str = field("torque", doc="what the MPC's inputs are: torque, the paper's "
+                             "[T, tau_phi, tau_theta, tau_psi] of Eq. (3); or attitude, "
+                             "[T, phi_sp, theta_sp, r_sp] through the autopilot's attitude loop "
+                             "(attitude_loop), what an attitude + thrust setpoint commands",
+                             choices=("torque", "attitude"))
+    attitude_loop: AttitudeLoopConfig = field(AttitudeLoopConfig)
     osqp: OsqpConfig = field(OsqpConfig)
     daqp: DaqpConfig = field(DaqpConfig)
 
@@ -225,7 +247,10 @@ class RoamConfig:
     def model_hash(self) -> str:
         """Hash of what a warm-start policy depends on: the vehicle and the QP (model, horizons,
         weights, bounds), not the choice or settings of the solver, which leave its answer be."""
-        mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in ("backend", "osqp", "daqp")}
+        skip = ("backend", "osqp", "daqp")
+        if self.mpc.input_model == "torque":  # the attitude loop's keys leave this QP be
+            skip += ("input_model", "attitude_loop")
+        mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in skip}
         blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": mpc}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

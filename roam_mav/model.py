@@ -153,9 +153,41 @@ def discretize(Ac: np.ndarray, Bc: np.ndarray, Ec: np.ndarray, ts: float):
     return A, BE[:, : Bc.shape[1]], BE[:, Bc.shape[1]:]
 
 
-def linearize(p: Params, yaw: float, ts: float) -> LinearModel:
+def attitude_loop_torques(x: np.ndarray, u: np.ndarray, p: Params, loop) -> np.ndarray:
+    """The torques (3,) of the modelled autopilot attitude loop (``loop``: an
+    AttitudeLoopConfig) for the input u = [T, phi_sp, theta_sp, r_sp]: J (rate_sp - omega) /
+    rate_tau_s, rate_sp = (attitude_p (phi_sp - phi), attitude_p (theta_sp - theta), r_sp)."""
+    kr, kp, _ = loop.attitude_p
+    tr, tp, ty = loop.rate_tau_s
+    return np.array([p.Ixx * (kr * (u[1] - x[9]) - x[6]) / tr,
+                     p.Iyy * (kp * (u[2] - x[10]) - x[7]) / tp,
+                     p.Izz * (u[3] - x[8]) / ty])
+
+
+def attitude_loop_map(p: Params, loop) -> tuple[np.ndarray, np.ndarray]:
+    """(Kx (3, 12), Ku (3, 3)): the torques of :func:`attitude_loop_torques`, which are linear,
+    as Kx x + Ku [phi_sp, theta_sp, r_sp]."""
+    kr, kp, _ = loop.attitude_p
+    tr, tp, ty = loop.rate_tau_s
+    Kx = np.zeros((3, NX))
+    Ku = np.zeros((3, 3))
+    Kx[0, 6], Kx[0, 9], Ku[0, 0] = -p.Ixx / tr, -p.Ixx * kr / tr, p.Ixx * kr / tr
+    Kx[1, 7], Kx[1, 10], Ku[1, 1] = -p.Iyy / tp, -p.Iyy * kp / tp, p.Iyy * kp / tp
+    Kx[2, 8], Ku[2, 2] = -p.Izz / ty, p.Izz / ty
+    return Kx, Ku
+
+
+def linearize(p: Params, yaw: float, ts: float, attitude_loop=None) -> LinearModel:
+    """The model about hover at ``yaw``; with ``attitude_loop`` (an AttitudeLoopConfig) the
+    inputs are [T, phi_sp, theta_sp, r_sp] through that loop (chain rule: the torques of
+    :func:`attitude_loop_map` substituted into Eq. (3)'s Jacobian)."""
     x0, u0 = hover_point(p, yaw)
     Ac, Bc = jacobian(x0, u0, p)
+    if attitude_loop is not None:
+        Kx, Ku = attitude_loop_map(p, attitude_loop)
+        Bt = Bc[:, 1:4]
+        Ac = Ac + Bt @ Kx
+        Bc = np.hstack([Bc[:, :1], Bt @ Ku])
     A, B, E = discretize(Ac, Bc, E_CONT, ts)
     return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0)
 

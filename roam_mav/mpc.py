@@ -227,7 +227,8 @@ class MPC:
         prob = self._problems.get(k)
         if prob is None:
             lin_yaw = k * math.radians(self.cfg.yaw_bin_deg)
-            prob = build_problem(linearize(self.params, lin_yaw, self.cfg.ts_s), self.cfg,
+            loop = self.cfg.attitude_loop if self.cfg.input_model == "attitude" else None
+            prob = build_problem(linearize(self.params, lin_yaw, self.cfg.ts_s, loop), self.cfg,
                                  self.penalize, self.backend_name)
             if self.max_iter is not None:
                 prob.backend.set_max_iter(self.max_iter)

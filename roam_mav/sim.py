@@ -4,6 +4,11 @@ each control period), a controller, a disturbance, and the metrics.
 The plant saturates the input at the vehicle's actuator limits (``[vehicle]``); the MPC's own
 bounds are separate (``[mpc]``). The disturbance is evaluated at every RK4 sub-step (its
 noise part is held per ``noise_hold_s``).
+
+With ``mpc.input_model = "attitude"`` the controller's input is [T, phi_sp, theta_sp, r_sp]
+and an ideal autopilot attitude loop (``mpc.attitude_loop``, :func:`attitude_loop_torques`)
+turns it into torques at every sub-step, saturated at the vehicle's torque limits; the SITL
+plant (``sitl/``) is the realistic counterpart.
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ from .config import RoamConfig
 from .controller import Controller
 from .disturbance import Disturbance
 from .metrics import PathDistance, percentile_summary, rmse, time_to_converge
-from .model import Params, rk4_step
+from .model import Params, attitude_loop_torques, rk4_step
 from .paths import make_path
 
 
@@ -34,7 +39,7 @@ class SimResult:
     name: str
     t: np.ndarray          # (N+1,)
     x: np.ndarray          # (N+1, 12)
-    u: np.ndarray          # (N, 4) applied (saturated) input
+    u: np.ndarray          # (N, 4) applied input (torque model: saturated; attitude: as commanded)
     d_true: np.ndarray     # (N+1, 6) at the sample times
     d_hat: np.ndarray      # (N+1, 6) estimate available at the sample times (nan: none)
     ref: np.ndarray        # (N+1, 12) time-indexed reference
@@ -106,6 +111,7 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     iters = np.zeros(n, dtype=int)
     sources, warm_sources = [], []
     x = np.array(cfg.sim.initial_state, float)
+    loop = cfg.mpc.attitude_loop if cfg.mpc.input_model == "attitude" else None
     ctrl.reset(x)
     wall0 = time.perf_counter()
     for k in range(n):
@@ -122,9 +128,16 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
         inf_s[k] = out.inference_s
         sources.append(out.solution.source)
         warm_sources.append(out.warm_source)
-        u = np.clip(out.u, u_lo, u_hi)
-        U[k] = u
+        if loop is None:
+            u = np.clip(out.u, u_lo, u_hi)
+            U[k] = u
+        else:
+            U[k] = out.u
+            u = np.empty(4)
+            u[0] = min(max(out.u[0], u_lo[0]), u_hi[0])
         for i in range(sub):
+            if loop is not None:
+                u[1:] = np.clip(attitude_loop_torques(x, out.u, params, loop), u_lo[1:], u_hi[1:])
             x = rk4_step(x, u, params, dist(t + i * h), h)
             if not (abs(x[9]) < DIVERGED_ANGLE_RAD and abs(x[10]) < DIVERGED_ANGLE_RAD):
                 raise SimulationDiverged(f"{which}: the vehicle flipped (roll {x[9]:.2f}, pitch "

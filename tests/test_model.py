@@ -94,3 +94,31 @@ def test_disturbance_matrix_acts_on_the_six_acceleration_rows(params):
     assert not E_CONT[:3].any() and not E_CONT[9:].any()
     A, B, E = discretize(np.zeros((12, 12)), np.zeros((12, 4)), E_CONT, 0.1)
     np.testing.assert_allclose(E[3:9], 0.1 * np.eye(6))
+
+
+def _composite(x, u, p, loop):
+    """Eq. (3) driven through the modelled attitude loop: u = [T, phi_sp, theta_sp, r_sp]."""
+    from roam_mav.model import attitude_loop_torques
+
+    return dynamics(x, np.concatenate(([u[0]], attitude_loop_torques(x, u, p, loop))), p)
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.radians(45), -2.0])
+def test_attitude_input_model_is_the_jacobian_of_eq3_through_the_attitude_loop(params, yaw):
+    loop = load_config("attitude").mpc.attitude_loop
+    lm = linearize(params, yaw, 0.02, loop)
+    x0, u0 = hover_point(params, yaw)
+    eps = 1e-6
+    A = np.column_stack([(_composite(x0 + e, u0, params, loop) - _composite(x0 - e, u0, params, loop))
+                         / (2 * eps) for e in np.eye(12) * eps])
+    B = np.column_stack([(_composite(x0, u0 + e, params, loop) - _composite(x0, u0 - e, params, loop))
+                         / (2 * eps) for e in np.eye(4) * eps])
+    np.testing.assert_allclose(lm.Ac, A, atol=1e-6)
+    np.testing.assert_allclose(lm.Bc, B, atol=1e-6)
+    # the attitude loop itself: a roll setpoint step settles the roll there (second order,
+    # gain attitude_p / rate_tau_s); the yaw rate input is the yaw rate at steady state
+    assert lm.Bc[6, 1] == pytest.approx(loop.attitude_p[0] / loop.rate_tau_s[0])
+    ss = np.linalg.solve(lm.Ac[6:12, 6:12][[0, 1, 2, 3, 4], :][:, [0, 1, 2, 3, 4]],
+                         -lm.Bc[6:11, 1])
+    assert ss[3] == pytest.approx(1.0)  # phi = phi_sp
+    assert lm.Bc[8, 3] == pytest.approx(1.0 / loop.rate_tau_s[2])

@@ -9,9 +9,7 @@ import time
 
 import pytest
 
-from roam_mav.config import load_config
-from roam_mav.service.demo import Flight, figures_from_tlog, fly
-from roam_mav.sim import simulate
+from roam_mav.service.demo import Flight, figures_from_tlog, fly, in_process
 
 FLIGHT_S = 15.0
 
@@ -23,8 +21,9 @@ def flights(tmp_path_factory):
 
 
 def test_paper_path_roam_within_reproduce_and_better_than_baseline(flights):
-    cfg = load_config("tuned")
-    reproduce = simulate(cfg, "roam").metrics(cfg)["npe_avg_m"]  # the in-process 30 s figure
+    ip = in_process("roam", 30.0)  # the in-process 30 s figure of the preset the service flies
+    assert ip["preset"] == "attitude"
+    reproduce = ip["npe_avg_m"]
     roam, base = flights["roam"], flights["baseline"]
     assert roam["npe_avg_m"] <= 1.5 * reproduce, (roam["npe_avg_m"], reproduce)
     assert roam["npe_avg_m"] < base["npe_avg_m"]

@@ -118,7 +118,7 @@ class Running:
         for k, v in (overrides or {}).items():
             ov.setdefault(k, {}).update(v)
         self.scfg = load_service_config(None, ov)
-        self.svc = Service(self.scfg, load_config("tuned"), log_dir=tmp_path / "tlogs",
+        self.svc = Service(self.scfg, load_config(self.scfg.controller_preset), log_dir=tmp_path / "tlogs",
                            controller=controller, env={})
         self.thread = threading.Thread(target=self.svc.run, kwargs={"max_wall_s": 60}, daemon=True)
         self.thread.start()
@@ -412,7 +412,7 @@ def test_deadline_miss_sends_the_fallback_plan(running):
             sp = peer.step()
             assert sp is not None and np.all(np.isfinite(sp.q))
         c = r.svc.counters
-        assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9
+        assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9, dict(c)
         codes = [m.value for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.QP_STATUS]
         assert tm.QP_STATUS_CODES["fallback_shift"] in codes
     finally:

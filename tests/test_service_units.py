@@ -21,7 +21,7 @@ from roam_mav.service.setpoint import IGNORE_ATTITUDE, IGNORE_RATES, NonFiniteSe
 
 def test_default_config_loads_and_names_the_preset():
     s = load_service_config()
-    assert s.controller_preset == "tuned" and s.controller == "roam"
+    assert s.controller_preset == "attitude" and s.controller == "roam"
     assert s.link.component_id == 191 and s.autopilot.kind == "px4"
     assert load_service_config("service_demo").engage.auto_engage is True
 
@@ -240,3 +240,12 @@ def test_fast_setpoint_and_state_frames_match_pymavlink():
     signed[2] |= 1
     assert decode_state_frame(bytes(signed)) is None
     assert decode_state_frame(frame[:-1]) is None
+
+
+def test_attitude_input_preset_refuses_the_torque_model_setpoint_options(tmp_path):
+    from roam_mav.service.service import Service
+
+    for ov in ({"attitude_state": "model"}, {"lead_steps": 10}):
+        scfg = load_service_config(None, {"setpoint": ov, "link": {"connect": "udpin:127.0.0.1:0"}})
+        with pytest.raises(ConfigError, match="setpoint.attitude_state"):
+            Service(scfg, load_config("attitude"), log_dir=tmp_path, env={})

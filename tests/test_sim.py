@@ -5,13 +5,15 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from roam_mav.config import load_config
 from roam_mav.sim import simulate
 
 
-def test_hover_is_stable_without_disturbance():
-    cfg = load_config("tuned", {"reference": {"kind": "hover", "center_m": [0.0, 0.0, 0.0],
+@pytest.mark.parametrize("preset", ["tuned", "attitude"])
+def test_hover_is_stable_without_disturbance(preset):
+    cfg = load_config(preset, {"reference": {"kind": "hover", "center_m": [0.0, 0.0, 0.0],
                                               "yaw_deg": 0.0},
                                 "disturbance": {"amplitude": [0.0] * 6, "noise_std": [0.0] * 6},
                                 "sim": {"initial_state": [0.05, -0.05, 0.02] + [0.0] * 9}})
@@ -30,8 +32,9 @@ def test_same_seed_same_result_and_seed_matters():
     assert not np.array_equal(a.x, c.x)
 
 
-def test_roam_beats_baseline_on_the_paper_scenario():
-    cfg = load_config("tuned")
+@pytest.mark.parametrize("preset", ["tuned", "attitude"])
+def test_roam_beats_baseline_on_the_paper_scenario(preset):
+    cfg = load_config(preset)
     b = simulate(cfg, "baseline", duration_s=10.0).metrics(cfg)
     r = simulate(cfg, "roam", duration_s=10.0).metrics(cfg)
     assert r["npe_avg_m"] < b["npe_avg_m"]

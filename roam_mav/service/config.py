@@ -1,7 +1,8 @@
 """The companion service's own settings (``configs/service.toml``).
 
 The controller itself (vehicle, MPC, observer, warm start) stays in its preset
-(``controller_preset``, ``tuned`` by default, ``configs/tuned.toml``); this file says how the
+(``controller_preset``, ``attitude`` by default, ``configs/attitude.toml``: the tuned
+controller with its MPC's inputs an attitude + thrust setpoint); this file says how the
 service talks to the autopilot, when it engages, what it flies, its limits and failsafes,
 signing and logging. Load with :func:`load_service_config`; a file may say
 ``base = "service"`` (a preset name in ``configs/`` or a ``.toml`` path relative to it) and
@@ -163,8 +164,9 @@ class LoggingConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class ServiceConfig:
-    controller_preset: str = field("tuned", doc="controller config: a preset name or a .toml path "
-                                   "(relative to this file)")
+    controller_preset: str = field("attitude", doc="controller config: a preset name or a .toml "
+                                   "path (relative to this file); attitude: the tuned controller "
+                                   "taking attitude + thrust (mpc.input_model)")
     controller: str = field("roam", doc="which controller of the preset", choices=("roam", "baseline"))
     link: LinkConfig = field(LinkConfig, doc="MAVLink link and ids")
     autopilot: AutopilotConfig = field(AutopilotConfig, doc="autopilot semantics")

@@ -42,6 +42,7 @@ import numpy as np
 
 from .. import telemetry as tm
 from ..config import RoamConfig
+from ..configio import ConfigError
 from ..controller import Controller
 from ..frames import enu_to_ned
 from ..mpc import shifted_plan_if_feasible
@@ -160,6 +161,15 @@ class Service:
         self.ap = Autopilot(scfg.autopilot.kind)
         self.mission = make_mission(scfg, cfg)
         self.ctrl = Controller(cfg, self.which, self.mission)
+        self.attitude_input = cfg.mpc.input_model == "attitude"
+        self.inv_yaw_p = 1.0 / cfg.mpc.attitude_loop.attitude_p[2]
+        if self.attitude_input and (scfg.setpoint.attitude_state != "measured"
+                                    or scfg.setpoint.lead_steps != 1):
+            raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
+                              "attitude setpoint (mpc.input_model = attitude): it steps from the "
+                              "measured attitude and sends its input; set attitude_state = "
+                              "\"measured\" and lead_steps = 1 (torque presets only)",
+                              scfg.source or None)
         self._prewarm()
         thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
@@ -420,13 +430,18 @@ class Service:
                 ctrl.u_prev = U[:4].copy()
                 ctrl.plan = U
                 ctrl.dual = None
-        lead = spc.lead_steps
         prob = sol.problem
         x_next = out.predicted_next(x, 1, U)
-        x_pred = x_next if lead == 1 else out.predicted_next(x, min(lead, prob.P), U)
         thrust_n = float(U[0] + ctrl.trim[0])
         self.x_model = x_next
-        sp = self.builder.build(x_pred, thrust_n)
+        if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
+            r_sp = float(U[3])
+            sp = self.builder.build_from(float(U[1]), float(U[2]), float(x[11]) + r_sp * self.inv_yaw_p,
+                                         float(x_next[6]), float(x_next[7]), r_sp, thrust_n)
+        else:
+            lead = spc.lead_steps
+            x_pred = x_next if lead == 1 else out.predicted_next(x, min(lead, prob.P), U)
+            sp = self.builder.build(x_pred, thrust_n)
         self.send_setpoint(sp, t_rx, t_s)
         if sp.clamped:
             self.counters["clamped"] += 1

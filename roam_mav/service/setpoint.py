@@ -1,7 +1,11 @@
 """From the controller's output to a SET_ATTITUDE_TARGET: attitude, body rates, thrust.
 
-* Attitude and body rates: the MPC model's predicted state ``lead_steps`` periods ahead
-  (x(k+1) by default) for the input it chose, converted by :mod:`roam_mav.frames`.
+* Attitude and body rates, ``mpc.input_model = "attitude"``: roll and pitch are the MPC's
+  input itself; yaw = measured yaw + r_sp / attitude_loop.attitude_p[2], so that the
+  autopilot's yaw P gives the yaw rate the MPC chose; the rates are the predicted x(k+1)'s roll
+  and pitch rates and r_sp (feed-forward). Torque model: the MPC model's predicted state
+  ``lead_steps`` periods ahead (x(k+1) by default) for the input it chose. Both converted by
+  :mod:`roam_mav.frames`.
 * Thrust: the MPC's total thrust T (N) through the configured thrust model,
   linear ``T / thrust_max_n`` (what the PX4-like SITL does: normalized 1.0 = thrust_max_n) or
   hover ``hover_throttle * T / (m g)`` (a vehicle with a known hover throttle).
@@ -80,8 +84,12 @@ class SetpointBuilder:
 
     def build(self, x_pred: np.ndarray, thrust_n: float) -> Setpoint:
         """x_pred: predicted 12-state (ENU/FLU); thrust_n: total thrust (N)."""
-        roll, pitch, yaw = float(x_pred[9]), float(x_pred[10]), float(x_pred[11])
-        p, q, r = float(x_pred[6]), float(x_pred[7]), float(x_pred[8])
+        return self.build_from(float(x_pred[9]), float(x_pred[10]), float(x_pred[11]),
+                               float(x_pred[6]), float(x_pred[7]), float(x_pred[8]), thrust_n)
+
+    def build_from(self, roll: float, pitch: float, yaw: float, p: float, q: float, r: float,
+                   thrust_n: float) -> Setpoint:
+        """Euler angles and body rates (ENU/FLU, rad and rad/s) and total thrust (N)."""
         vals = (roll, pitch, yaw, p, q, r, float(thrust_n))
         if not all(math.isfinite(v) for v in vals):
             raise NonFiniteSetpoint(f"non-finite setpoint (roll, pitch, yaw, p, q, r, T) = {vals}")
