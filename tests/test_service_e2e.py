@@ -87,3 +87,15 @@ def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):
         if msg.get_srcComponent() == 191:
             texts.append(msg.text)
     assert any("stale" in t for t in texts), texts
+
+
+def test_torque_preset_bridged_through_the_predicted_attitude_still_flies(tmp_path):
+    """The paper's torque-input MPC (tuned) flown through the autopilot's attitude loop by
+    stepping from its own predicted attitude and sending the plan 10 periods ahead."""
+    cfg = tmp_path / "service.toml"
+    cfg.write_text('base = "service_demo"\ncontroller_preset = "tuned"\n\n[setpoint]\n'
+                   'attitude_state = "model"\nlead_steps = 10\n')
+    r = fly("roam", 8.0, tmp_path, service_config=str(cfg), quiet=True)
+    assert r["npe_avg_m"] < 0.1, r["npe_avg_m"]
+    c = r["service_counters"]
+    assert c.get("step_errors", 0) == 0 and c.get("nonfinite_setpoints", 0) == 0

@@ -245,7 +245,8 @@ def test_fast_setpoint_and_state_frames_match_pymavlink():
 def test_attitude_input_preset_refuses_the_torque_model_setpoint_options(tmp_path):
     from roam_mav.service.service import Service
 
-    for ov in ({"attitude_state": "model"}, {"lead_steps": 10}):
+    for ov, key in (({"attitude_state": "model"}, "setpoint.attitude_state"),
+                    ({"lead_steps": 10}, "setpoint.attitude_state"), ({"mode": "rates"}, "setpoint.mode")):
         scfg = load_service_config(None, {"setpoint": ov, "link": {"connect": "udpin:127.0.0.1:0"}})
-        with pytest.raises(ConfigError, match="setpoint.attitude_state"):
+        with pytest.raises(ConfigError, match=key):
             Service(scfg, load_config("attitude"), log_dir=tmp_path, env={})

@@ -7,6 +7,12 @@
 2. real time: the SITL in real time at 50 Hz, the same flight: the service's CPU use over the
    engaged flight (user + system, /proc) as a fraction of one core (target < 10 %).
 
+3. paced: the controller step alone, in this process, on the states of an in-process flight,
+   back to back and then once every control period (sleeping in between, as the service does
+   in real time): what the same work costs when the CPU's caches have gone cold in between.
+   On this machine the paced step costs many times the back-to-back one, which is what puts
+   the real-time latency above the lockstep one.
+
 The figures depend on the machine's load: on a shared machine the wall-clock latency p99 and
 the lockstep speed-up include time the processes spent waiting for a CPU; the CPU-time
 latency does not.
@@ -23,6 +29,37 @@ from pathlib import Path
 from .demo import ROOT, fly
 
 
+def paced_step(preset: str, controller: str, steps: int = 500) -> dict:
+    """The controller step (wall clock, us) on the same states, back to back and paced."""
+    import numpy as np
+
+    from ..config import load_config
+    from ..controller import Controller
+    from ..metrics import percentile_summary
+    from ..paths import make_path
+    from ..sim import simulate
+
+    cfg = load_config(preset)
+    ts = cfg.mpc.ts_s
+    X = simulate(cfg, controller, duration_s=steps * ts).x[:-1]
+    out = {}
+    for mode in ("back_to_back", "paced"):
+        ctrl = Controller(cfg, controller, make_path(cfg.reference))
+        ctrl.reset(X[0])
+        dt = []
+        for k, x in enumerate(X):
+            if mode == "paced":
+                time.sleep(ts)
+            t0 = time.perf_counter()
+            ctrl.step(k * ts, x)
+            dt.append(time.perf_counter() - t0)
+        sm = percentile_summary(np.array(dt[10:]), 1e6)
+        out[mode] = {"median": sm["median"], "p99": sm["p99"]}
+    out["ratio_median"] = out["paced"]["median"] / out["back_to_back"]["median"]
+    out["period_ms"] = ts * 1e3
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m roam_mav.service.bench")
     ap.add_argument("--duration", type=float, default=30.0)
@@ -37,6 +74,10 @@ def main(argv=None) -> int:
     ls = fly(args.controller, args.duration, out / "lockstep", quiet=True, nice=args.nice)
     rt = fly(args.controller, args.realtime_duration, out / "realtime", quiet=True, lockstep=False,
              nice=args.nice)
+    from .config import load_service_config
+
+    preset = load_service_config(str(ROOT / "configs" / "service_demo.toml")).controller_preset
+    paced = paced_step(preset, args.controller)
     doc = {
         "machine": {"cpus": os.cpu_count(), "nice": args.nice, "loadavg_before": load0,
                     "loadavg_after": os.getloadavg()},
@@ -48,6 +89,7 @@ def main(argv=None) -> int:
                      "setpoint_rate_hz": rt["setpoint_rate_wall_hz"],
                      "latency_wall_us": rt["loop_latency_us"], "latency_cpu_us": rt["loop_latency_cpu_us"],
                      "npe_avg_m": rt["npe_avg_m"], "tlog": rt["tlog"]},
+        "controller_step_us": {"preset": preset, **paced},
     }
     lsd, rtd = doc["lockstep"], doc["realtime"]
     print(f"lockstep: x{lsd['speedup']:.1f} real time ({lsd['sim_s']:.1f} s sim in {lsd['wall_s']:.2f} s); "
@@ -57,6 +99,10 @@ def main(argv=None) -> int:
     print(f"real time 50 Hz: service CPU {100 * rtd['service_cpu_fraction']:.1f} % of one core; "
           f"setpoints {rtd['setpoint_rate_hz']:.1f} Hz; latency wall median "
           f"{rtd['latency_wall_us']['median']:.0f} us p99 {rtd['latency_wall_us']['p99']:.0f} us")
+    pb, pp = paced["back_to_back"], paced["paced"]
+    print(f"controller step alone ({preset}), in-process: back to back median {pb['median']:.0f} us "
+          f"p99 {pb['p99']:.0f} us; once every {paced['period_ms']:.0f} ms median {pp['median']:.0f} us "
+          f"p99 {pp['p99']:.0f} us (x{paced['ratio_median']:.1f}: caches cold between steps)")
     print(f"load average before/after: {load0[0]:.2f} / {doc['machine']['loadavg_after'][0]:.2f} "
           f"on {os.cpu_count()} CPUs")
     if args.json:

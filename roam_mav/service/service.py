@@ -170,6 +170,10 @@ class Service:
                               "measured attitude and sends its input; set attitude_state = "
                               "\"measured\" and lead_steps = 1 (torque presets only)",
                               scfg.source or None)
+        if self.attitude_input and scfg.setpoint.mode == "rates":
+            raise ConfigError("setpoint.mode", "the controller preset's MPC models the autopilot's "
+                              "attitude loop (mpc.input_model = attitude): send attitudes "
+                              "(mode = \"attitude\"); rates need a torque preset", scfg.source or None)
         self._prewarm()
         thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
