@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from .config import AstSmoConfig, KalmanConfig
+from .kernels import ast_smo_update
 from .model import LinearModel
 
 ACC = slice(3, 9)
@@ -64,13 +65,12 @@ class AstSmo(Observer):
         self.gamma = np.asarray(cfg.gamma, float)
         self.dmax = np.asarray(cfg.d_max, float)
         self._xi_max = self.dmax / np.maximum(self.k2, 1e-9)
-        self._nxi_max = -self._xi_max
-        self._ndmax = -self.dmax
-        self._k1b_ts = self.k1b * ts
-        self._k1g_ts = self.k1b * self.gamma * ts
-        self._k2_ts = self.k2 * ts
-        self._inv_ts = 1.0 / ts
-        self._lam_ts = self.lam / ts
+        # the kernel's coefficients (kernels.ast_smo_update): Delta t folded into the gains
+        coef = np.zeros((9, 6))
+        coef[0], coef[1], coef[2] = self.a, self.lam, self.lam / ts
+        coef[3], coef[4], coef[5] = self.k1b * ts, self.k1b * self.gamma * ts, self.k2 * ts
+        coef[6], coef[7], coef[8] = self.dmax, self._xi_max, 1.0 / ts
+        self._coef = coef
         self._model = None
         self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
         self.reset()
@@ -87,32 +87,27 @@ class AstSmo(Observer):
         return self.d_hat
 
     def update(self, x, u_prev, model):
-        """``x`` must be finite (the controller checks it before calling)."""
+        """``x`` must be finite (the controller checks it before calling). The estimate
+        returned is a new array each step (the previous one is left as it was)."""
         xp = self.x_prev
         if xp is None:
             self.x_prev = np.array(x, float)
             return self.d_hat
         if model is not self._model:
             self._model = model
-            self._ABE = np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]])
+            self._ABE = np.ascontiguousarray(np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]]))
         # Eq. (19)-(20): s = Lambda (a_meas - a_hat) with a = (v(k) - v(k-1)) / Ts, so that
-        # s = Lambda / Ts (v(k) - v_hat(k))
-        v_hat = self._ABE @ np.concatenate((xp, u_prev, self.d_hat))
-        if self.alpha < 1.0:
-            self.res_f += self.alpha * ((x[ACC] - v_hat) * self._inv_ts - self.res_f)
-            s = self.lam * self.res_f
-        else:
-            s = (x[ACC] - v_hat) * self._lam_ts
-        h = np.tanh(self.a * s)  # Eq. (21)
-        abs_s = np.abs(s)
-        # Eq. (22)-(24), Delta t folded into the gains
-        d = self.d_hat + (self._k1b_ts + self._k1g_ts * abs_s) * np.sqrt(abs_s) * h + self._k2_ts * self.xi
-        self.d_hat = np.minimum(np.maximum(d, self._ndmax), self.dmax)
-        # anti-windup: the integral term alone may not push past the clamp
-        self.xi = np.minimum(np.maximum(self.xi + self.ts * h, self._nxi_max), self._xi_max)
-        self.s = s
-        self.x_prev = np.array(x, float)
-        return self.d_hat
+        # s = Lambda / Ts (v(k) - v_hat(k)), v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat]_v;
+        # optionally filtered: res_f += alpha ((v(k) - v_hat(k)) / Ts - res_f), s = Lambda res_f.
+        # Eq. (21): h = tanh(a s). Eq. (22)-(24), Delta t folded into the gains:
+        # d_hat += (k1_base + k1_base gamma |s|) |s|^1/2 h + k2 xi, clamped to +-d_max;
+        # xi += Ts h, clamped to +-d_max / k2 (anti-windup: the integral term alone may not
+        # push past the clamp). In place but for d_hat: kernels.ast_smo_update
+        d = np.empty(6)
+        ast_smo_update(np.asarray(x, float), np.asarray(u_prev, float), self._ABE, xp, self.d_hat,
+                       self.xi, self.res_f, self.s, self._coef, self.ts, self.alpha, d)
+        self.d_hat = d
+        return d
 
     @property
     def gain_k1(self) -> np.ndarray:
