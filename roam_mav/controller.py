@@ -15,24 +15,25 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ConfigError, RoamConfig
+from .kernels import EMPTY, all_finite, shift_warm
 from .model import NU, NX, Params
-from .mpc import MPC, MPCProblem, MPCSolution, shift_plan
+from .mpc import MPC, MPCProblem, MPCSolution
 from .observers import make_observer
 from .paths import Path, full_state_reference
 
 WARM_SOURCES = ("none", "shift", "policy", "policy_then_shift")
 
 
-@dataclass
+@dataclass(slots=True)
 class ControlOutput:
     u: np.ndarray            # absolute input (4,)
     u_dev: np.ndarray        # deviation from hover trim (4,)
     d_hat: np.ndarray | None
     solution: MPCSolution
     warm_source: str         # the source used this step: none / shift / policy
-    reference: np.ndarray    # (P, 12) reference over the horizon, t + Ts ... t + P Ts
+    reference: np.ndarray    # (P, 12) reference over the horizon, t + Ts ... t + P Ts (read-only)
     inference_s: float = 0.0
-    reference_now: np.ndarray | None = None  # (12,) the reference at t itself
+    reference_now: np.ndarray | None = None  # (12,) the reference at t itself (read-only)
 
     @property
     def qp(self):
@@ -50,14 +51,12 @@ class ControlOutput:
 
 
 def shift_duals(y: np.ndarray | None, n: int) -> np.ndarray | None:
-    """Shift OSQP duals [bounds (n); increments (n)] by one input block, like the plan."""
+    """Shift OSQP duals [bounds (n); increments (n)] by one input block, like the plan (a new
+    array; None for no duals or duals of another size)."""
     if y is None or len(y) != 2 * n:
         return None
-    out = np.empty_like(y)
-    out[:n - NU] = y[NU:n]
-    out[n - NU:n] = y[n - NU:n]
-    out[n:2 * n - NU] = y[n + NU:]
-    out[2 * n - NU:] = y[2 * n - NU:]
+    out = np.empty(2 * n)
+    shift_warm(np.zeros(n), np.ascontiguousarray(y, float), NU, np.empty(n), out)
     return out
 
 
@@ -102,6 +101,7 @@ class Controller:
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
+        self._wx = self._wy = EMPTY  # the shifted warm start, rewritten every step
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
@@ -128,7 +128,7 @@ class Controller:
         """(P, 12) reference at t + Ts, ..., t + P Ts; the reference at t itself is left in
         ``self.ref_now``. On the control grid (t = k Ts, as in the simulation and in lockstep)
         rows come from a block evaluated once per REF_BLOCK steps; elsewhere the path is
-        evaluated at the exact times."""
+        evaluated at the exact times. Both are read-only: on the grid, views of the block."""
         k = int(round(t / self.ts))
         if k >= 0 and abs(t - k * self.ts) < 1e-9:
             i = k - self._ref_k0
@@ -138,16 +138,20 @@ class Controller:
                 ks = np.arange(k, k + 1 + self.REF_BLOCK + self.P)
                 blk = full_state_reference(self._path, ks * self.ts, self.params.g)
                 blk[:, 11] = np.unwrap(blk[:, 11])
+                blk.flags.writeable = False
                 self._ref_block = blk
                 i = 0
-            Wf = blk[i:i + self.P + 1].copy()
+            Wf = blk[i:i + self.P + 1]
         else:
             Wf = full_state_reference(self._path, t + self._offsets0, self.params.g)
             Wf[:, 11] = np.unwrap(Wf[:, 11])
+            Wf.flags.writeable = False
         # the (continuous) reference yaw on the branch nearest the measured yaw
         n = round((Wf[1, 11] - yaw_now) / (2 * math.pi))
         if n:
+            Wf = Wf.copy()
             Wf[:, 11] -= 2 * math.pi * n
+            Wf.flags.writeable = False
         self.ref_now = Wf[0]
         return Wf[1:]
 
@@ -166,10 +170,19 @@ class Controller:
         if mode == "none" or not self._backend_warms:
             return None, "none", 0.0
         if mode == "shift":
-            if self.plan is None:
+            plan = self.plan
+            if plan is None:
                 return None, "none", 0.0
-            duals = shift_duals(self.dual, len(self.plan)) if self._uses_duals else None
-            return (shift_plan(self.plan), duals), "shift", 0.0
+            # the previous plan and duals shifted by one input (mpc.shift_plan, shift_duals;
+            # zero duals when there are none) into buffers the backend copies from
+            n = len(plan)
+            if len(self._wx) != n:
+                self._wx = np.empty(n)
+                self._wy = np.empty(2 * n) if self._uses_duals else EMPTY
+            dual = self.dual
+            shift_warm(plan, dual if dual is not None and self._uses_duals else EMPTY, NU, self._wx,
+                       self._wy)
+            return (self._wx, self._wy if self._uses_duals else None), "shift", 0.0
         t0 = time.perf_counter()
         ws = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
                                     self.u_prev)
@@ -177,8 +190,8 @@ class Controller:
         return (U0, y0), "policy", time.perf_counter() - t0
 
     def step(self, t: float, x: np.ndarray) -> ControlOutput:
-        x = np.asarray(x, float)
-        if x.shape != (NX,) or not math.isfinite(float(x.sum())):
+        x = np.ascontiguousarray(x, dtype=float)
+        if x.shape != (NX,) or not all_finite(x):
             raise ValueError(f"state must be 12 finite values, got {x!r}")
         if self.x0 is None:
             self.x0 = x.copy()

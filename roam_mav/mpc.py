@@ -24,8 +24,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import MPCConfig
+from .kernels import accept_clip, first_input_check, gradient_into, mpc_prepare, shift_warm
 from .model import NU, NX, LinearModel, Params, linearize
 from .qp import QPBackend, QPResult, make_backend
+
+_NO_DHAT = np.zeros(6)
 
 
 def prediction_matrices(A: np.ndarray, B: np.ndarray, E: np.ndarray, P: int, M: int):
@@ -84,21 +87,22 @@ class MPCProblem:
         self._uc0 = self.du_tiled.copy()
         dtr = self.DtR_first if self.penalize == "du" else np.zeros_like(self.DtR_first)
         self._K = np.ascontiguousarray(np.hstack([self.GtQF, self.GtQHd, -dtr, -self.GtQ]))
-        self._z = np.zeros(self._K.shape[1])
+        # the QP's data written in place each step by kernels.mpc_prepare: the gradient, and
+        # the bounds [lb; du bounds], [ub; du bounds] from these (u(k-1) added to the first
+        # increment rows)
+        self._f = np.empty(self._K.shape[0])
+        self._lo0 = np.concatenate([self.lb, self._lc0])
+        self._hi0 = np.concatenate([self.ub, self._uc0])
 
     def gradient(self, x: np.ndarray, W: np.ndarray, d_hat: np.ndarray | None,
                  u_prev: np.ndarray) -> np.ndarray:
         """f = G'Q (F x + Hd d_hat - W) - D'R [u(k-1); 0] (the last term for du only), as one
-        matrix-vector product with K = [G'QF, G'QHd, -D'R_first, -G'Q]."""
-        z = self._z
-        z[:NX] = x
-        if d_hat is None:
-            z[NX:NX + 6] = 0.0
-        else:
-            z[NX:NX + 6] = d_hat
-        z[NX + 6:NX + 10] = u_prev
-        z[NX + 10:] = W
-        return self._K @ z
+        matrix-vector product with K = [G'QF, G'QHd, -D'R_first, -G'Q] (a new array)."""
+        f = np.empty(self._K.shape[0])
+        gradient_into(self._K, np.ascontiguousarray(x, float),
+                      _NO_DHAT if d_hat is None else np.ascontiguousarray(d_hat, float),
+                      np.ascontiguousarray(u_prev, float), np.ascontiguousarray(W, float).reshape(-1), f)
+        return f
 
     def du_bounds(self, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         lc = self._lc0.copy()
@@ -160,12 +164,10 @@ def project_feasible(U: np.ndarray, u_prev: np.ndarray, lb, ub, du, M: int) -> n
 def first_input_ok(U, u_prev, prob: MPCProblem, tol: float) -> bool:
     """Acceptance of a solver's answer: the whole plan finite, the input applied now within
     its bounds and its increment bound (the rest of the plan is clipped onto the box and,
-    before any later use as a fallback, checked in full)."""
-    if not math.isfinite(float(U.sum())):
-        return False
-    u0 = U[:NU]
-    worst = max((prob.lb[:NU] - u0).max(), (u0 - prob.ub[:NU]).max(), (np.abs(u0 - u_prev) - prob.du).max())
-    return bool(worst <= tol)
+    before any later use as a fallback, checked in full). MPC.solve does this check and the
+    clip in one kernel (kernels.accept_clip)."""
+    return bool(first_input_check(np.asarray(U, float), np.asarray(u_prev, float), prob.lb, prob.ub,
+                                  prob.du, float(tol)))
 
 
 def is_feasible(U, u_prev, lb, ub, du, M, tol=1e-6) -> bool:
@@ -188,7 +190,7 @@ class MPCStats:
     status_counts: dict = field(default_factory=dict)
 
 
-@dataclass
+@dataclass(slots=True)
 class MPCSolution:
     u: np.ndarray           # first input, deviation from trim (4,)
     U: np.ndarray           # whole plan (4M,)
@@ -243,19 +245,24 @@ class MPC:
 
     def solve(self, prob: MPCProblem, x, W, d_hat, u_prev, warm=None,
               prev_plan: np.ndarray | None = None) -> MPCSolution:
-        f = prob.gradient(x, W, d_hat, u_prev)
-        lc, uc = prob.du_bounds(u_prev)
-        x0, y0 = warm if warm is not None else (None, None)
-        res = prob.backend.solve(f, prob.lb, prob.ub, lc, uc, x0, y0)
+        """x, W (12P,), d_hat and u_prev float64 arrays."""
+        be = prob.backend
+        f = prob._f
+        # the gradient into f, the bounds with u(k-1) straight into the backend's vectors
+        mpc_prepare(prob._K, x, _NO_DHAT if d_hat is None else d_hat, u_prev, W, f, be.lo, be.hi,
+                    prob._lo0, prob._hi0)
+        res = be.solve_assembled(f) if warm is None else be.solve_assembled(f, warm[0], warm[1])
         st = self.stats
         st.steps += 1
         sc = st.status_counts
         sc[res.status] = sc.get(res.status, 0) + 1
         M = prob.M
-        if res.ok and first_input_ok(res.x, u_prev, prob, tol=1e-4):
-            U = np.minimum(np.maximum(res.x, prob.lb), prob.ub)  # solver tolerance only
-            st.solved += 1
-            return MPCSolution(U[:NU], U, "qp", res, prob)
+        if res.ok:
+            # first_input_ok, then the clip onto the box (solver tolerance only)
+            U = np.empty(len(f))
+            if accept_clip(res.x, u_prev, prob.lb, prob.ub, prob.du, 1e-4, U):
+                st.solved += 1
+                return MPCSolution(U[:NU], U, "qp", res, prob)
         if (self.accept_inexact and res.x is not None and res.status == "max_iter"
                 and np.all(np.isfinite(res.x))):
             U = project_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M)
@@ -281,10 +288,10 @@ def shifted_plan_if_feasible(prob: MPCProblem, plan: np.ndarray | None, u_prev: 
 
 
 def shift_plan(U: np.ndarray) -> np.ndarray:
-    """Previous plan shifted by one step, the last input repeated."""
+    """Previous plan shifted by one step, the last input repeated (a new array)."""
+    U = np.ascontiguousarray(U, float)
     out = np.empty_like(U)
-    out[:-NU] = U[NU:]
-    out[-NU:] = U[-NU:]
+    shift_warm(U, U[:0], NU, out, out[:0])
     return out
 
 

@@ -11,19 +11,22 @@ Lifecycle: ``backend = make_backend(name, H, C, cfg)`` once per model, then
 the primal and dual warm start (``y`` stacks the duals of the bounds then of the general
 rows, OSQP's sign convention: positive at an upper bound). ``x0 = None`` is a cold start.
 A result carries status, iterations and wall-clock solve time; callers must check ``ok``.
+The MPC writes the bounds straight into the backend's ``lo = [lb; lc]`` and ``hi = [ub; uc]``
+and calls ``solve_assembled(f, x0, y0)``, the same solve without the copies.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
+from .kernels import all_finite
 
-@dataclass
+
+@dataclass(slots=True)
 class QPResult:
     x: np.ndarray | None
     y: np.ndarray | None
@@ -42,8 +45,18 @@ class QPBackend:
         self.nc = C.shape[0]
         self.H = H
         self.C = C
+        # the bounds of the next solve, [lb; lc] and [ub; uc] (no bound: -+1e20)
+        self.hi = np.full(self.n + self.nc, 1e20)
+        self.lo = -self.hi
 
     def solve(self, f, lb, ub, lc, uc, x0=None, y0=None) -> QPResult:
+        n = self.n
+        self.lo[:n], self.lo[n:] = lb, lc
+        self.hi[:n], self.hi[n:] = ub, uc
+        return self.solve_assembled(f, x0, y0)
+
+    def solve_assembled(self, f, x0=None, y0=None) -> QPResult:
+        """:meth:`solve` with the bounds already in ``self.lo`` and ``self.hi``."""
         raise NotImplementedError
 
     def set_max_iter(self, n: int) -> None:
@@ -70,26 +83,20 @@ class OsqpBackend(QPBackend):
         P = sp.csc_matrix(np.triu(H))
         A = sp.csc_matrix(np.vstack([np.eye(self.n), C]))
         self.solver = osqp.OSQP()
-        big = np.full(self.n + self.nc, 1e20)
-        self.solver.setup(P=P, q=np.zeros(self.n), A=A, l=-big, u=big, verbose=False,
+        self.solver.setup(P=P, q=np.zeros(self.n), A=A, l=self.lo, u=self.hi, verbose=False,
                           eps_abs=eps_abs, eps_rel=eps_rel, max_iter=max_iter, polishing=polish,
                           rho=rho, adaptive_rho=adaptive_rho, warm_starting=True,
                           check_termination=check_termination, scaling=scaling, eps_prim_inf=1e-5,
                           eps_dual_inf=1e-5)
         self._zx = np.zeros(self.n)
         self._zy = np.zeros(self.n + self.nc)
-        self._l = np.empty(self.n + self.nc)
-        self._u = np.empty(self.n + self.nc)
 
     def set_max_iter(self, n: int) -> None:
         self.solver.update_settings(max_iter=int(n))
 
-    def solve(self, f, lb, ub, lc, uc, x0=None, y0=None) -> QPResult:
-        n = self.n
-        self._l[:n], self._l[n:] = lb, lc
-        self._u[:n], self._u[n:] = ub, uc
+    def solve_assembled(self, f, x0=None, y0=None) -> QPResult:
         t0 = time.perf_counter()
-        self.solver.update(q=f, l=self._l, u=self._u)
+        self.solver.update(q=f, l=self.lo, u=self.hi)
         self.solver.warm_start(x=self._zx if x0 is None else x0, y=self._zy if y0 is None else y0)
         res = self.solver.solve(raise_error=False)
         dt = time.perf_counter() - t0
@@ -107,11 +114,10 @@ class OsqpBackend(QPBackend):
                 status = "time_limit"
             else:
                 status = st or "error"
-        x = None if res.x is None else np.array(res.x)
-        y = None if res.y is None else np.array(res.y)
-        if x is not None and not math.isfinite(float(x.sum())):
+        x = res.x  # the binding returns the solution as new arrays, not views of its workspace
+        if x is not None and not all_finite(x):
             ok, status = False, "non_finite"
-        return QPResult(x, y, status, ok, int(info.iter), dt, float(info.solve_time))
+        return QPResult(x, res.y, status, ok, int(info.iter), dt, float(info.solve_time))
 
 
 class DaqpBackend(QPBackend):
@@ -130,12 +136,10 @@ class DaqpBackend(QPBackend):
 
         self.active_set_warm_start = active_set_warm_start
         self.model = daqp.Model()
-        self._bu = np.full(self.n + self.nc, 1e20)
-        self._bl = -self._bu.copy()
         self._sense = np.zeros(self.n + self.nc, dtype=np.int32)
         self.C = np.ascontiguousarray(C, dtype=float)
         self.model.setup(np.ascontiguousarray(H, dtype=float), np.zeros(self.n), self.C,
-                         self._bu, self._bl, self._sense)
+                         self.hi, self.lo, self._sense)
         self.model.settings = {"primal_tol": primal_tol, "iter_limit": int(iter_limit)}
         self._iter_limit = iter_limit
 
@@ -146,35 +150,35 @@ class DaqpBackend(QPBackend):
         n = self.n
         s = self._sense
         s[:] = 0
-        s[:n][x0 >= self._bu[:n] - tol] = 1
-        s[:n][x0 <= self._bl[:n] + tol] = 1
+        s[:n][x0 >= self.hi[:n] - tol] = 1
+        s[:n][x0 <= self.lo[:n] + tol] = 1
         cz = self.C @ x0
-        s[n:][cz >= self._bu[n:] - tol] = 1
-        s[n:][cz <= self._bl[n:] + tol] = 1
+        s[n:][cz >= self.hi[n:] - tol] = 1
+        s[n:][cz <= self.lo[n:] + tol] = 1
         return s
 
-    def solve(self, f, lb, ub, lc, uc, x0=None, y0=None) -> QPResult:
-        n = self.n
-        self._bl[:n], self._bl[n:] = lb, lc
-        self._bu[:n], self._bu[n:] = ub, uc
+    def solve_assembled(self, f, x0=None, y0=None) -> QPResult:
         t0 = time.perf_counter()
         if x0 is not None and self.active_set_warm_start:
             sense = self._active_guess(np.asarray(x0))
         else:
             self._sense[:] = 0
             sense = self._sense
-        self.model.update(f=f, bupper=self._bu, blower=self._bl, sense=sense)
+        self.model.update(f=f, bupper=self.hi, blower=self.lo, sense=sense)
         x, fval, exitflag, info = self.model.solve()
         dt = time.perf_counter() - t0
         ok = exitflag in (1, 2)  # optimal, soft-optimal
-        status = {1: "solved", 2: "solved", -1: "infeasible", -2: "cycling", -3: "unbounded",
-                  -4: "max_iter", -5: "nonconvex", -6: "overdetermined"}.get(exitflag, f"exit{exitflag}")
-        x = np.array(x)
-        lam = np.array(info.get("lam")) if info.get("lam") is not None else None
-        if not np.all(np.isfinite(x)):
+        status = _DAQP_STATUS.get(exitflag) or f"exit{exitflag}"
+        # x and lam are new arrays per solve (the binding copies them out of its workspace)
+        x = np.asarray(x, float)
+        if not all_finite(x):
             ok, status = False, "non_finite"
-        return QPResult(x, lam, status, ok, int(info.get("iterations", 0)), dt,
+        return QPResult(x, info.get("lam"), status, ok, int(info.get("iterations", 0)), dt,
                         float(info.get("solve_time", 0.0)))
+
+
+_DAQP_STATUS = {1: "solved", 2: "solved", -1: "infeasible", -2: "cycling", -3: "unbounded",
+                -4: "max_iter", -5: "nonconvex", -6: "overdetermined"}
 
 
 def make_backend(name: str, H: np.ndarray, C: np.ndarray, mpc_cfg=None) -> QPBackend:
