@@ -17,7 +17,14 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from roam_mav.mavwire import split_frames  # noqa: E402
+
 from .config import LinkFaultConfig  # noqa: E402
+
+# what the autopilot acts on (sitl.server.Server.dispatch): HEARTBEAT, PARAM_REQUEST_READ,
+# PARAM_REQUEST_LIST, PARAM_SET, COMMAND_INT, COMMAND_LONG, SET_ATTITUDE_TARGET; any other
+# frame of a well-formed datagram is counted ("ignored") and not decoded
+HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82))
 
 
 class _FaultyWriter:
@@ -49,7 +56,8 @@ class Link:
         self._held_out: bytes | None = None
         self._held_in = None
         self._n = 0
-        self.stats = {"sent": 0, "received": 0, "dropped_out": 0, "dropped_in": 0, "bad_data": 0}
+        self.stats = {"sent": 0, "received": 0, "dropped_out": 0, "dropped_in": 0, "bad_data": 0,
+                      "ignored": 0}
         self.peers: set[tuple[int, int]] = set()
         self._datagrams = isinstance(self.conn, mavutil.mavudp)
         self._pending: list = []
@@ -128,6 +136,14 @@ class Link:
             mav.buf_index = 0
             mav.expected_length = mavutil.mavlink.HEADER_LEN_V1 + 2
             mav.have_prefix_error = False
+            frames = split_frames(data)
+            if frames is not None:  # whole frames: the ones we do not act on are not decoded
+                keep = [data[o:o + n] for o, n, mid, _, _ in frames if mid in HANDLED_IDS]
+                if len(keep) < len(frames):
+                    self.stats["ignored"] += len(frames) - len(keep)
+                    if not keep:
+                        continue
+                    data = b"".join(keep)
             msgs = mav.parse_buffer(data) or []
             if not msgs:
                 self.stats["bad_data"] += 1  # a datagram without one complete frame

@@ -13,6 +13,8 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from pymavlink import mavutil  # noqa: E402
+
 from roam_mav.frames import quat_from_euler  # noqa: E402
 from sitl.config import LinkFaultConfig  # noqa: E402
 from sitl.link import Link  # noqa: E402
@@ -408,3 +410,34 @@ def test_bench_prints_plant_and_lockstep_figures():
     assert "plant alone: per period median" in r.stdout and "lockstep over UDP: per period median" in r.stdout
     assert "p99" in r.stdout and "targets:" in r.stdout
     assert r.returncode in (0, 1), r.stderr
+
+
+def test_frames_the_autopilot_does_not_act_on_are_not_decoded():
+    import socket
+
+    from roam_mav.service.demo import free_udp_port
+
+    port = free_udp_port()
+    link = Link(f"udpin:127.0.0.1:{port}", 0, 1, 1, LinkFaultConfig(), 0, lambda: 0.0)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    src = mavutil.mavlink.MAVLink(None, 1, 191)
+    try:
+        nvf = bytes(src.named_value_float_encode(1, b"RM_STEPUS", 3.0).pack(src))
+        sat = bytes(src.set_attitude_target_encode(1, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0,
+                                                   0.5).pack(src))
+        tx.sendto(nvf + sat + nvf, ("127.0.0.1", port))       # one datagram, three frames
+        tx.sendto(nvf, ("127.0.0.1", port))                   # nothing the autopilot uses
+        tx.sendto(b"\xfd\x05garbage", ("127.0.0.1", port))    # not whole frames: parsed as before
+        tx.sendto(sat, ("127.0.0.1", port))
+        got = []
+        t0 = time.monotonic()
+        while len(got) < 2 and time.monotonic() - t0 < 2.0:
+            m = link.recv()
+            if m is not None:
+                got.append(m)
+        assert [m.get_type() for m in got] == ["SET_ATTITUDE_TARGET", "SET_ATTITUDE_TARGET"]
+        assert got[0].thrust == pytest.approx(0.5)
+        assert link.stats["ignored"] == 3 and link.stats["bad_data"] == 1
+    finally:
+        tx.close()
+        link.close()

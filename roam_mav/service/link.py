@@ -32,6 +32,7 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from ..configio import ConfigError  # noqa: E402
+from ..mavwire import split_frames  # noqa: E402
 from .config import LinkConfig, SigningConfig  # noqa: E402
 
 mavlink = mavutil.mavlink
@@ -166,32 +167,6 @@ def decode_state_frame(frame: bytes) -> StateMsg | None:
 
 # the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
 USED_IDS = frozenset((0, 30, 32, 77, 331))
-
-
-def split_frames(data: bytes):
-    """(offset, size, msgid, sysid, compid) of each MAVLink frame in ``data`` when it is a
-    sequence of whole v1/v2 frames (as a UDP datagram is), from the headers alone; None when it
-    is not (garbage, a partial frame): then the caller parses it byte by byte."""
-    out = []
-    i = 0
-    n = len(data)
-    while i < n:
-        magic = data[i]
-        if magic == 0xFD:
-            if i + 10 > n:
-                return None
-            size = 12 + data[i + 1] + (13 if data[i + 2] & 1 else 0)
-            out.append((i, size, data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16, data[i + 5],
-                        data[i + 6]))
-        elif magic == 0xFE:
-            if i + 6 > n:
-                return None
-            size = 8 + data[i + 1]
-            out.append((i, size, data[i + 5], data[i + 3], data[i + 4]))
-        else:
-            return None
-        i += size
-    return out if i == n else None
 
 
 class Link:
