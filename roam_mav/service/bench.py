@@ -43,8 +43,8 @@ def paced_step(preset: str, controller: str, steps: int = 500) -> dict:
     ts = cfg.mpc.ts_s
     X = simulate(cfg, controller, duration_s=steps * ts).x[:-1]
     out = {}
-    for mode in ("back_to_back", "paced"):
-        ctrl = Controller(cfg, controller, make_path(cfg.reference))
+    ctrl = Controller(cfg, controller, make_path(cfg.reference))
+    for mode in ("warm_up", "back_to_back", "paced"):  # the warm-up builds every yaw bin's QP
         ctrl.reset(X[0])
         dt = []
         for k, x in enumerate(X):
@@ -53,8 +53,9 @@ def paced_step(preset: str, controller: str, steps: int = 500) -> dict:
             t0 = time.perf_counter()
             ctrl.step(k * ts, x)
             dt.append(time.perf_counter() - t0)
-        sm = percentile_summary(np.array(dt[10:]), 1e6)
-        out[mode] = {"median": sm["median"], "p99": sm["p99"]}
+        if mode != "warm_up":
+            sm = percentile_summary(np.array(dt), 1e6)
+            out[mode] = {"median": sm["median"], "p99": sm["p99"]}
     out["ratio_median"] = out["paced"]["median"] / out["back_to_back"]["median"]
     out["period_ms"] = ts * 1e3
     return out
