@@ -26,6 +26,7 @@ def test_unit_settings():
     assert s["WatchdogSec"] and s["User"] == "roam-mav"
     assert s["NoNewPrivileges"] == "yes" and s["ProtectSystem"] == "strict"
     assert s["LogsDirectory"] == "roam-mav" and s["StateDirectory"] == "roam-mav"
+    assert s["CacheDirectory"] == "roam-mav"  # NUMBA_CACHE_DIR: the kernels' compile cache
     assert s["KillSignal"] == "SIGTERM"
     assert "roam-mav run" in s["ExecStart"]
 
