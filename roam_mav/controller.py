@@ -55,9 +55,9 @@ def shift_duals(y: np.ndarray | None, n: int) -> np.ndarray | None:
     array; None for no duals or duals of another size)."""
     if y is None or len(y) != 2 * n:
         return None
-    out = np.empty(2 * n)
-    shift_warm(np.zeros(n), np.ascontiguousarray(y, float), NU, np.empty(n), out)
-    return out
+    out = np.empty(3 * n)
+    shift_warm(np.zeros(n), np.ascontiguousarray(y, float), NU, out)
+    return out[n:]
 
 
 class Controller:
@@ -101,7 +101,7 @@ class Controller:
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
-        self._wx = self._wy = EMPTY  # the shifted warm start, rewritten every step
+        self._wbuf = EMPTY  # the shifted warm start [x0; y0], rewritten every step
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
@@ -147,7 +147,7 @@ class Controller:
             Wf[:, 11] = np.unwrap(Wf[:, 11])
             Wf.flags.writeable = False
         # the (continuous) reference yaw on the branch nearest the measured yaw
-        n = round((Wf[1, 11] - yaw_now) / (2 * math.pi))
+        n = round((Wf.item(1, 11) - float(yaw_now)) / (2 * math.pi))  # Python floats: cheaper
         if n:
             Wf = Wf.copy()
             Wf[:, 11] -= 2 * math.pi * n
@@ -158,9 +158,9 @@ class Controller:
     def linearization_yaw(self, x: np.ndarray, W: np.ndarray) -> float:
         mode = self.cfg.mpc.linearize_yaw
         if mode == "measured":
-            return float(x[11])
+            return x.item(11)
         if mode == "reference":
-            return float(W[0, 11])
+            return W.item(0, 11)
         return 0.0
 
     def _warm(self, prob: MPCProblem, x: np.ndarray, W: np.ndarray, d_hat):
@@ -176,13 +176,12 @@ class Controller:
             # the previous plan and duals shifted by one input (mpc.shift_plan, shift_duals;
             # zero duals when there are none) into buffers the backend copies from
             n = len(plan)
-            if len(self._wx) != n:
-                self._wx = np.empty(n)
-                self._wy = np.empty(2 * n) if self._uses_duals else EMPTY
+            if len(self._wbuf) != n:
+                self._wbuf = np.empty(3 * n if self._uses_duals else n)
+                self._warm_pair = (self._wbuf[:n], self._wbuf[n:] if self._uses_duals else None)
             dual = self.dual
-            shift_warm(plan, dual if dual is not None and self._uses_duals else EMPTY, NU, self._wx,
-                       self._wy)
-            return (self._wx, self._wy if self._uses_duals else None), "shift", 0.0
+            shift_warm(plan, dual if dual is not None else EMPTY, NU, self._wbuf)
+            return self._warm_pair, "shift", 0.0
         t0 = time.perf_counter()
         ws = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
                                     self.u_prev)
@@ -195,7 +194,7 @@ class Controller:
             raise ValueError(f"state must be 12 finite values, got {x!r}")
         if self.x0 is None:
             self.x0 = x.copy()
-        W = self.reference(t, x[11])
+        W = self.reference(t, x.item(11))
         prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
         d_hat = self.observer.update(x, self.u_prev, self._obs_model or prob.model)
         self._obs_model = prob.model

@@ -2,8 +2,10 @@
 
 On vectors of 4 to 600 entries a numpy call costs 0.3-0.8 us whatever it computes, and a
 control step made of some sixty of them spent ~50 us around a ~75 us OSQP solve. These
-kernels do that work in a handful of compiled calls (~0.1 us each to dispatch, plus ~60 ns per
-array argument); the formulas are the ones documented where they are used:
+kernels do that work in a handful of compiled calls. A call costs ~0.15 us plus ~0.1 us per
+array argument back to back, about twice that in the closed loop (caches cold after the
+solver and the plant), so each kernel takes its arrays packed into a few per-object
+workspaces. The formulas are the ones documented where they are used:
 
 * :func:`ast_smo_update`: the AST-SMO update, Eq. (19)-(24) (``observers.AstSmo``);
 * :func:`mpc_prepare`: the QP gradient f = K z and the bound vectors [lb; du bounds] and
@@ -44,37 +46,47 @@ def all_finite(v):
     return True
 
 
-@_jit
-def ast_smo_update(x, u_prev, ABE, x_prev, d_hat, xi, res_f, s, coef, ts, alpha, d_out):
-    """One AST-SMO step (see ``observers.AstSmo``), in place: the new estimate into ``d_out``,
-    xi, the filtered residual res_f, s and x_prev (<- x) updated.
+# AST-SMO workspace rows (observers.AstSmo): [A B E] on the acceleration rows, the
+# coefficients, the state; 22 columns
+SMO_ABE, SMO_COEF, SMO_D, SMO_XI, SMO_RES, SMO_S, SMO_XPREV, SMO_ROWS = 0, 6, 15, 16, 17, 18, 19, 20
 
-    ``ABE`` (6 x 22) = [A B E] on the acceleration rows; ``coef`` (9 x 6) rows: a, Lambda,
-    Lambda / Ts, k1_base Ts, k1_base gamma Ts, k2 Ts, d_max, xi_max, 1 / Ts (first entry)."""
-    inv_ts = coef[8, 0]
+
+@_jit
+def ast_smo_update(x, u_prev, ws, ts, alpha, d_out):
+    """One AST-SMO step (see ``observers.AstSmo``): the new estimate into ``d_out`` and the
+    workspace ``ws`` (SMO_ROWS x 22) updated in place.
+
+    ``ws`` rows: 0-5 [A B E] on the acceleration rows (6 x 22); 6-14 (first 6 columns) a,
+    Lambda, Lambda / Ts, k1_base Ts, k1_base gamma Ts, k2 Ts, d_max, xi_max and 1 / Ts; then
+    d_hat, xi, the filtered residual, s (6 each) and x(k-1) (12)."""
+    c = SMO_COEF
+    inv_ts = ws[c + 8, 0]
+    d_hat, xi, res_f, s, x_prev = ws[SMO_D], ws[SMO_XI], ws[SMO_RES], ws[SMO_S], ws[SMO_XPREV]
     for i in range(6):
         # v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat] on the velocity and rate rows
         v = 0.0
         for j in range(12):
-            v += ABE[i, j] * x_prev[j]
+            v += ws[i, j] * x_prev[j]
         for j in range(4):
-            v += ABE[i, 12 + j] * u_prev[j]
+            v += ws[i, 12 + j] * u_prev[j]
         for j in range(6):
-            v += ABE[i, 16 + j] * d_hat[j]
+            v += ws[i, 16 + j] * d_hat[j]
         e = x[3 + i] - v
         if alpha < 1.0:
             res_f[i] += alpha * (e * inv_ts - res_f[i])
-            si = coef[1, i] * res_f[i]
+            si = ws[c + 1, i] * res_f[i]
         else:
-            si = e * coef[2, i]
-        h = math.tanh(coef[0, i] * si)
+            si = e * ws[c + 2, i]
+        h = math.tanh(ws[c, i] * si)
         abs_s = abs(si)
-        d = d_hat[i] + (coef[3, i] + coef[4, i] * abs_s) * math.sqrt(abs_s) * h + coef[5, i] * xi[i]
-        dmax = coef[6, i]
+        d = d_hat[i] + (ws[c + 3, i] + ws[c + 4, i] * abs_s) * math.sqrt(abs_s) * h + ws[c + 5, i] * xi[i]
+        dmax = ws[c + 6, i]
         d_out[i] = min(max(d, -dmax), dmax)
-        xm = coef[7, i]
+        xm = ws[c + 7, i]
         xi[i] = min(max(xi[i] + ts * h, -xm), xm)
         s[i] = si
+    for i in range(6):
+        d_hat[i] = d_out[i]
     for j in range(12):
         x_prev[j] = x[j]
 
@@ -98,59 +110,62 @@ def gradient_into(K, x, d, u_prev, W, f):
 
 
 @_jit
-def mpc_prepare(K, x, d, u_prev, W, f, lo, hi, lo0, hi0):
-    """The data of one QP: the gradient into f (:func:`gradient_into`); the bounds
-    lo = lo0 and hi = hi0 with u_prev added to the first increment rows (rows n .. n+3, n =
-    len(f)): lo0 = [lb; -du_max tiled], hi0 = [ub; du_max tiled]."""
-    gradient_into(K, x, d, u_prev, W, f)
-    n = f.shape[0]
-    for i in range(lo0.shape[0]):
-        lo[i] = lo0[i]
-        hi[i] = hi0[i]
+def mpc_prepare(K, data, x, d, u_prev, W, lohi):
+    """The data of one QP. ``data`` = [f (n); lo0 (m); hi0 (m)], n = K's rows: the gradient
+    into f (:func:`gradient_into`); ``lohi`` (2 x m) <- [lo0; hi0] with u_prev added to the
+    first increment rows (n .. n+3): lo0 = [lb; -du_max tiled], hi0 = [ub; du_max tiled]."""
+    n = K.shape[0]
+    m = lohi.shape[1]
+    gradient_into(K, x, d, u_prev, W, data[:n])
+    for i in range(m):
+        lohi[0, i] = data[n + i]
+        lohi[1, i] = data[n + m + i]
     for j in range(u_prev.shape[0]):
-        lo[n + j] += u_prev[j]
-        hi[n + j] += u_prev[j]
+        lohi[0, n + j] += u_prev[j]
+        lohi[1, n + j] += u_prev[j]
 
 
 @_jit
-def shift_warm(plan, dual, nu, x0, y0):
-    """x0 <- the plan shifted by one input block of nu, the last block repeated; y0 <- the
-    OSQP duals [bounds (n); increments (n)] shifted alike, or zeros (a cold dual start) when
-    ``dual`` is not of length 2n (y0 may be empty then)."""
+def shift_warm(plan, dual, nu, out):
+    """out[:n] <- the plan (n) shifted by one input block of nu, the last block repeated;
+    when out has 3n entries, out[n:] <- the OSQP duals [bounds (n); increments (n)] shifted
+    alike, or zeros (a cold dual start) when ``dual`` is not of length 2n."""
     n = plan.shape[0]
     last = n - nu
     for i in range(n):
-        x0[i] = plan[i + nu if i < last else i]
+        out[i] = plan[i + nu if i < last else i]
+    if out.shape[0] < 3 * n:
+        return
     if dual.shape[0] == 2 * n:
         for i in range(n):
             j = i + nu if i < last else i
-            y0[i] = dual[j]
-            y0[n + i] = dual[n + j]
+            out[n + i] = dual[j]
+            out[2 * n + i] = dual[n + j]
     else:
-        for i in range(y0.shape[0]):
-            y0[i] = 0.0
+        for i in range(n, 3 * n):
+            out[i] = 0.0
 
 
 @_jit
-def first_input_check(U, u_prev, lb, ub, du, tol):
+def first_input_check(U, u_prev, bounds, tol):
     """``mpc.first_input_ok``: the whole plan finite, its first input (len(u_prev)) within
-    [lb, ub] and within du of u_prev, to tol."""
+    [lb, ub] and within du of u_prev, to tol; ``bounds`` = [lb; ub; du tiled] (3 x n)."""
     if not all_finite(U):
         return False
     for j in range(u_prev.shape[0]):
         u = U[j]
-        if lb[j] - u > tol or u - ub[j] > tol or abs(u - u_prev[j]) - du[j] > tol:
+        if bounds[0, j] - u > tol or u - bounds[1, j] > tol or abs(u - u_prev[j]) - bounds[2, j] > tol:
             return False
     return True
 
 
 @_jit
-def accept_clip(U, u_prev, lb, ub, du, tol, out):
+def accept_clip(U, u_prev, bounds, tol, out):
     """:func:`first_input_check`, and when it holds out <- U clipped onto [lb, ub]."""
-    if not first_input_check(U, u_prev, lb, ub, du, tol):
+    if not first_input_check(U, u_prev, bounds, tol):
         return False
     for i in range(U.shape[0]):
-        out[i] = min(max(U[i], lb[i]), ub[i])
+        out[i] = min(max(U[i], bounds[0, i]), bounds[1, i])
     return True
 
 

@@ -87,12 +87,13 @@ class MPCProblem:
         self._uc0 = self.du_tiled.copy()
         dtr = self.DtR_first if self.penalize == "du" else np.zeros_like(self.DtR_first)
         self._K = np.ascontiguousarray(np.hstack([self.GtQF, self.GtQHd, -dtr, -self.GtQ]))
-        # the QP's data written in place each step by kernels.mpc_prepare: the gradient, and
-        # the bounds [lb; du bounds], [ub; du bounds] from these (u(k-1) added to the first
-        # increment rows)
-        self._f = np.empty(self._K.shape[0])
-        self._lo0 = np.concatenate([self.lb, self._lc0])
-        self._hi0 = np.concatenate([self.ub, self._uc0])
+        # kernels.mpc_prepare's data: [f; lo0; hi0], the gradient written in place each step,
+        # then the bounds [lb; -du tiled], [ub; du tiled] (u(k-1) added to the first increment
+        # rows in the backend's copy); kernels.accept_clip's: [lb; ub; du tiled]
+        n = self._K.shape[0]
+        self._data = np.concatenate([np.zeros(n), self.lb, self._lc0, self.ub, self._uc0])
+        self._f = self._data[:n]
+        self._bounds = np.vstack([self.lb, self.ub, self.du_tiled])
 
     def gradient(self, x: np.ndarray, W: np.ndarray, d_hat: np.ndarray | None,
                  u_prev: np.ndarray) -> np.ndarray:
@@ -166,8 +167,8 @@ def first_input_ok(U, u_prev, prob: MPCProblem, tol: float) -> bool:
     its bounds and its increment bound (the rest of the plan is clipped onto the box and,
     before any later use as a fallback, checked in full). MPC.solve does this check and the
     clip in one kernel (kernels.accept_clip)."""
-    return bool(first_input_check(np.asarray(U, float), np.asarray(u_prev, float), prob.lb, prob.ub,
-                                  prob.du, float(tol)))
+    return bool(first_input_check(np.asarray(U, float), np.asarray(u_prev, float), prob._bounds,
+                                  float(tol)))
 
 
 def is_feasible(U, u_prev, lb, ub, du, M, tol=1e-6) -> bool:
@@ -247,10 +248,9 @@ class MPC:
               prev_plan: np.ndarray | None = None) -> MPCSolution:
         """x, W (12P,), d_hat and u_prev float64 arrays."""
         be = prob.backend
+        # the gradient into prob._f, the bounds with u(k-1) straight into the backend's vectors
+        mpc_prepare(prob._K, prob._data, x, _NO_DHAT if d_hat is None else d_hat, u_prev, W, be.lohi)
         f = prob._f
-        # the gradient into f, the bounds with u(k-1) straight into the backend's vectors
-        mpc_prepare(prob._K, x, _NO_DHAT if d_hat is None else d_hat, u_prev, W, f, be.lo, be.hi,
-                    prob._lo0, prob._hi0)
         res = be.solve_assembled(f) if warm is None else be.solve_assembled(f, warm[0], warm[1])
         st = self.stats
         st.steps += 1
@@ -260,7 +260,7 @@ class MPC:
         if res.ok:
             # first_input_ok, then the clip onto the box (solver tolerance only)
             U = np.empty(len(f))
-            if accept_clip(res.x, u_prev, prob.lb, prob.ub, prob.du, 1e-4, U):
+            if accept_clip(res.x, u_prev, prob._bounds, 1e-4, U):
                 st.solved += 1
                 return MPCSolution(U[:NU], U, "qp", res, prob)
         if (self.accept_inexact and res.x is not None and res.status == "max_iter"
@@ -291,7 +291,7 @@ def shift_plan(U: np.ndarray) -> np.ndarray:
     """Previous plan shifted by one step, the last input repeated (a new array)."""
     U = np.ascontiguousarray(U, float)
     out = np.empty_like(U)
-    shift_warm(U, U[:0], NU, out, out[:0])
+    shift_warm(U, U[:0], NU, out)
     return out
 
 

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from . import kernels
 from .config import AstSmoConfig, KalmanConfig
-from .kernels import ast_smo_update
 from .model import LinearModel
 
 ACC = slice(3, 9)
@@ -65,22 +65,27 @@ class AstSmo(Observer):
         self.gamma = np.asarray(cfg.gamma, float)
         self.dmax = np.asarray(cfg.d_max, float)
         self._xi_max = self.dmax / np.maximum(self.k2, 1e-9)
-        # the kernel's coefficients (kernels.ast_smo_update): Delta t folded into the gains
-        coef = np.zeros((9, 6))
-        coef[0], coef[1], coef[2] = self.a, self.lam, self.lam / ts
-        coef[3], coef[4], coef[5] = self.k1b * ts, self.k1b * self.gamma * ts, self.k2 * ts
-        coef[6], coef[7], coef[8] = self.dmax, self._xi_max, 1.0 / ts
-        self._coef = coef
+        # the kernel's workspace (kernels.ast_smo_update): [A B E] of the model in use, the
+        # coefficients with Delta t folded into the gains, then the observer's state
+        ws = np.zeros((kernels.SMO_ROWS, 22))
+        c = ws[kernels.SMO_COEF:kernels.SMO_COEF + 9, :6]
+        c[0], c[1], c[2] = self.a, self.lam, self.lam / ts
+        c[3], c[4], c[5] = self.k1b * ts, self.k1b * self.gamma * ts, self.k2 * ts
+        c[6], c[7], c[8] = self.dmax, self._xi_max, 1.0 / ts
+        self._ws = ws
         self._model = None
         self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
         self.reset()
 
     def reset(self) -> None:
+        ws = self._ws
+        ws[kernels.SMO_D:] = 0.0
         self.d_hat = np.zeros(6)
-        self.xi = np.zeros(6)
-        self.res_f = np.zeros(6)
+        # views of the workspace, updated in place
+        self.xi = ws[kernels.SMO_XI, :6]
+        self.res_f = ws[kernels.SMO_RES, :6]
+        self.s = ws[kernels.SMO_S, :6]
         self.x_prev: np.ndarray | None = None
-        self.s = np.zeros(6)
 
     @property
     def estimate(self) -> np.ndarray:
@@ -89,23 +94,25 @@ class AstSmo(Observer):
     def update(self, x, u_prev, model):
         """``x`` must be finite (the controller checks it before calling). The estimate
         returned is a new array each step (the previous one is left as it was)."""
-        xp = self.x_prev
-        if xp is None:
-            self.x_prev = np.array(x, float)
+        ws = self._ws
+        if self.x_prev is None:
+            self.x_prev = xp = ws[kernels.SMO_XPREV, :12]
+            xp[:] = x
             return self.d_hat
         if model is not self._model:
             self._model = model
-            self._ABE = np.ascontiguousarray(np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]]))
+            ws[:6] = np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]])  # kernels.SMO_ABE
         # Eq. (19)-(20): s = Lambda (a_meas - a_hat) with a = (v(k) - v(k-1)) / Ts, so that
         # s = Lambda / Ts (v(k) - v_hat(k)), v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat]_v;
         # optionally filtered: res_f += alpha ((v(k) - v_hat(k)) / Ts - res_f), s = Lambda res_f.
         # Eq. (21): h = tanh(a s). Eq. (22)-(24), Delta t folded into the gains:
         # d_hat += (k1_base + k1_base gamma |s|) |s|^1/2 h + k2 xi, clamped to +-d_max;
         # xi += Ts h, clamped to +-d_max / k2 (anti-windup: the integral term alone may not
-        # push past the clamp). In place but for d_hat: kernels.ast_smo_update
+        # push past the clamp). kernels.ast_smo_update, in place in the workspace
         d = np.empty(6)
-        ast_smo_update(np.asarray(x, float), np.asarray(u_prev, float), self._ABE, xp, self.d_hat,
-                       self.xi, self.res_f, self.s, self._coef, self.ts, self.alpha, d)
+        kernels.ast_smo_update(x if type(x) is np.ndarray else np.asarray(x, float),
+                               u_prev if type(u_prev) is np.ndarray else np.asarray(u_prev, float),
+                               ws, self.ts, self.alpha, d)
         self.d_hat = d
         return d
 

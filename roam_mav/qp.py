@@ -45,9 +45,10 @@ class QPBackend:
         self.nc = C.shape[0]
         self.H = H
         self.C = C
-        # the bounds of the next solve, [lb; lc] and [ub; uc] (no bound: -+1e20)
-        self.hi = np.full(self.n + self.nc, 1e20)
-        self.lo = -self.hi
+        # the bounds of the next solve, lo = [lb; lc] and hi = [ub; uc] (no bound: -+1e20),
+        # the rows of one array (kernels.mpc_prepare writes them)
+        self.lohi = np.array([np.full(self.n + self.nc, -1e20), np.full(self.n + self.nc, 1e20)])
+        self.lo, self.hi = self.lohi
 
     def solve(self, f, lb, ub, lc, uc, x0=None, y0=None) -> QPResult:
         n = self.n

@@ -141,11 +141,11 @@ def test_gradient_and_bounds_kernels_match_numpy(preset, penalize):
             ref = numpy_gradient(prob, x, W, dh, u)
             scale = np.abs(ref).max()
             np.testing.assert_allclose(prob.gradient(x, W, dh, u), ref, rtol=0, atol=TOL * scale)
-            lo, hi = np.full(2 * n, np.nan), np.full(2 * n, np.nan)
-            f = np.full(n, np.nan)
-            kernels.mpc_prepare(prob._K, x, np.zeros(6) if dh is None else dh, u, W, f, lo, hi,
-                                prob._lo0, prob._hi0)
-            np.testing.assert_allclose(f, ref, rtol=0, atol=TOL * scale)
+            lohi = np.full((2, 2 * n), np.nan)
+            prob._f[:] = np.nan
+            kernels.mpc_prepare(prob._K, prob._data, x, np.zeros(6) if dh is None else dh, u, W, lohi)
+            np.testing.assert_allclose(prob._f, ref, rtol=0, atol=TOL * scale)
+            lo, hi = lohi
             lc, uc = prob.du_bounds(u)
             np.testing.assert_array_equal(lo, np.concatenate([prob.lb, lc]))
             np.testing.assert_array_equal(hi, np.concatenate([prob.ub, uc]))
@@ -160,12 +160,13 @@ def test_shift_kernels_match_numpy():
         y = rng.normal(size=2 * n)
         np.testing.assert_array_equal(shift_duals(y, n), numpy_shift_duals(y, n))
         assert shift_duals(y[:-1], n) is None and shift_duals(None, n) is None
-        x0, y0 = np.empty(n), np.full(2 * n, np.nan)
-        kernels.shift_warm(U, y, NU, x0, y0)
-        np.testing.assert_array_equal(x0, numpy_shift_plan(U))
-        np.testing.assert_array_equal(y0, numpy_shift_duals(y, n))
-        kernels.shift_warm(U, kernels.EMPTY, NU, x0, y0)  # no duals: a cold dual start
-        assert not y0.any()
+        out = np.full(3 * n, np.nan)
+        kernels.shift_warm(U, y, NU, out)
+        np.testing.assert_array_equal(out[:n], numpy_shift_plan(U))
+        np.testing.assert_array_equal(out[n:], numpy_shift_duals(y, n))
+        kernels.shift_warm(U, kernels.EMPTY, NU, out)  # no duals: a cold dual start
+        assert not out[n:].any()
+        np.testing.assert_array_equal(out[:n], numpy_shift_plan(U))
 
 
 def test_accept_clip_matches_numpy(tuned):
@@ -182,7 +183,7 @@ def test_accept_clip_matches_numpy(tuned):
         for tol in (1e-4, 0.0):
             ok_ref = numpy_first_input_ok(U, u_prev, prob, tol)
             out = np.full(n, np.nan)
-            ok = kernels.accept_clip(U, u_prev, prob.lb, prob.ub, prob.du, tol, out)
+            ok = kernels.accept_clip(U, u_prev, prob._bounds, tol, out)
             assert ok == ok_ref == first_input_ok(U, u_prev, prob, tol)
             if ok:
                 np.testing.assert_array_equal(out, np.minimum(np.maximum(U, prob.lb), prob.ub))
