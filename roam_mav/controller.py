@@ -15,9 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ConfigError, RoamConfig
-from .kernels import EMPTY, all_finite, shift_warm
+from .kernels import all_finite, shift_warm
 from .model import NU, NX, Params
-from .mpc import MPC, MPCProblem, MPCSolution
+from .mpc import MPC, SHIFT, MPCProblem, MPCSolution
 from .observers import make_observer
 from .paths import Path, full_state_reference
 
@@ -101,7 +101,6 @@ class Controller:
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
-        self._wbuf = EMPTY  # the shifted warm start [x0; y0], rewritten every step
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:
@@ -141,13 +140,18 @@ class Controller:
                 blk.flags.writeable = False
                 self._ref_block = blk
                 i = 0
+            # the (continuous) reference yaw on the branch nearest the measured yaw (in Python
+            # floats: numpy scalars cost a microsecond here)
+            n = round((blk.item(i + 1, 11) - float(yaw_now)) / (2 * math.pi))
+            if not n:
+                self.ref_now = blk[i]
+                return blk[i + 1:i + 1 + self.P]
             Wf = blk[i:i + self.P + 1]
         else:
             Wf = full_state_reference(self._path, t + self._offsets0, self.params.g)
             Wf[:, 11] = np.unwrap(Wf[:, 11])
             Wf.flags.writeable = False
-        # the (continuous) reference yaw on the branch nearest the measured yaw
-        n = round((Wf.item(1, 11) - float(yaw_now)) / (2 * math.pi))  # Python floats: cheaper
+            n = round((Wf.item(1, 11) - float(yaw_now)) / (2 * math.pi))
         if n:
             Wf = Wf.copy()
             Wf[:, 11] -= 2 * math.pi * n
@@ -170,18 +174,10 @@ class Controller:
         if mode == "none" or not self._backend_warms:
             return None, "none", 0.0
         if mode == "shift":
-            plan = self.plan
-            if plan is None:
+            if self.plan is None:
                 return None, "none", 0.0
-            # the previous plan and duals shifted by one input (mpc.shift_plan, shift_duals;
-            # zero duals when there are none) into buffers the backend copies from
-            n = len(plan)
-            if len(self._wbuf) != n:
-                self._wbuf = np.empty(3 * n if self._uses_duals else n)
-                self._warm_pair = (self._wbuf[:n], self._wbuf[n:] if self._uses_duals else None)
-            dual = self.dual
-            shift_warm(plan, dual if dual is not None else EMPTY, NU, self._wbuf)
-            return self._warm_pair, "shift", 0.0
+            # the MPC shifts self.plan and self.dual (mpc.shift_plan, shift_duals) itself
+            return SHIFT, "shift", 0.0
         t0 = time.perf_counter()
         ws = self.policy.warm_start(x, self.x0 if self.x0 is not None else x, prob, W, d_hat,
                                     self.u_prev)
@@ -195,14 +191,17 @@ class Controller:
         if self.x0 is None:
             self.x0 = x.copy()
         W = self.reference(t, x.item(11))
-        prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
+        mode = self.cfg.mpc.linearize_yaw  # linearization_yaw, inline
+        prob = self.mpc.problem_for_yaw(x.item(11) if mode == "measured" else
+                                        W.item(0, 11) if mode == "reference" else 0.0)
         d_hat = self.observer.update(x, self.u_prev, self._obs_model or prob.model)
         self._obs_model = prob.model
         warm, source, t_inf = self._warm(prob, x, W, d_hat)
-        sol = self.mpc.solve(prob, x, W.reshape(-1), d_hat, self.u_prev, warm, self.plan)
+        sol = self.mpc.solve(prob, x, W, d_hat, self.u_prev, warm, self.plan,
+                             self.dual if self._uses_duals else None)
         self.u_prev = sol.u
         self.plan = sol.U
         self.dual = sol.qp.y if sol.source == "qp" else None
         self.k += 1
-        return ControlOutput(sol.u + self.trim, sol.u, None if d_hat is None else d_hat.copy(),
-                             sol, source, W, t_inf, self.ref_now)
+        # d_hat as the observer returned it: a new array each step, which it does not change
+        return ControlOutput(sol.u + self.trim, sol.u, d_hat, sol, source, W, t_inf, self.ref_now)

@@ -30,11 +30,13 @@ import numpy as np
 from numba import njit
 
 
-def _jit(fn):
+def _jit(fn=None, **options):
+    if fn is None:
+        return lambda f: _jit(f, **options)
     try:
-        return njit(cache=True)(fn)
+        return njit(cache=True, **options)(fn)
     except RuntimeError:  # numba: "cannot cache function ...: no locator available"
-        return njit(fn)
+        return njit(**options)(fn)
 
 
 @_jit
@@ -91,38 +93,103 @@ def ast_smo_update(x, u_prev, ws, ts, alpha, d_out):
         x_prev[j] = x[j]
 
 
-@_jit
-def gradient_into(K, x, d, u_prev, W, f):
-    """f = K [x; d; u_prev; W] (the MPC gradient, ``mpc.MPCProblem.gradient``)."""
-    nx, nd, nu = x.shape[0], d.shape[0], u_prev.shape[0]
-    z = np.empty(K.shape[1])
-    for j in range(nx):
+GRAD_HEADER = 6  # gradient layout: nz, m, runs, nx, head, P
+
+
+def gradient_layout(K: np.ndarray, nx: int, head: int, gap: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """The gradient matrix K (m x nz, nz = head + nx P, z = [head entries; W (P x nx) row by
+    row]) for :func:`gradient_into`: its columns reordered to [head; W state by state], each
+    row's nonzeros as runs of consecutive columns (zero gaps up to ``gap`` kept inside a run).
+    Returns (idx, vals): idx = [nz, m, runs, nx, head, P, row pointers (m + 1), run starts,
+    run lengths, run offsets into vals] (int64), vals the runs' entries.
+
+    K is sparse: G'Q has an input's block only from its first step on, and an input channel
+    reaches only some states (thrust: z and its rate; yaw torque: yaw and its rate), 13-30 %
+    nonzero on our problems; state by state its nonzeros are a few long runs per row."""
+    m, nz = K.shape
+    P = (nz - head) // nx
+    if head + nx * P != nz:
+        raise ValueError(f"gradient matrix of {nz} columns is not {head} + {nx} P")
+    w = np.arange(P * nx).reshape(P, nx).T.ravel()  # state-major position -> time-major W index
+    Kp = K[:, np.concatenate([np.arange(head), head + w])]
+    ptr, starts, lens, offs, vals = [0], [], [], [], []
+    nv = 0
+    for r in range(m):
+        cols = np.flatnonzero(Kp[r])
+        if len(cols):
+            cut = np.flatnonzero(np.diff(cols) > gap + 1)
+            for a, b in zip(np.r_[cols[0], cols[cut + 1]], np.r_[cols[cut], cols[-1]], strict=True):
+                starts.append(a)
+                lens.append(b - a + 1)
+                offs.append(nv)
+                vals.append(Kp[r, a:b + 1])
+                nv += b - a + 1
+        ptr.append(len(starts))
+    idx = np.concatenate([[nz, m, len(starts), nx, head, P], ptr, starts, lens, offs]).astype(np.int64)
+    return idx, (np.concatenate(vals) if vals else np.zeros(0))
+
+
+@_jit(fastmath={"reassoc", "contract"})
+def gradient_into(idx, vals, x, d, u_prev, W, f):
+    """f = K [x; d; u_prev; W] (the MPC gradient, ``mpc.MPCProblem.gradient``) with K in the
+    layout of :func:`gradient_layout`; W (12P,) or (P, 12), C-contiguous. The sums are
+    reassociated (vectorized): f agrees with the dense product to rounding."""
+    nz, m, nruns, nx, head, P = idx[0], idx[1], idx[2], idx[3], idx[4], idx[5]
+    o_ptr = GRAD_HEADER
+    o_start = o_ptr + m + 1
+    o_len = o_start + nruns
+    o_off = o_len + nruns
+    z = np.empty(nz)
+    nx0, nd, nu = x.shape[0], d.shape[0], u_prev.shape[0]
+    for j in range(nx0):
         z[j] = x[j]
     for j in range(nd):
-        z[nx + j] = d[j]
-    o = nx + nd
+        z[nx0 + j] = d[j]
     for j in range(nu):
-        z[o + j] = u_prev[j]
-    o += nu
-    for j in range(W.shape[0]):
-        z[o + j] = W[j]
-    np.dot(K, z, f)  # BLAS dgemv
+        z[nx0 + nd + j] = u_prev[j]
+    Wf = W.reshape(W.size)
+    p = head
+    for s in range(nx):
+        for i in range(P):
+            z[p] = Wf[i * nx + s]
+            p += 1
+    for r in range(m):
+        acc = 0.0
+        for q in range(idx[o_ptr + r], idx[o_ptr + r + 1]):
+            a = idx[o_start + q]
+            L = idx[o_len + q]
+            o = idx[o_off + q]
+            vv = vals[o:o + L]  # views: the loop below vectorizes
+            zz = z[a:a + L]
+            sub = 0.0
+            for j in range(L):
+                sub += vv[j] * zz[j]
+            acc += sub
+        f[r] = acc
 
 
 @_jit
-def mpc_prepare(K, data, x, d, u_prev, W, lohi):
-    """The data of one QP. ``data`` = [f (n); lo0 (m); hi0 (m)], n = K's rows: the gradient
-    into f (:func:`gradient_into`); ``lohi`` (2 x m) <- [lo0; hi0] with u_prev added to the
-    first increment rows (n .. n+3): lo0 = [lb; -du_max tiled], hi0 = [ub; du_max tiled]."""
-    n = K.shape[0]
+def mpc_prepare(idx, data, x, d, u_prev, W, lohi):
+    """The data of one QP. ``data`` = [f (n); lo0 (m); hi0 (m); the gradient's vals], n =
+    idx[1] (see :func:`gradient_layout`): the gradient into f (:func:`gradient_into`);
+    ``lohi`` (2 x m) <- [lo0; hi0] with u_prev added to the first increment rows (n .. n+3):
+    lo0 = [lb; -du_max tiled], hi0 = [ub; du_max tiled]."""
+    n = idx[1]
     m = lohi.shape[1]
-    gradient_into(K, x, d, u_prev, W, data[:n])
+    gradient_into(idx, data[n + 2 * m:], x, d, u_prev, W, data[:n])
     for i in range(m):
         lohi[0, i] = data[n + i]
         lohi[1, i] = data[n + m + i]
     for j in range(u_prev.shape[0]):
         lohi[0, n + j] += u_prev[j]
         lohi[1, n + j] += u_prev[j]
+
+
+@_jit
+def mpc_prepare_shifted(idx, data, x, d, u_prev, W, lohi, plan, dual, nu, out):
+    """:func:`mpc_prepare` and :func:`shift_warm` (plan, dual, nu, out) in one call."""
+    mpc_prepare(idx, data, x, d, u_prev, W, lohi)
+    shift_warm(plan, dual, nu, out)
 
 
 @_jit
@@ -161,12 +228,15 @@ def first_input_check(U, u_prev, bounds, tol):
 
 @_jit
 def accept_clip(U, u_prev, bounds, tol, out):
-    """:func:`first_input_check`, and when it holds out <- U clipped onto [lb, ub]."""
+    """:func:`first_input_check`: 1 when it holds, and then out <- U clipped onto [lb, ub];
+    0 when the first input is out of its bounds, -1 when U is not finite."""
+    if not all_finite(U):
+        return -1
     if not first_input_check(U, u_prev, bounds, tol):
-        return False
+        return 0
     for i in range(U.shape[0]):
         out[i] = min(max(U[i], bounds[0, i]), bounds[1, i])
-    return True
+    return 1
 
 
 EMPTY = np.empty(0)

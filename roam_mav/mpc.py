@@ -24,11 +24,22 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import MPCConfig
-from .kernels import accept_clip, first_input_check, gradient_into, mpc_prepare, shift_warm
+from .kernels import (
+    EMPTY,
+    accept_clip,
+    all_finite,
+    first_input_check,
+    gradient_into,
+    gradient_layout,
+    mpc_prepare,
+    mpc_prepare_shifted,
+    shift_warm,
+)
 from .model import NU, NX, LinearModel, Params, linearize
 from .qp import QPBackend, QPResult, make_backend
 
 _NO_DHAT = np.zeros(6)
+SHIFT = "shift"  # MPC.solve's warm start: the previous plan and duals shifted by one input
 
 
 def prediction_matrices(A: np.ndarray, B: np.ndarray, E: np.ndarray, P: int, M: int):
@@ -87,20 +98,24 @@ class MPCProblem:
         self._uc0 = self.du_tiled.copy()
         dtr = self.DtR_first if self.penalize == "du" else np.zeros_like(self.DtR_first)
         self._K = np.ascontiguousarray(np.hstack([self.GtQF, self.GtQHd, -dtr, -self.GtQ]))
-        # kernels.mpc_prepare's data: [f; lo0; hi0], the gradient written in place each step,
-        # then the bounds [lb; -du tiled], [ub; du tiled] (u(k-1) added to the first increment
-        # rows in the backend's copy); kernels.accept_clip's: [lb; ub; du tiled]
+        # kernels.mpc_prepare's data: [f; lo0; hi0; K's nonzeros], the gradient written in
+        # place each step, the bounds [lb; -du tiled], [ub; du tiled] (u(k-1) added to the
+        # first increment rows in the backend's copy), K in kernels.gradient_layout (_gidx);
+        # kernels.accept_clip's: [lb; ub; du tiled]
         n = self._K.shape[0]
-        self._data = np.concatenate([np.zeros(n), self.lb, self._lc0, self.ub, self._uc0])
+        self._gidx, gvals = gradient_layout(self._K, NX, NX + 6 + NU)
+        self._data = np.concatenate([np.zeros(n), self.lb, self._lc0, self.ub, self._uc0, gvals])
         self._f = self._data[:n]
+        self._gvals = self._data[len(self._data) - len(gvals):]
         self._bounds = np.vstack([self.lb, self.ub, self.du_tiled])
 
     def gradient(self, x: np.ndarray, W: np.ndarray, d_hat: np.ndarray | None,
                  u_prev: np.ndarray) -> np.ndarray:
         """f = G'Q (F x + Hd d_hat - W) - D'R [u(k-1); 0] (the last term for du only), as one
         matrix-vector product with K = [G'QF, G'QHd, -D'R_first, -G'Q] (a new array)."""
-        f = np.empty(self._K.shape[0])
-        gradient_into(self._K, np.ascontiguousarray(x, float),
+        n = self._K.shape[0]
+        f = np.empty(n)
+        gradient_into(self._gidx, self._gvals, np.ascontiguousarray(x, float),
                       _NO_DHAT if d_hat is None else np.ascontiguousarray(d_hat, float),
                       np.ascontiguousarray(u_prev, float), np.ascontiguousarray(W, float).reshape(-1), f)
         return f
@@ -208,6 +223,8 @@ class MPC:
     last step (deviation from trim), warm an optional (x0, y0) warm start.
     """
 
+    _warm_buf: np.ndarray = EMPTY  # the shifted warm start [x0; y0] (solve), per instance once used
+
     def __init__(self, params: Params, cfg: MPCConfig, penalize: str, backend: str | None = None,
                  accept_inexact: bool = False):
         self.params = params
@@ -245,24 +262,53 @@ class MPC:
             p.backend.set_max_iter(n)
 
     def solve(self, prob: MPCProblem, x, W, d_hat, u_prev, warm=None,
-              prev_plan: np.ndarray | None = None) -> MPCSolution:
-        """x, W (12P,), d_hat and u_prev float64 arrays."""
+              prev_plan: np.ndarray | None = None, prev_dual: np.ndarray | None = None
+              ) -> MPCSolution:
+        """x, W (12P,) or (P, 12), d_hat and u_prev float64 arrays, W C-contiguous. ``warm``:
+        None (a cold start), (x0, y0), or SHIFT: prev_plan and prev_dual shifted by one input
+        (:func:`shift_plan`, ``controller.shift_duals``; no duals or duals of another size:
+        zeros). ``prev_plan`` is also the first fallback's plan."""
         be = prob.backend
-        # the gradient into prob._f, the bounds with u(k-1) straight into the backend's vectors
-        mpc_prepare(prob._K, prob._data, x, _NO_DHAT if d_hat is None else d_hat, u_prev, W, be.lohi)
         f = prob._f
-        res = be.solve_assembled(f) if warm is None else be.solve_assembled(f, warm[0], warm[1])
+        d = _NO_DHAT if d_hat is None else d_hat
+        # the gradient into f, the bounds with u(k-1) straight into the backend's vectors (and
+        # the shifted warm start into self._warm_buf)
+        if warm is None:
+            mpc_prepare(prob._gidx, prob._data, x, d, u_prev, W, be.lohi)
+            res = be.solve_assembled(f, None, None, False)
+        elif warm is SHIFT or (type(warm) is str and warm == SHIFT):
+            n = len(f)
+            if prev_plan is None or len(prev_plan) != n:
+                raise ValueError(f"a shifted warm start needs a previous plan of {n} inputs")
+            wb = self._warm_buf
+            if len(wb) != 3 * n:
+                self._warm_buf = wb = np.empty(3 * n)
+                self._warm_views = (wb[:n], wb[n:])
+            mpc_prepare_shifted(prob._gidx, prob._data, x, d, u_prev, W, be.lohi, prev_plan,
+                                EMPTY if prev_dual is None else prev_dual, NU, wb)
+            x0, y0 = self._warm_views
+            res = be.solve_assembled(f, x0, y0, False)
+        else:
+            mpc_prepare(prob._gidx, prob._data, x, d, u_prev, W, be.lohi)
+            res = be.solve_assembled(f, warm[0], warm[1], False)
+        # the backend left the finiteness of x to us: accept_clip checks it with the rest of
+        # first_input_ok (a non-finite answer is marked as the backend would have)
+        acc = 0
+        if res.ok:
+            U = np.empty(len(f))
+            acc = accept_clip(res.x, u_prev, prob._bounds, 1e-4, U)
+            if acc < 0:
+                res.ok, res.status = False, "non_finite"
+        elif res.x is not None and not all_finite(res.x):
+            res.status = "non_finite"
         st = self.stats
         st.steps += 1
         sc = st.status_counts
         sc[res.status] = sc.get(res.status, 0) + 1
         M = prob.M
-        if res.ok:
-            # first_input_ok, then the clip onto the box (solver tolerance only)
-            U = np.empty(len(f))
-            if accept_clip(res.x, u_prev, prob._bounds, 1e-4, U):
-                st.solved += 1
-                return MPCSolution(U[:NU], U, "qp", res, prob)
+        if acc > 0:  # first_input_ok, and U clipped onto the box (solver tolerance)
+            st.solved += 1
+            return MPCSolution(U[:NU], U, "qp", res, prob)
         if (self.accept_inexact and res.x is not None and res.status == "max_iter"
                 and np.all(np.isfinite(res.x))):
             U = project_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M)

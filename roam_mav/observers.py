@@ -40,7 +40,9 @@ class Observer:
 
     def update(self, x: np.ndarray, u_prev: np.ndarray, model: LinearModel) -> np.ndarray | None:
         """Fold in the state measured now and the input applied over the last period
-        (deviation from trim); return the estimate (6,) or None when there is none."""
+        (deviation from trim); return the estimate (6,) or None when there is none. The
+        estimate is handed out as it is (``ControlOutput.d_hat``): an array the observer does
+        not change afterwards (a new one each update)."""
         return None
 
     @property

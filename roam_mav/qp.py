@@ -56,8 +56,10 @@ class QPBackend:
         self.hi[:n], self.hi[n:] = ub, uc
         return self.solve_assembled(f, x0, y0)
 
-    def solve_assembled(self, f, x0=None, y0=None) -> QPResult:
-        """:meth:`solve` with the bounds already in ``self.lo`` and ``self.hi``."""
+    def solve_assembled(self, f, x0=None, y0=None, check_finite: bool = True) -> QPResult:
+        """:meth:`solve` with the bounds already in ``self.lo`` and ``self.hi``. With
+        ``check_finite=False`` a solution with NaN or Inf is not marked ``non_finite``: the
+        caller checks it (the MPC does, with its acceptance test)."""
         raise NotImplementedError
 
     def set_max_iter(self, n: int) -> None:
@@ -95,7 +97,7 @@ class OsqpBackend(QPBackend):
     def set_max_iter(self, n: int) -> None:
         self.solver.update_settings(max_iter=int(n))
 
-    def solve_assembled(self, f, x0=None, y0=None) -> QPResult:
+    def solve_assembled(self, f, x0=None, y0=None, check_finite: bool = True) -> QPResult:
         t0 = time.perf_counter()
         self.solver.update(q=f, l=self.lo, u=self.hi)
         self.solver.warm_start(x=self._zx if x0 is None else x0, y=self._zy if y0 is None else y0)
@@ -116,7 +118,7 @@ class OsqpBackend(QPBackend):
             else:
                 status = st or "error"
         x = res.x  # the binding returns the solution as new arrays, not views of its workspace
-        if x is not None and not all_finite(x):
+        if check_finite and x is not None and not all_finite(x):
             ok, status = False, "non_finite"
         return QPResult(x, res.y, status, ok, int(info.iter), dt, float(info.solve_time))
 
@@ -158,7 +160,7 @@ class DaqpBackend(QPBackend):
         s[n:][cz <= self.lo[n:] + tol] = 1
         return s
 
-    def solve_assembled(self, f, x0=None, y0=None) -> QPResult:
+    def solve_assembled(self, f, x0=None, y0=None, check_finite: bool = True) -> QPResult:
         t0 = time.perf_counter()
         if x0 is not None and self.active_set_warm_start:
             sense = self._active_guess(np.asarray(x0))
@@ -172,7 +174,7 @@ class DaqpBackend(QPBackend):
         status = _DAQP_STATUS.get(exitflag) or f"exit{exitflag}"
         # x and lam are new arrays per solve (the binding copies them out of its workspace)
         x = np.asarray(x, float)
-        if not all_finite(x):
+        if check_finite and not all_finite(x):
             ok, status = False, "non_finite"
         return QPResult(x, info.get("lam"), status, ok, int(info.get("iterations", 0)), dt,
                         float(info.get("solve_time", 0.0)))

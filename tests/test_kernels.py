@@ -58,7 +58,7 @@ def numpy_gradient(prob, x, W, d_hat, u_prev):
     dtr = prob.DtR_first if prob.penalize == "du" else 0.0 * prob.DtR_first
     K = np.hstack([prob.GtQF, prob.GtQHd, -dtr, -prob.GtQ])
     d = np.zeros(6) if d_hat is None else d_hat
-    return K @ np.concatenate([x, d, u_prev, W])
+    return K @ np.concatenate([x, d, u_prev, np.reshape(W, -1)])
 
 
 def numpy_shift_plan(U):
@@ -143,7 +143,7 @@ def test_gradient_and_bounds_kernels_match_numpy(preset, penalize):
             np.testing.assert_allclose(prob.gradient(x, W, dh, u), ref, rtol=0, atol=TOL * scale)
             lohi = np.full((2, 2 * n), np.nan)
             prob._f[:] = np.nan
-            kernels.mpc_prepare(prob._K, prob._data, x, np.zeros(6) if dh is None else dh, u, W, lohi)
+            kernels.mpc_prepare(prob._gidx, prob._data, x, np.zeros(6) if dh is None else dh, u, W, lohi)
             np.testing.assert_allclose(prob._f, ref, rtol=0, atol=TOL * scale)
             lo, hi = lohi
             lc, uc = prob.du_bounds(u)
@@ -183,8 +183,10 @@ def test_accept_clip_matches_numpy(tuned):
         for tol in (1e-4, 0.0):
             ok_ref = numpy_first_input_ok(U, u_prev, prob, tol)
             out = np.full(n, np.nan)
-            ok = kernels.accept_clip(U, u_prev, prob._bounds, tol, out)
+            code = kernels.accept_clip(U, u_prev, prob._bounds, tol, out)
+            ok = code > 0
             assert ok == ok_ref == first_input_ok(U, u_prev, prob, tol)
+            assert (code < 0) == (not np.all(np.isfinite(U)))
             if ok:
                 np.testing.assert_array_equal(out, np.minimum(np.maximum(U, prob.lb), prob.ub))
             seen.add(ok)
@@ -211,15 +213,21 @@ def test_closed_loop_kernels_match_numpy(tuned, backend):
     solve0 = MPC.solve
     checked = {"steps": 0, "shift": 0}
 
-    def solve(self, prob, x, W, d_hat, u_prev, warm=None, prev_plan=None):
+    def solve(self, prob, x, W, d_hat, u_prev, warm=None, prev_plan=None, prev_dual=None):
         f_ref = numpy_gradient(prob, x, W, d_hat, u_prev)
-        if warm is not None and ctrl.k >= ctrl.policy_steps and ctrl.plan is not None:
-            np.testing.assert_array_equal(warm[0], numpy_shift_plan(ctrl.plan))
+        plan, dual = ctrl.plan, ctrl.dual
+        sol = solve0(self, prob, x, W, d_hat, u_prev, warm, prev_plan, prev_dual)
+        if warm == "shift":
+            assert prev_plan is plan
+            n = len(plan)
+            np.testing.assert_array_equal(self._warm_buf[:n], numpy_shift_plan(plan))
             if backend == "osqp":
-                y = numpy_shift_duals(ctrl.dual, len(ctrl.plan))
-                np.testing.assert_array_equal(warm[1], np.zeros(2 * len(ctrl.plan)) if y is None else y)
+                assert prev_dual is dual
+                y = numpy_shift_duals(dual, n)
+                np.testing.assert_array_equal(self._warm_buf[n:], np.zeros(2 * n) if y is None else y)
+            else:
+                assert prev_dual is None
             checked["shift"] += 1
-        sol = solve0(self, prob, x, W, d_hat, u_prev, warm, prev_plan)
         np.testing.assert_allclose(prob._f, f_ref, rtol=0, atol=TOL * np.abs(f_ref).max())
         res = sol.qp
         if sol.source == "qp":
@@ -243,8 +251,7 @@ def test_closed_loop_kernels_match_numpy(tuned, backend):
     mpc.solve = solve.__get__(mpc)
     simulate(tuned, "roam", controller=ctrl, duration_s=3.0)
     assert checked["steps"] == 150
-    if backend == "osqp":
-        assert checked["shift"] > 50
+    assert checked["shift"] > 50 if backend == "osqp" else checked["shift"] == 0  # DAQP starts cold
 
 
 def test_state_check_refuses_non_finite_and_misshaped_states(tuned):
@@ -264,3 +271,29 @@ def test_reference_rows_are_read_only_views(tuned):
     W2 = ctrl.reference(0.02 * 3, 2 * np.pi)  # another yaw branch: a copy, the block untouched
     assert abs(W2[0, 11] - W[0, 11] - 2 * np.pi) < 1e-12
     np.testing.assert_array_equal(ctrl.reference(0.02 * 3, 0.0), W)
+
+
+def test_a_non_finite_answer_is_marked_and_falls_back(tuned):
+    """The backend leaves the finiteness check to the MPC's acceptance kernel: a NaN answer the
+    solver calls solved is counted as non_finite, as the backend's own check would, and the
+    step falls back."""
+    from roam_mav.qp import QPResult
+
+    ctrl = Controller(tuned, "roam", make_path(tuned.reference), backend="daqp")
+    x = np.zeros(12)
+    ctrl.reset(x)
+    ctrl.step(0.0, x)
+    prob = ctrl.mpc.problem_for_yaw(0.0)
+    n = 4 * prob.M
+    calls = []
+
+    def nan_solve(f, x0=None, y0=None, check_finite=True):
+        calls.append(check_finite)
+        return QPResult(np.full(n, np.nan), None, "solved", True, 1, 1e-6, 1e-6)
+
+    prob.backend.solve_assembled = nan_solve
+    out = ctrl.step(0.02, x)
+    assert calls == [False]
+    assert not out.qp.ok and out.qp.status == "non_finite"
+    assert out.solution.source == "fallback_shift" and np.all(np.isfinite(out.u))
+    assert ctrl.mpc.stats.status_counts["non_finite"] == 1
