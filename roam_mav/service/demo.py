@@ -18,7 +18,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import select
 import signal
 import socket
 import subprocess
@@ -28,6 +27,8 @@ from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
+
+from sitl.testing import Client  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 mavlink = mavutil.mavlink
@@ -81,63 +82,33 @@ class Proc:
             return ""
 
 
-class Gcs:
-    """The ground station end of the SITL's second link: one receive loop, every message."""
+class Gcs(Client):
+    """The ground station end of the SITL's second link (a :class:`sitl.testing.Client` as
+    system 255, component 190): the vehicle's heartbeat, sim time and position."""
 
     def __init__(self):
-        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=255,
-                                               source_component=190)
-        self.port = self.conn.port.getsockname()[1]
+        super().__init__(255, 190)
         self.hb = None
         self.sim_t = 0.0
-        self.acks = []
-        self.texts = []
         self.pos = None
+        self.handlers["HEARTBEAT"] = self._on_heartbeat
+        self.handlers["LOCAL_POSITION_NED"] = self._on_position
 
-    def pump(self, timeout: float = 0.05) -> None:
-        deadline = time.monotonic() + timeout
-        while True:
-            m = self.conn.recv_msg()
-            if m is None:
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    return
-                select.select([self.conn.port], [], [], min(left, 0.02))
-                continue
-            t = m.get_type()
-            if m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
-                continue
-            if t == "HEARTBEAT":
-                self.hb = m
-            elif t == "LOCAL_POSITION_NED":
-                self.sim_t = m.time_boot_ms / 1000.0
-                self.pos = (m.x, m.y, m.z)
-            elif t == "COMMAND_ACK":
-                self.acks.append(m)
-            elif t == "STATUSTEXT":
-                self.texts.append(m.text)
+    @staticmethod
+    def _vehicle(m) -> bool:
+        return m.get_srcSystem() == 1 and m.get_srcComponent() == 1
 
-    def wait(self, pred, timeout: float, what: str):
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            self.pump(0.05)
-            r = pred()
-            if r:
-                return r
-        raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+    def _on_heartbeat(self, m) -> None:
+        if self._vehicle(m):
+            self.hb = m
 
-    def command(self, cmd: int, *params, timeout: float = 5.0):
-        p = [float(v) for v in params] + [0.0] * (7 - len(params))
-        n0 = len(self.acks)
-        self.conn.mav.command_long_send(1, 1, cmd, 0, *p)
-        return self.wait(lambda: next((a for a in self.acks[n0:] if a.command == cmd), None), timeout,
-                         f"COMMAND_ACK {cmd}")
+    def _on_position(self, m) -> None:
+        if self._vehicle(m):
+            self.sim_t = m.time_boot_ms / 1000.0
+            self.pos = (m.x, m.y, m.z)
 
     def offboard(self) -> bool:
         return self.hb is not None and ((self.hb.custom_mode >> 16) & 0xFF) == 6
-
-    def close(self):
-        self.conn.close()
 
 
 class Flight:
