@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import kernels
 from .config import ConfigError, RoamConfig
 from .kernels import all_finite, shift_warm
 from .model import NU, NX, Params
@@ -101,6 +102,7 @@ class Controller:
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
+        kernels.warm_up()  # compiled now, not at a step in flight
         self.reset()
 
     def reset(self, x0: np.ndarray | None = None) -> None:

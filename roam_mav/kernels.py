@@ -240,3 +240,29 @@ def accept_clip(U, u_prev, bounds, tol, out):
 
 
 EMPTY = np.empty(0)
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) every kernel for the argument types of the control
+    step, once per process, so that no step in flight pays for it: numba compiles lazily, at
+    a kernel's first call, and the shifted warm start is first used some 50 steps in.
+    ``controller.Controller`` calls this on construction."""
+    global _warm
+    if _warm:
+        return
+    x, u, d = np.zeros(12), np.zeros(4), np.zeros(6)
+    all_finite(x)
+    ast_smo_update(x, u, np.zeros((SMO_ROWS, 22)), 0.02, 1.0, d)
+    idx, vals = gradient_layout(np.ones((4, 34)), 12, 22)
+    data = np.concatenate([np.zeros(4 + 16), vals])
+    W = np.zeros((1, 12))
+    W.flags.writeable = False  # the controller's reference rows are read-only views
+    lohi = np.zeros((2, 8))
+    mpc_prepare(idx, data, x, d, u, W, lohi)
+    plan, dual = np.zeros(4), np.zeros(8)
+    mpc_prepare_shifted(idx, data, x, d, u, W, lohi, plan, dual, 4, np.zeros(12))
+    gradient_into(idx, vals, x, d, u, W.reshape(-1), np.zeros(4))  # the policy's KKT gradient
+    shift_warm(plan, EMPTY, 4, np.zeros(4))
+    accept_clip(plan, u, np.zeros((3, 4)), 1e-4, np.zeros(4))
+    _warm = True
