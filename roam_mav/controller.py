@@ -79,6 +79,7 @@ class Controller:
         self._path = path
         self._ref_block: np.ndarray | None = None
         self._ref_k0 = 0
+        self._ref_last = -1  # the last block row a horizon can start at (-1: no block)
         self.offsets = self.ts * np.arange(1, self.P + 1)
         self._offsets0 = self.ts * np.arange(0, self.P + 1)
         self.ref_now = np.zeros(12)
@@ -122,6 +123,7 @@ class Controller:
     def path(self, p: Path) -> None:
         self._path = p
         self._ref_block = None
+        self._ref_last = -1  # no block: the next on-grid reference evaluates one
 
     REF_BLOCK = 500
 
@@ -130,21 +132,24 @@ class Controller:
         ``self.ref_now``. On the control grid (t = k Ts, as in the simulation and in lockstep)
         rows come from a block evaluated once per REF_BLOCK steps; elsewhere the path is
         evaluated at the exact times. Both are read-only: on the grid, views of the block."""
-        k = int(round(t / self.ts))
-        if k >= 0 and abs(t - k * self.ts) < 1e-9:
+        ts = self.ts
+        k = round(t / ts)
+        if k >= 0 and abs(t - k * ts) < 1e-9:
             i = k - self._ref_k0
-            blk = self._ref_block
-            if blk is None or i < 0 or i + self.P + 1 > len(blk):
+            if not 0 <= i <= self._ref_last:
                 self._ref_k0 = k
                 ks = np.arange(k, k + 1 + self.REF_BLOCK + self.P)
-                blk = full_state_reference(self._path, ks * self.ts, self.params.g)
+                blk = full_state_reference(self._path, ks * ts, self.params.g)
                 blk[:, 11] = np.unwrap(blk[:, 11])
                 blk.flags.writeable = False
                 self._ref_block = blk
+                self._ref_yaw = blk[:, 11].tolist()
+                self._ref_last = len(blk) - self.P - 1
                 i = 0
+            blk = self._ref_block
             # the (continuous) reference yaw on the branch nearest the measured yaw (in Python
             # floats: numpy scalars cost a microsecond here)
-            n = round((blk.item(i + 1, 11) - float(yaw_now)) / (2 * math.pi))
+            n = round((self._ref_yaw[i + 1] - yaw_now) / (2 * math.pi))
             if not n:
                 self.ref_now = blk[i]
                 return blk[i + 1:i + 1 + self.P]
