@@ -218,9 +218,10 @@ class MPCSolution:
 class MPC:
     """Linear MPC with yaw-binned models, explicit warm start and an explicit fallback.
 
-    ``solve(x, W, d_hat, u_prev, warm=None)``: x the measured state (12,), W the stacked
-    reference (12P,), d_hat the disturbance estimate (6,) or None, u_prev the input applied
-    last step (deviation from trim), warm an optional (x0, y0) warm start.
+    ``solve(prob, x, W, d_hat, u_prev, warm=None, prev_plan=None, prev_dual=None)``: x the
+    measured state (12,), W the reference (12P,) or (P, 12), d_hat the disturbance estimate
+    (6,) or None, u_prev the input applied last step (deviation from trim), warm an optional
+    (x0, y0) warm start or SHIFT (the previous plan and duals shifted by one step).
     """
 
     _warm_buf: np.ndarray = EMPTY  # the shifted warm start [x0; y0] (solve), per instance once used
