@@ -163,6 +163,7 @@ class Service:
         self.ctrl = Controller(cfg, self.which, self.mission)
         self.attitude_input = cfg.mpc.input_model == "attitude"
         self.inv_yaw_p = 1.0 / cfg.mpc.attitude_loop.attitude_p[2]
+        self.inv_ts = 1.0 / self.ts
         if self.attitude_input and (scfg.setpoint.attitude_state != "measured"
                                     or scfg.setpoint.lead_steps != 1):
             raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
@@ -434,15 +435,21 @@ class Service:
                 ctrl.u_prev = U[:4].copy()
                 ctrl.plan = U
                 ctrl.dual = None
-        prob = sol.problem
-        x_next = out.predicted_next(x, 1, U)
         thrust_n = float(U[0] + ctrl.trim[0])
-        self.x_model = x_next
         if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
-            r_sp = float(U[3])
-            sp = self.builder.build_from(float(U[1]), float(U[2]), float(x[11]) + r_sp * self.inv_yaw_p,
-                                         float(x_next[6]), float(x_next[7]), r_sp, thrust_n)
+            # feed-forward: the rate at which the planned attitude setpoint moves (what
+            # ArduPilot takes the rates for; PX4 ignores them beside an attitude)
+            phi, theta, r_sp = float(U[1]), float(U[2]), float(U[3])
+            if len(U) >= 8:
+                p_ff, q_ff = (float(U[5]) - phi) * self.inv_ts, (float(U[6]) - theta) * self.inv_ts
+            else:
+                p_ff = q_ff = 0.0
+            sp = self.builder.build_from(phi, theta, float(x[11]) + r_sp * self.inv_yaw_p,
+                                         p_ff, q_ff, r_sp, thrust_n)
         else:
+            prob = sol.problem
+            x_next = out.predicted_next(x, 1, U)
+            self.x_model = x_next
             lead = spc.lead_steps
             x_pred = x_next if lead == 1 else out.predicted_next(x, min(lead, prob.P), U)
             sp = self.builder.build(x_pred, thrust_n)

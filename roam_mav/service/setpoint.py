@@ -2,8 +2,8 @@
 
 * Attitude and body rates, ``mpc.input_model = "attitude"``: roll and pitch are the MPC's
   input itself; yaw = measured yaw + r_sp / attitude_loop.attitude_p[2], so that the
-  autopilot's yaw P gives the yaw rate the MPC chose; the rates are the predicted x(k+1)'s roll
-  and pitch rates and r_sp (feed-forward). Torque model: the MPC model's predicted state
+  autopilot's yaw P gives the yaw rate the MPC chose; the rates (feed-forward) are the rate at
+  which the plan moves the roll and pitch setpoints, and r_sp. Torque model: the MPC model's predicted state
   ``lead_steps`` periods ahead (x(k+1) by default) for the input it chose. Both converted by
   :mod:`roam_mav.frames`.
 * Thrust: the MPC's total thrust T (N) through the configured thrust model,
