@@ -175,7 +175,7 @@ def test_fast_packer_is_byte_identical_to_pymavlink():
 
     ml = mavutil.mavlink
     a, b = ml.MAVLink(None, 1, 191), ml.MAVLink(None, 1, 191)
-    a.seq = b.seq = 250
+    a.seq = b.seq = 240  # the sequence number wraps within the test
     fp = FastPacker(a)
     rng = np.random.default_rng(1)
     for k in range(20):
@@ -188,6 +188,13 @@ def test_fast_packer_is_byte_identical_to_pymavlink():
         want = b.debug_vect_encode(b"REF_NED", 10**9 + k, 0.0, v, -2.0 * k).pack(b)
         b.seq = (b.seq + 1) % 256
         assert got == want
+        q = [float(w) for w in rng.normal(size=4)]
+        r = [0.0 if k % 4 == 0 else float(w) for w in rng.normal(size=3)]
+        thrust = 0.0 if k % 5 == 0 else 0.6
+        got = fp.set_attitude_target(1000 + k, 1, 1, 0b00000111, q, *r, thrust)
+        want = b.set_attitude_target_encode(1000 + k, 1, 1, 0b00000111, q, *r, thrust).pack(b)
+        b.seq = (b.seq + 1) % 256
+        assert got == want
     assert a.seq == b.seq
     # and a parser reads them back
     c = ml.MAVLink(None, 2, 1)
@@ -195,27 +202,16 @@ def test_fast_packer_is_byte_identical_to_pymavlink():
     assert msgs[0].get_type() == "DEBUG_VECT" and msgs[0].name == "DHAT_LIN" and msgs[0].z == 3.0
 
 
-def test_fast_setpoint_and_state_frames_match_pymavlink():
+def test_state_frames_decode_as_pymavlink_decodes_them():
     import os
 
     os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
-    from roam_mav.service.link import FastPacker, decode_state_frame
+    from roam_mav.service.link import decode_state_frame
 
     ml = mavutil.mavlink
-    a, b = ml.MAVLink(None, 1, 191), ml.MAVLink(None, 1, 191)
-    a.seq = b.seq = 255
-    fp = FastPacker(a)
     rng = np.random.default_rng(2)
-    for k in range(20):
-        q = [float(v) for v in rng.normal(size=4)]
-        r = [0.0 if k % 4 == 0 else float(v) for v in rng.normal(size=3)]
-        got = fp.set_attitude_target(1000 + k, 1, 1, 0b00000111, q, *r, 0.0 if k % 5 == 0 else 0.6)
-        want = b.set_attitude_target_encode(1000 + k, 1, 1, 0b00000111, q, *r,
-                                            0.0 if k % 5 == 0 else 0.6).pack(b)
-        b.seq = (b.seq + 1) % 256
-        assert got == want
     # state frames: decoded field for field as pymavlink decodes them, trailing zeros included
     src = ml.MAVLink(None, 1, 1)
     for k in range(30):
