@@ -122,6 +122,13 @@ class Running:
                            controller=controller, env={})
         self.thread = threading.Thread(target=self.svc.run, kwargs={"max_wall_s": 60}, daemon=True)
         self.thread.start()
+        self.peers: list[Peer] = []
+
+    def new_peer(self) -> Peer:
+        """An autopilot peer on the service's port, closed when the fixture ends."""
+        peer = Peer(self.port)
+        self.peers.append(peer)
+        return peer
 
     def stop(self):
         self.svc.stop_requested = True
@@ -142,6 +149,8 @@ def running(tmp_path):
     for r in made:
         if r.thread.is_alive():
             r.stop()
+        for peer in r.peers:
+            peer.close()
 
 
 def connect(peer: Peer, svc: Service, timeout=5.0, streams=2):
@@ -226,95 +235,83 @@ def test_rejected_stream_request_is_reported(running):
 
 def test_manual_engage_fly_and_pilot_override(running):
     r = running()
-    peer = Peer(r.port)
-    try:
-        connect(peer, r.svc)
-        prime(peer)
-        assert r.svc.phase == "priming"
-        neutral = peer.setpoints()[-1]
-        assert neutral.type_mask == 0 and neutral.thrust == pytest.approx(0.65 * 9.81 / 12.75, rel=1e-5)
-        engage(peer, r.svc)
-        assert r.svc.engage_anchor is not None
-        np.testing.assert_allclose(r.svc.engage_anchor, (0.0, 0.0, 2.0))
-        for _ in range(30):
-            sp = peer.step()
-            assert sp is not None and all(np.isfinite(sp.q)) and 0.05 <= sp.thrust <= 0.95
-        assert peer.fs()[-1] == tm.FAILSAFE_CODES["engaged"]
-        # the internals are on the link: REF_NED starts at the engage position (NED)
-        refs = [m for m in peer.msgs if m.get_type() == "DEBUG_VECT" and m.name == tm.REF_NED]
-        assert refs and refs[0].z == pytest.approx(-2.0, abs=0.02)
-        names = {m.name for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT"}
-        assert {tm.SOLVE_US, tm.ITERS, tm.STEP_US, tm.WARM_START, tm.QP_STATUS, tm.NPE, tm.FAILSAFE} <= names
-        # the pilot switches to POSCTL: no setpoint after that heartbeat, controller reset
-        peer.mode = POSCTL
-        peer.heartbeat()
-        t0 = time.monotonic()
-        while r.svc.phase == "engaged" and time.monotonic() - t0 < 2:
-            peer.pump(0.01)
-        assert r.svc.phase == "pilot_override"
-        assert any("pilot switched" in t for t in peer.texts())
-        assert r.svc.ctrl.plan is None and r.svc.ctrl.k == 0
-        for _ in range(5):
-            assert peer.step(timeout=0.1) is None
-        # no auto re-engage was asked for
-        assert not [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE]
-    finally:
-        r.stop()
-        peer.close()
+    peer = r.new_peer()
+    connect(peer, r.svc)
+    prime(peer)
+    assert r.svc.phase == "priming"
+    neutral = peer.setpoints()[-1]
+    assert neutral.type_mask == 0 and neutral.thrust == pytest.approx(0.65 * 9.81 / 12.75, rel=1e-5)
+    engage(peer, r.svc)
+    assert r.svc.engage_anchor is not None
+    np.testing.assert_allclose(r.svc.engage_anchor, (0.0, 0.0, 2.0))
+    for _ in range(30):
+        sp = peer.step()
+        assert sp is not None and all(np.isfinite(sp.q)) and 0.05 <= sp.thrust <= 0.95
+    assert peer.fs()[-1] == tm.FAILSAFE_CODES["engaged"]
+    # the internals are on the link: REF_NED starts at the engage position (NED)
+    refs = [m for m in peer.msgs if m.get_type() == "DEBUG_VECT" and m.name == tm.REF_NED]
+    assert refs and refs[0].z == pytest.approx(-2.0, abs=0.02)
+    names = {m.name for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT"}
+    assert {tm.SOLVE_US, tm.ITERS, tm.STEP_US, tm.WARM_START, tm.QP_STATUS, tm.NPE, tm.FAILSAFE} <= names
+    # the pilot switches to POSCTL: no setpoint after that heartbeat, controller reset
+    peer.mode = POSCTL
+    peer.heartbeat()
+    t0 = time.monotonic()
+    while r.svc.phase == "engaged" and time.monotonic() - t0 < 2:
+        peer.pump(0.01)
+    assert r.svc.phase == "pilot_override"
+    assert any("pilot switched" in t for t in peer.texts())
+    assert r.svc.ctrl.plan is None and r.svc.ctrl.k == 0
+    for _ in range(5):
+        assert peer.step(timeout=0.1) is None
+    # no auto re-engage was asked for
+    assert not [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE]
 
 
 def test_auto_engage_requests_offboard_after_priming(running):
     r = running(overrides={"engage": {"auto_engage": True, "prime_s": 0.3}})
-    peer = Peer(r.port)
-    try:
-        connect(peer, r.svc)
-        t0 = time.monotonic()
-        while r.svc.phase != "engaged" and time.monotonic() - t0 < 5:
-            peer.step()
-            peer.heartbeat()
-        assert r.svc.phase == "engaged"
-        mode_cmds = [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE]
-        assert mode_cmds and mode_cmds[0].param1 == 1 and mode_cmds[0].param2 == 6
-        # the mode was asked for only after prime_s of streaming
-        first_sp = next(i for i, m in enumerate(peer.msgs) if m.get_type() == "SET_ATTITUDE_TARGET")
-        n_before = sum(1 for m in peer.msgs[first_sp:peer.msgs.index(mode_cmds[0])]
-                       if m.get_type() == "SET_ATTITUDE_TARGET")
-        assert n_before >= 5
-    finally:
-        r.stop()
-        peer.close()
+    peer = r.new_peer()
+    connect(peer, r.svc)
+    t0 = time.monotonic()
+    while r.svc.phase != "engaged" and time.monotonic() - t0 < 5:
+        peer.step()
+        peer.heartbeat()
+    assert r.svc.phase == "engaged"
+    mode_cmds = [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE]
+    assert mode_cmds and mode_cmds[0].param1 == 1 and mode_cmds[0].param2 == 6
+    # the mode was asked for only after prime_s of streaming
+    first_sp = next(i for i, m in enumerate(peer.msgs) if m.get_type() == "SET_ATTITUDE_TARGET")
+    n_before = sum(1 for m in peer.msgs[first_sp:peer.msgs.index(mode_cmds[0])]
+                   if m.get_type() == "SET_ATTITUDE_TARGET")
+    assert n_before >= 5
 
 
 def test_stale_state_stops_streaming_and_needs_reengage(running):
     r = running()
-    peer = Peer(r.port)
-    try:
-        bring_to_engaged(peer, r.svc)
-        for _ in range(10):
-            assert peer.step() is not None
-        n = len(peer.setpoints())
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 0.5:  # telemetry stops (heartbeat goes on)
-            peer.heartbeat()
-            peer.pump(0.05)
-        assert r.svc.phase == "stale_state"
-        assert any("stale" in t for t in peer.texts())
-        assert len(peer.setpoints()) == n
-        assert tm.FAILSAFE_CODES["stale_state"] in peer.fs()
-        # state returns: streaming resumes (priming), control does not until a re-engage
-        for _ in range(20):
-            peer.step(timeout=0.05)
-            time.sleep(0.01)
-        assert r.svc.phase == "priming"
-        assert r.svc.ctrl.k == 0
-        peer.mode = POSCTL
+    peer = r.new_peer()
+    bring_to_engaged(peer, r.svc)
+    for _ in range(10):
+        assert peer.step() is not None
+    n = len(peer.setpoints())
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.5:  # telemetry stops (heartbeat goes on)
         peer.heartbeat()
-        prime(peer, 3)
-        engage(peer, r.svc)
-        assert peer.step() is not None and r.svc.ctrl.k > 0
-    finally:
-        r.stop()
-        peer.close()
+        peer.pump(0.05)
+    assert r.svc.phase == "stale_state"
+    assert any("stale" in t for t in peer.texts())
+    assert len(peer.setpoints()) == n
+    assert tm.FAILSAFE_CODES["stale_state"] in peer.fs()
+    # state returns: streaming resumes (priming), control does not until a re-engage
+    for _ in range(20):
+        peer.step(timeout=0.05)
+        time.sleep(0.01)
+    assert r.svc.phase == "priming"
+    assert r.svc.ctrl.k == 0
+    peer.mode = POSCTL
+    peer.heartbeat()
+    prime(peer, 3)
+    engage(peer, r.svc)
+    assert peer.step() is not None and r.svc.ctrl.k > 0
 
 
 def _flight(r, peer, intruders=(), garbage=None, n=40):
@@ -405,69 +402,58 @@ def test_signing_required_drops_unsigned(running, tmp_path):
 
 def test_deadline_miss_sends_the_fallback_plan(running):
     r = running(overrides={"setpoint": {"deadline_s": 1e-6}})
-    peer = Peer(r.port)
-    try:
-        bring_to_engaged(peer, r.svc)
-        for _ in range(10):
-            sp = peer.step()
-            assert sp is not None and np.all(np.isfinite(sp.q))
-        c = r.svc.counters
-        assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9, dict(c)
-        codes = [m.value for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.QP_STATUS]
-        assert tm.QP_STATUS_CODES["fallback_shift"] in codes
-    finally:
-        r.stop()
-        peer.close()
+    peer = r.new_peer()
+    bring_to_engaged(peer, r.svc)
+    for _ in range(10):
+        sp = peer.step()
+        assert sp is not None and np.all(np.isfinite(sp.q))
+    c = r.svc.counters
+    assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9, dict(c)
+    codes = [m.value for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.QP_STATUS]
+    assert tm.QP_STATUS_CODES["fallback_shift"] in codes
 
 
 def test_step_exceptions_and_nan_never_kill_the_link(running):
     r = running()
-    peer = Peer(r.port)
-    try:
-        bring_to_engaged(peer, r.svc)
-        assert peer.step() is not None
-        real_step = r.svc.ctrl.step
-        calls = {"n": 0}
+    peer = r.new_peer()
+    bring_to_engaged(peer, r.svc)
+    assert peer.step() is not None
+    real_step = r.svc.ctrl.step
+    calls = {"n": 0}
 
-        def broken(t, x):  # fault injection in the controller library
-            calls["n"] += 1
-            out = real_step(t, x)
-            if calls["n"] == 1:
-                raise RuntimeError("injected")
-            out.solution.U[:] = np.nan  # the predicted state and the thrust become NaN
-            out.u[:] = np.nan
-            return out
+    def broken(t, x):  # fault injection in the controller library
+        calls["n"] += 1
+        out = real_step(t, x)
+        if calls["n"] == 1:
+            raise RuntimeError("injected")
+        out.solution.U[:] = np.nan  # the predicted state and the thrust become NaN
+        out.u[:] = np.nan
+        return out
 
-        r.svc.ctrl.step = broken
-        for _ in range(5):
-            sp = peer.step(timeout=0.03)  # states keep coming (faster than the stale limit)
-            assert sp is None or np.all(np.isfinite(sp.q)) and np.isfinite(sp.thrust)
-        assert r.svc.counters["step_errors"] >= 3 and r.svc.counters["nonfinite_setpoints"] >= 2
-        assert r.svc.phase == "stale_state"
-        assert any("step error" in t for t in peer.texts())
-        # the loop is alive: heartbeats go on
-        n_hb = sum(1 for m in peer.msgs if m.get_type() == "HEARTBEAT")
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.3:
-            peer.heartbeat()
-            peer.pump(0.1)
-        assert sum(1 for m in peer.msgs if m.get_type() == "HEARTBEAT") > n_hb
-        for m in peer.setpoints():
-            assert np.all(np.isfinite(m.q)) and np.isfinite(m.thrust)
-    finally:
-        r.stop()
-        peer.close()
+    r.svc.ctrl.step = broken
+    for _ in range(5):
+        sp = peer.step(timeout=0.03)  # states keep coming (faster than the stale limit)
+        assert sp is None or np.all(np.isfinite(sp.q)) and np.isfinite(sp.thrust)
+    assert r.svc.counters["step_errors"] >= 3 and r.svc.counters["nonfinite_setpoints"] >= 2
+    assert r.svc.phase == "stale_state"
+    assert any("step error" in t for t in peer.texts())
+    # the loop is alive: heartbeats go on
+    n_hb = sum(1 for m in peer.msgs if m.get_type() == "HEARTBEAT")
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 1.3:
+        peer.heartbeat()
+        peer.pump(0.1)
+    assert sum(1 for m in peer.msgs if m.get_type() == "HEARTBEAT") > n_hb
+    for m in peer.setpoints():
+        assert np.all(np.isfinite(m.q)) and np.isfinite(m.thrust)
 
 
 def test_tlog_has_both_directions(running, tmp_path):
     r = running()
-    peer = Peer(r.port)
-    try:
-        connect(peer, r.svc)
-        prime(peer)
-    finally:
-        r.stop()
-        peer.close()
+    peer = r.new_peer()
+    connect(peer, r.svc)
+    prime(peer)
+    r.stop()  # the tlog is closed (flushed)
     tlogs = list((tmp_path / "tlogs").glob("*.tlog"))
     assert len(tlogs) == 1
     m = mavutil.mavlink_connection(str(tlogs[0]))
@@ -512,48 +498,41 @@ def test_odometry_state_source(running):
     from roam_mav import frames
 
     r = running(overrides={"state": {"source": "odometry"}})
-    peer = Peer(r.port)
-    try:
-        connect(peer, r.svc, streams=1)
-        reqs = [int(c.param1) for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]
-        assert reqs[:1] == [ML.MAVLINK_MSG_ID_ODOMETRY]
-        q, _ = frames.attitude_setpoint_to_ned(0.05, -0.02, 1.0, 0.0, 0.0, 0.0)
-        v_ned = np.array([0.3, -0.2, 0.1])
-        v_frd = frames.rot_from_quat(q).T @ v_ned
-        for _ in range(5):
-            n0 = len(peer.setpoints())
-            peer.mav.odometry_send(peer.t_ms * 1000, 1, 12, 1.0, 2.0, -3.0, q, *v_frd, 0.01, 0.02, 0.03,
-                                   [math.nan] * 21, [math.nan] * 21)
-            peer.t_ms += 20
-            t0 = time.monotonic()
-            while len(peer.setpoints()) == n0 and time.monotonic() - t0 < 1:
-                peer.pump(0.005)
-            assert len(peer.setpoints()) > n0
-        x = r.svc.state.x
-        np.testing.assert_allclose(x[0:3], (2.0, 1.0, 3.0), atol=1e-6)
-        np.testing.assert_allclose(x[3:6], frames.ned_to_enu(v_ned), atol=1e-6)
-        np.testing.assert_allclose(x[9:12], (0.05, -0.02, 1.0), atol=1e-6)
-    finally:
-        r.stop()
-        peer.close()
+    peer = r.new_peer()
+    connect(peer, r.svc, streams=1)
+    reqs = [int(c.param1) for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]
+    assert reqs[:1] == [ML.MAVLINK_MSG_ID_ODOMETRY]
+    q, _ = frames.attitude_setpoint_to_ned(0.05, -0.02, 1.0, 0.0, 0.0, 0.0)
+    v_ned = np.array([0.3, -0.2, 0.1])
+    v_frd = frames.rot_from_quat(q).T @ v_ned
+    for _ in range(5):
+        n0 = len(peer.setpoints())
+        peer.mav.odometry_send(peer.t_ms * 1000, 1, 12, 1.0, 2.0, -3.0, q, *v_frd, 0.01, 0.02, 0.03,
+                               [math.nan] * 21, [math.nan] * 21)
+        peer.t_ms += 20
+        t0 = time.monotonic()
+        while len(peer.setpoints()) == n0 and time.monotonic() - t0 < 1:
+            peer.pump(0.005)
+        assert len(peer.setpoints()) > n0
+    x = r.svc.state.x
+    np.testing.assert_allclose(x[0:3], (2.0, 1.0, 3.0), atol=1e-6)
+    np.testing.assert_allclose(x[3:6], frames.ned_to_enu(v_ned), atol=1e-6)
+    np.testing.assert_allclose(x[9:12], (0.05, -0.02, 1.0), atol=1e-6)
 
 
 def test_a_new_tlog_per_flight(running, tmp_path):
     r = running()
-    peer = Peer(r.port)
-    try:
-        connect(peer, r.svc)
-        prime(peer, 3)
-        peer.armed = False
-        peer.heartbeat()
-        peer.pump(0.1)
-        peer.armed = True
-        peer.heartbeat()
-        peer.pump(0.1)
-        prime(peer, 3)
-    finally:
-        r.stop()
-        peer.close()
+    peer = r.new_peer()
+    connect(peer, r.svc)
+    prime(peer, 3)
+    peer.armed = False
+    peer.heartbeat()
+    peer.pump(0.1)
+    peer.armed = True
+    peer.heartbeat()
+    peer.pump(0.1)
+    prime(peer, 3)
+    r.stop()  # the tlogs are closed (flushed)
     tlogs = sorted((tmp_path / "tlogs").glob("*.tlog"))
     assert len(tlogs) == 2 and len({p.name for p in tlogs}) == 2
     assert all(p.stat().st_size > 0 for p in tlogs)
