@@ -21,7 +21,6 @@ os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
 from roam_mav import telemetry as tm  # noqa: E402
-from roam_mav.config import load_config  # noqa: E402
 from roam_mav.service.config import load_service_config  # noqa: E402
 from roam_mav.service.demo import free_udp_port  # noqa: E402
 from roam_mav.service.service import Service  # noqa: E402
@@ -118,7 +117,7 @@ class Running:
         for k, v in (overrides or {}).items():
             ov.setdefault(k, {}).update(v)
         self.scfg = load_service_config(None, ov)
-        self.svc = Service(self.scfg, load_config(self.scfg.controller_preset), log_dir=tmp_path / "tlogs",
+        self.svc = Service(self.scfg, self.scfg.controller_config(), log_dir=tmp_path / "tlogs",
                            controller=controller, env={})
         self.thread = threading.Thread(target=self.svc.run, kwargs={"max_wall_s": 60}, daemon=True)
         self.thread.start()

@@ -29,17 +29,15 @@ from pathlib import Path
 from .demo import ROOT, fly
 
 
-def paced_step(preset: str, controller: str, steps: int = 500) -> dict:
+def paced_step(cfg, controller: str, steps: int = 500) -> dict:
     """The controller step (wall clock, us) on the same states, back to back and paced."""
     import numpy as np
 
-    from ..config import load_config
     from ..controller import Controller
     from ..metrics import percentile_summary
     from ..paths import make_path
     from ..sim import simulate
 
-    cfg = load_config(preset)
     ts = cfg.mpc.ts_s
     X = simulate(cfg, controller, duration_s=steps * ts).x[:-1]
     out = {}
@@ -77,8 +75,9 @@ def main(argv=None) -> int:
              nice=args.nice)
     from .config import load_service_config
 
-    preset = load_service_config(str(ROOT / "configs" / "service_demo.toml")).controller_preset
-    paced = paced_step(preset, args.controller)
+    scfg = load_service_config(str(ROOT / "configs" / "service_demo.toml"))
+    preset = scfg.controller_preset
+    paced = paced_step(scfg.controller_config(), args.controller)
     doc = {
         "machine": {"cpus": os.cpu_count(), "nice": args.nice, "loadavg_before": load0,
                     "loadavg_after": os.getloadavg()},

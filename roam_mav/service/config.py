@@ -185,6 +185,14 @@ class ServiceConfig:
             return p
         return Path(self.source).resolve().parent / p
 
+    def controller_config(self):
+        """The RoamConfig of ``controller_preset`` (a preset name, or a .toml path relative to
+        this file)."""
+        from ..config import load_config
+
+        preset = self.controller_preset
+        return load_config(str(self.resolve(preset)) if preset.endswith(".toml") else preset)
+
 
 def load_service_config(path: str | os.PathLike | None = None, overrides: dict | None = None
                         ) -> ServiceConfig:

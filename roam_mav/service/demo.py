@@ -285,13 +285,11 @@ def figures_from_tlog(tlog: Path) -> dict:
 def in_process(controller: str, duration_s: float, service_config: str | None = None) -> dict:
     """The same controller preset as the demo's service flies, in the in-process simulation
     (``roam-mav reproduce --preset <it>``)."""
-    from ..config import load_config
     from ..sim import simulate
     from .config import load_service_config
 
     scfg = load_service_config(service_config or str(ROOT / "configs" / "service_demo.toml"))
-    preset = scfg.controller_preset
-    cfg = load_config(str(scfg.resolve(preset)) if preset.endswith(".toml") else preset)
+    cfg = scfg.controller_config()
     m = simulate(cfg, controller, duration_s=duration_s).metrics(cfg)
     return {"npe_avg_m": m["npe_avg_m"], "npe_terminal_m": m["npe_terminal_m"],
             "preset": scfg.controller_preset}

@@ -30,16 +30,12 @@ def parse_args(argv):
 def main(argv=None) -> int:
     os.environ["MAVLINK20"] = "1"  # before anything imports pymavlink.mavutil
     args = parse_args(sys.argv[1:] if argv is None else argv)
-    from ..config import load_config
     from .config import load_service_config
 
     scfg = load_service_config(args.config)
     logging.basicConfig(stream=sys.stdout, level=getattr(logging, scfg.logging.level.upper()),
                         format="%(levelname)s %(name)s: %(message)s")
-    preset = scfg.controller_preset
-    if preset.endswith(".toml"):
-        preset = str(scfg.resolve(preset))
-    cfg = load_config(preset)
+    cfg = scfg.controller_config()
     from .service import Service
 
     svc = Service(scfg, cfg, connect=args.connect, log_dir=args.log_dir, controller=args.controller)
