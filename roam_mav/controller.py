@@ -198,9 +198,7 @@ class Controller:
         if self.x0 is None:
             self.x0 = x.copy()
         W = self.reference(t, x.item(11))
-        mode = self.cfg.mpc.linearize_yaw  # linearization_yaw, inline
-        prob = self.mpc.problem_for_yaw(x.item(11) if mode == "measured" else
-                                        W.item(0, 11) if mode == "reference" else 0.0)
+        prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
         d_hat = self.observer.update(x, self.u_prev, self._obs_model or prob.model)
         self._obs_model = prob.model
         warm, source, t_inf = self._warm(prob, x, W, d_hat)

@@ -277,7 +277,7 @@ class MPC:
         if warm is None:
             mpc_prepare(prob._gidx, prob._data, x, d, u_prev, W, be.lohi)
             res = be.solve_assembled(f, None, None, False)
-        elif warm is SHIFT or (type(warm) is str and warm == SHIFT):
+        elif isinstance(warm, str) and warm == SHIFT:
             n = len(f)
             if prev_plan is None or len(prev_plan) != n:
                 raise ValueError(f"a shifted warm start needs a previous plan of {n} inputs")
