@@ -18,22 +18,19 @@
 
 from __future__ import annotations
 
-import hashlib
 import logging
 import os
 import select
-import stat
 import struct
 import time
 from collections import Counter
-from pathlib import Path
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
-from ..configio import ConfigError  # noqa: E402
 from ..mavwire import split_frames  # noqa: E402
 from .config import LinkConfig, SigningConfig  # noqa: E402
+from .keys import load_signing_key  # noqa: E402,F401 (its home is .keys; importable here)
 
 mavlink = mavutil.mavlink
 log = logging.getLogger("roam_mav.service")
@@ -43,36 +40,6 @@ if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported before MAVL
 
 # MAVLink 2 signing epoch: 2015-01-01T00:00:00Z, in 10 us units
 SIGNING_EPOCH_S = 1420070400
-
-
-def load_signing_key(cfg: SigningConfig, source: str | None = None, base: Path | None = None) -> bytes | None:
-    """The 32-byte signing key, or None when signing is off. Refuses a key file that group or
-    others may read or write."""
-    if cfg.passphrase:
-        return hashlib.sha256(cfg.passphrase.encode("utf-8")).digest()
-    if not cfg.key_file:
-        return None
-    p = Path(cfg.key_file).expanduser()
-    if not p.is_absolute() and base is not None:
-        p = base / p
-    try:
-        st = p.stat()
-    except OSError as e:
-        raise ConfigError("signing.key_file", f"cannot read {p}: {e.strerror}", source) from None
-    if st.st_mode & (stat.S_IRWXG | stat.S_IRWXO):
-        raise ConfigError("signing.key_file", f"{p} has mode {stat.S_IMODE(st.st_mode):04o}: group "
-                          "and others must have no access (chmod 600)", source)
-    data = p.read_bytes()
-    text = data.strip()
-    if len(data) == 32:
-        return data
-    try:
-        if len(text) == 64:
-            return bytes.fromhex(text.decode("ascii"))
-    except (ValueError, UnicodeDecodeError):
-        pass
-    raise ConfigError("signing.key_file", f"{p}: expected 32 raw bytes or 64 hex digits, got "
-                      f"{len(data)} bytes", source)
 
 
 try:
