@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import stat
 import tomllib
 import types
 import typing
@@ -143,13 +144,46 @@ def merge(base: dict, override: dict) -> dict:
     return out
 
 
+def current_user() -> str:
+    """The name of the effective user (for "cannot read" messages)."""
+    try:
+        import pwd
+
+        return pwd.getpwuid(os.geteuid()).pw_name
+    except (ImportError, KeyError):
+        return f"uid {os.geteuid()}"
+
+
 def read_toml(path: str | Path) -> dict:
+    """The TOML table in ``path``; a missing, unreadable or non-regular file (a directory, a
+    FIFO: never opened) and bad TOML are a ConfigError naming the file."""
     p = Path(path)
     try:
-        with p.open("rb") as fh:
-            return tomllib.load(fh)
+        st = p.stat()
     except FileNotFoundError:
         raise ConfigError("<file>", "config file not found", str(p)) from None
+    except OSError as e:
+        raise ConfigError("<file>", f"cannot read the config file: {e.strerror}", str(p)) from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError("<file>", "is a directory, not a config file", str(p))
+    if not stat.S_ISREG(st.st_mode):
+        raise ConfigError("<file>", "is not a regular file (a FIFO, device or socket): not a "
+                          "config file", str(p))
+    try:
+        with p.open("rb") as fh:
+            data = fh.read()
+    except PermissionError as e:
+        raise ConfigError("<file>", f"cannot read the config file: {e.strerror} (running as user "
+                          f"{current_user()})", str(p)) from None
+    except OSError as e:
+        raise ConfigError("<file>", f"cannot read the config file: {e.strerror}", str(p)) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise ConfigError("<syntax>", f"not valid TOML: not UTF-8 text (byte 0x{data[e.start]:02x} "
+                          f"at offset {e.start})", str(p)) from None
+    try:
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise ConfigError("<syntax>", f"not valid TOML: {e}", str(p)) from None
 

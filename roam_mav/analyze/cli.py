@@ -7,6 +7,7 @@ import base64
 import html
 import json
 import os
+import stat
 import sys
 from pathlib import Path
 
@@ -247,14 +248,57 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _err(msg: str) -> int:
+    print(f"roam-mav analyze: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def _input_problem(p: str) -> str | None:
+    """Why ``p`` cannot be read as a tlog without even opening it, or None."""
+    try:
+        st = os.stat(p)
+    except FileNotFoundError:
+        return "no such file"
+    except OSError as e:
+        return f"cannot read it: {e.strerror}"
+    if stat.S_ISDIR(st.st_mode):
+        return "is a directory, not a tlog"
+    if not stat.S_ISREG(st.st_mode):
+        return "is not a regular file (a FIFO, device or socket), not a tlog"
+    return None
+
+
+def _output_problem(flag: str, path: Path, is_dir: bool) -> str | None:
+    """Why nothing can be written at ``path`` (``--out`` DIR or ``--json`` FILE), checked before
+    the analysis (which can take seconds) by creating the directory and a file in it."""
+    d = path if is_dir else path.parent
+    if not is_dir and path.is_dir():
+        return f"{flag} {path}: is a directory (give a file name)"
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+        probe = d / f".roam-mav-write-test-{os.getpid()}"
+        os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        os.unlink(probe)
+    except FileExistsError:
+        return f"{flag} {path}: {d} is not a directory"
+    except OSError as e:
+        return f"{flag} {path}: cannot write in {e.filename or d}: {e.strerror or e}"
+    return None
+
+
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     paths = [args.tlog, *args.compare]
+    for flag, value, is_dir in (("--out", args.out, True), ("--json", args.json, False)):
+        if value and value != "-":
+            problem = _output_problem(flag, Path(value), is_dir)
+            if problem:
+                return _err(problem)
     flights = []
     for p in paths:
-        if not os.path.isfile(p):
-            print(f"roam-mav analyze: error: {p}: no such file", file=sys.stderr)
-            return 2
+        problem = _input_problem(p)
+        if problem:
+            return _err(f"{p}: {problem}")
         try:
             flights.append(
                 analyze_tlog(
@@ -267,8 +311,7 @@ def main(argv=None) -> int:
             print(f"roam-mav analyze: error: {e}", file=sys.stderr)
             return 2
         except OSError as e:
-            print(f"roam-mav analyze: error: {p}: {e}", file=sys.stderr)
-            return 2
+            return _err(f"{p}: cannot read it: {e.strerror or e}")
     out = sys.stdout
     if args.json == "-":
         out = sys.stderr  # keep stdout clean for the JSON
@@ -281,8 +324,11 @@ def main(argv=None) -> int:
         from .plots import make_all
 
         od = Path(args.out)
-        figs = make_all(flights, od)
-        mdp, hp = write_report(flights, figs, od)
+        try:
+            figs = make_all(flights, od)
+            mdp, hp = write_report(flights, figs, od)
+        except OSError as e:
+            return _err(f"--out {od}: cannot write {e.filename or od}: {e.strerror or e}")
         if not args.quiet:
             done = [n for n, p in figs.items() if p is not None]
             print(f"figures: {', '.join(done) or 'none'} in {od}; report: {mdp.name}, {hp.name}", file=out)
@@ -294,8 +340,12 @@ def main(argv=None) -> int:
         if args.json == "-":
             print(text)
         else:
-            Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-            Path(args.json).write_text(text + "\n")
+            try:
+                Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+                Path(args.json).write_text(text + "\n")
+            except OSError as e:
+                return _err(f"--json {args.json}: cannot write {e.filename or args.json}: "
+                            f"{e.strerror or e}")
     return 0
 
 

@@ -113,11 +113,15 @@ def _sniff(head: bytes) -> str:
         return "it starts with a MAVLink magic byte: a raw MAVLink stream without tlog timestamps?"
     if head[:4] == b"\x89PNG" or head[:5] == b"%PDF-" or head[:2] == b"PK":
         return "it is an image/document/archive"
+    if not head.strip(b"\x00"):
+        return f"its first {len(head)} bytes are all zero: a file allocated but never written?"
     try:
-        head[:256].decode("utf-8")
-        return "it is text"
+        t = head[:256].decode("utf-8")
     except UnicodeDecodeError:
-        return "no record of 8-byte timestamp + MAVLink frame found"
+        t = None
+    if t is not None and all(c.isprintable() or c in "\t\r\n" for c in t):
+        return "it is text"
+    return "no record of 8-byte timestamp + MAVLink frame found"
 
 
 def _frame_at(buf: bytes, i: int) -> bool:

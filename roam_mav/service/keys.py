@@ -16,20 +16,11 @@ import os
 import stat
 from pathlib import Path
 
-from ..configio import ConfigError
+from ..configio import ConfigError, current_user
 
 KEY = "signing.key_file"
 MAX_KEY_FILE_BYTES = 4096
 _HEX = frozenset(b"0123456789abcdefABCDEF")
-
-
-def _user() -> str:
-    try:
-        import pwd
-
-        return pwd.getpwuid(os.geteuid()).pw_name
-    except (ImportError, KeyError):
-        return f"uid {os.geteuid()}"
 
 
 def _kind(mode: int) -> str:
@@ -75,7 +66,7 @@ def read_key_file(p: Path, source: str | None = None) -> bytes:
     try:
         fd = os.open(p, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY | getattr(os, "O_CLOEXEC", 0))
     except PermissionError as e:
-        raise err(f"cannot read it: {e.strerror} (the service runs as user {_user()}; the file "
+        raise err(f"cannot read it: {e.strerror} (the service runs as user {current_user()}; the file "
                   f"has mode {stat.S_IMODE(st.st_mode):04o}, owner uid {st.st_uid})") from None
     except OSError as e:
         raise err(f"cannot read it: {e.strerror}") from None
