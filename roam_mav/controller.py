@@ -1,15 +1,31 @@
 """One control step: reference -> observer -> warm start -> MPC -> checked input.
 
 ``Controller.step(t, x)`` takes the measured 12-state (ENU/FLU) at time t (seconds since the
-reference started) and returns the absolute input [T, tau_phi, tau_theta, tau_psi] with the
-step's diagnostics. The same object runs in the in-process simulation, in the benchmark and
-in the MAVLink service.
+reference started) and returns the absolute input [T, tau_phi, tau_theta, tau_psi] (or, with
+an attitude-input preset, [T, phi_sp, theta_sp, r_sp]) with the step's diagnostics. The same
+object runs in the in-process simulation, in the benchmark and in the MAVLink service.
+
+Timing: t is the state's measured sample time, not a step count. The controller keeps the
+inputs it has given with the time each takes effect, so that on a real link
+
+* a gap (lost or late states: more than one period since the previous step) is predicted
+  across by the observer with the inputs that were applied in it (``Observer.update``'s
+  ``gap_inputs``) and integrated over its real length; a gap longer than ``max_gap_s``
+  restarts the observer's differencing instead, keeping its estimate;
+* a loop delay (``step(t, x, delay_s)``: from the state's sample time to the moment the
+  input computed from it takes effect, in whole control periods) is compensated: the state
+  is predicted to that moment with the model, the disturbance estimate and the inputs that
+  will act until then (given earlier, already on their way), the MPC plans from there
+  against the reference at that time, and the observer pairs each measured period with the
+  input that really acted in it. With no gap and no delay every step is what it was before
+  this existed, to the bit.
 """
 
 from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -23,6 +39,8 @@ from .observers import make_observer
 from .paths import Path, full_state_reference
 
 WARM_SOURCES = ("none", "shift", "policy", "policy_then_shift")
+ZERO_U = np.zeros(NU)
+ZERO_U.flags.writeable = False
 
 
 @dataclass(slots=True)
@@ -35,6 +53,9 @@ class ControlOutput:
     reference: np.ndarray    # (P, 12) reference over the horizon, t + Ts ... t + P Ts (read-only)
     inference_s: float = 0.0
     reference_now: np.ndarray | None = None  # (12,) the reference at t itself (read-only)
+    x_start: np.ndarray | None = None        # the state the MPC planned from (x, or x
+    #                                          predicted across the loop delay)
+    delay_periods: int = 0                   # the loop delay compensated, in control periods
 
     @property
     def qp(self):
@@ -46,6 +67,7 @@ class ControlOutput:
         prob = self.solution.problem
         r = slice((steps - 1) * NX, steps * NX)
         xn = prob.F[r] @ x + prob.G[r] @ (self.solution.U if U is None else U)
+        # (x: pass ``x_start`` when a loop delay was compensated)
         if self.d_hat is not None:
             xn += prob.Hd[r] @ self.d_hat
         return xn
@@ -64,9 +86,11 @@ def shift_duals(y: np.ndarray | None, n: int) -> np.ndarray | None:
 class Controller:
     """ROAM or the baseline, as configured in ``cfg.controllers.<which>``."""
 
+    HISTORY = 64  # inputs kept with the time each takes effect (> the longest delay + gap)
+
     def __init__(self, cfg: RoamConfig, which: str, path: Path, backend: str | None = None,
                  warm_start: str | None = None, policy=None, accept_inexact: bool = False,
-                 policy_steps: int | None = None):
+                 policy_steps: int | None = None, max_gap_s: float = 0.5):
         ccfg = cfg.controller(which)
         self.cfg = cfg
         self.which = which
@@ -103,6 +127,7 @@ class Controller:
         # previous solution afterwards
         self.policy_steps = policy_steps if policy_steps is not None else int(round(1.0 / self.ts))
         self.trim = np.array([self.params.hover_thrust, 0.0, 0.0, 0.0])
+        self.max_gap_periods = max(1, int(round(max_gap_s / self.ts)))
         kernels.warm_up()  # compiled now, not at a step in flight
         self.reset()
 
@@ -114,6 +139,37 @@ class Controller:
         self.x0 = None if x0 is None else np.array(x0, float)
         self._obs_model = None
         self.observer.reset()
+        self.t_prev: float | None = None
+        self.inputs: deque = deque(maxlen=self.HISTORY)  # (t it takes effect, u deviation)
+        self.gaps = 0           # steps that followed more than one period
+        self.resyncs = 0        # gaps too long to predict across
+
+    def input_at(self, tau: float) -> np.ndarray:
+        """The input (deviation from trim) acting at time ``tau``: the last one given that
+        takes effect by then (half a period of timestamp jitter allowed); zeros before any."""
+        lim = tau + 0.5 * self.ts
+        for t_on, u in reversed(self.inputs):
+            if t_on <= lim:
+                return u
+        return ZERO_U
+
+    def _observe(self, t: float, x: np.ndarray, model) -> np.ndarray | None:
+        """The observer's update for the interval since the previous step."""
+        obs = self.observer
+        if self.t_prev is None:
+            return obs.update(x, self.u_prev, model)
+        ts = self.ts
+        n = int(round((t - self.t_prev) / ts))
+        if n <= 1:
+            return obs.update(x, self.input_at(self.t_prev), model)
+        self.gaps += 1
+        if n > self.max_gap_periods:
+            self.resyncs += 1
+            obs.resync(x)
+            return None if obs.name == "none" else obs.estimate
+        t0 = self.t_prev
+        gap = [self.input_at(t0 + j * ts) for j in range(n - 1)]
+        return obs.update(x, self.input_at(t0 + (n - 1) * ts), model, gap)
 
     @property
     def path(self) -> Path:
@@ -191,22 +247,60 @@ class Controller:
         U0, y0 = ws if isinstance(ws, tuple) else (ws, None)  # the policy may give duals too
         return (U0, y0), "policy", time.perf_counter() - t0
 
-    def step(self, t: float, x: np.ndarray) -> ControlOutput:
+    def coast(self, t: float, delay_s: float = 0.0) -> np.ndarray | None:
+        """The input for a period whose state did not come (``t``: when it was due): the last
+        plan's input for that period, recorded like a step's (it takes effect ``delay_s``
+        later), so that the vehicle follows the plan through a short gap instead of holding
+        one input. None (send nothing) without a plan, before the last step or beyond the
+        control horizon."""
+        if self.plan is None or self.t_prev is None:
+            return None
+        ts = self.ts
+        j = int(round((t - self.t_prev) / ts))
+        if not 1 <= j < self.M:
+            return None
+        nd = int(round(delay_s / ts)) if delay_s > 0 else 0
+        u = self.plan[j * NU:(j + 1) * NU]
+        if self.inputs and self.inputs[-1][0] >= t + nd * ts - 0.5 * ts:
+            return None  # that period has its input already
+        self.inputs.append((t + nd * ts, u))
+        self.u_prev = u
+        return u + self.trim
+
+    def step(self, t: float, x: np.ndarray, delay_s: float = 0.0) -> ControlOutput:
+        """One step from the state ``x`` sampled at ``t``; the input returned takes effect
+        ``delay_s`` later (rounded to whole control periods; 0: at once, as the model says)."""
         x = np.ascontiguousarray(x, dtype=float)
         if x.shape != (NX,) or not all_finite(x):
             raise ValueError(f"state must be 12 finite values, got {x!r}")
         if self.x0 is None:
             self.x0 = x.copy()
-        W = self.reference(t, x.item(11))
+        ts = self.ts
+        nd = int(round(delay_s / ts)) if delay_s > 0 else 0
+        W = self.reference(t + nd * ts if nd else t, x.item(11))
         prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
-        d_hat = self.observer.update(x, self.u_prev, self._obs_model or prob.model)
+        d_hat = self._observe(t, x, self._obs_model or prob.model)
         self._obs_model = prob.model
-        warm, source, t_inf = self._warm(prob, x, W, d_hat)
-        sol = self.mpc.solve(prob, x, W, d_hat, self.u_prev, warm, self.plan,
+        self.t_prev = t
+        xs = x
+        if nd:
+            # the state when this step's input takes effect: x propagated with the inputs
+            # that act until then (already sent) and the disturbance estimate
+            m = prob.model
+            Ed = m.E @ d_hat if d_hat is not None else 0.0
+            xs = x.copy()
+            for j in range(nd):
+                xs = m.A @ xs + m.B @ self.input_at(t + j * ts) + Ed
+            if not all_finite(xs):
+                raise ValueError(f"the state predicted across the delay is not finite: {xs!r}")
+        warm, source, t_inf = self._warm(prob, xs, W, d_hat)
+        sol = self.mpc.solve(prob, xs, W, d_hat, self.u_prev, warm, self.plan,
                              self.dual if self._uses_duals else None)
         self.u_prev = sol.u
         self.plan = sol.U
         self.dual = sol.qp.y if sol.source == "qp" else None
+        self.inputs.append((t + nd * ts, sol.u))
         self.k += 1
         # d_hat as the observer returned it: a new array each step, which it does not change
-        return ControlOutput(sol.u + self.trim, sol.u, d_hat, sol, source, W, t_inf, self.ref_now)
+        return ControlOutput(sol.u + self.trim, sol.u, d_hat, sol, source, W, t_inf, self.ref_now,
+                             xs, nd)

@@ -54,13 +54,20 @@ SMO_ABE, SMO_COEF, SMO_D, SMO_XI, SMO_RES, SMO_S, SMO_XPREV, SMO_ROWS = 0, 6, 15
 
 
 @_jit
-def ast_smo_update(x, u_prev, ws, ts, alpha, d_out):
+def ast_smo_update(x, u_prev, ws, ts, alpha, scale, d_out):
     """One AST-SMO step (see ``observers.AstSmo``): the new estimate into ``d_out`` and the
     workspace ``ws`` (SMO_ROWS x 22) updated in place.
 
     ``ws`` rows: 0-5 [A B E] on the acceleration rows (6 x 22); 6-14 (first 6 columns) a,
     Lambda, Lambda / Ts, k1_base Ts, k1_base gamma Ts, k2 Ts, d_max, xi_max and 1 / Ts; then
-    d_hat, xi, the filtered residual, s (6 each) and x(k-1) (12)."""
+    d_hat, xi, the filtered residual, s (6 each) and x(k-1) (12).
+
+    ``scale`` = Delta t / Ts, the measured time since the previous update in control periods
+    (1 on a clean link): x(k-1) in ``ws`` is then the previous state propagated to one period
+    before now and the residual over Delta t is taken per period (divided by ``scale``); the
+    update itself is one period's correction (integrating the increments over the whole gap,
+    i.e. a longer Euler step of a high-gain observer, oscillates: measured at 1.5x and 2x).
+    With scale 1 every operation is the same as before it existed, to the bit."""
     c = SMO_COEF
     inv_ts = ws[c + 8, 0]
     d_hat, xi, res_f, s, x_prev = ws[SMO_D], ws[SMO_XI], ws[SMO_RES], ws[SMO_S], ws[SMO_XPREV]
@@ -73,7 +80,7 @@ def ast_smo_update(x, u_prev, ws, ts, alpha, d_out):
             v += ws[i, 12 + j] * u_prev[j]
         for j in range(6):
             v += ws[i, 16 + j] * d_hat[j]
-        e = x[3 + i] - v
+        e = (x[3 + i] - v) / scale
         if alpha < 1.0:
             res_f[i] += alpha * (e * inv_ts - res_f[i])
             si = ws[c + 1, i] * res_f[i]
@@ -81,7 +88,8 @@ def ast_smo_update(x, u_prev, ws, ts, alpha, d_out):
             si = e * ws[c + 2, i]
         h = math.tanh(ws[c, i] * si)
         abs_s = abs(si)
-        d = d_hat[i] + (ws[c + 3, i] + ws[c + 4, i] * abs_s) * math.sqrt(abs_s) * h + ws[c + 5, i] * xi[i]
+        d = (d_hat[i] + (ws[c + 3, i] + ws[c + 4, i] * abs_s) * math.sqrt(abs_s) * h
+             + ws[c + 5, i] * xi[i])
         dmax = ws[c + 6, i]
         d_out[i] = min(max(d, -dmax), dmax)
         xm = ws[c + 7, i]
@@ -253,7 +261,7 @@ def warm_up() -> None:
         return
     x, u, d = np.zeros(12), np.zeros(4), np.zeros(6)
     all_finite(x)
-    ast_smo_update(x, u, np.zeros((SMO_ROWS, 22)), 0.02, 1.0, d)
+    ast_smo_update(x, u, np.zeros((SMO_ROWS, 22)), 0.02, 1.0, 1.0, d)
     idx, vals = gradient_layout(np.ones((4, 34)), 12, 22)
     data = np.concatenate([np.zeros(4 + 16), vals])
     W = np.zeros((1, 12))

@@ -32,18 +32,29 @@ from .model import LinearModel
 ACC = slice(3, 9)
 
 
+
 class Observer:
     name = "none"
 
     def reset(self) -> None:
         pass
 
-    def update(self, x: np.ndarray, u_prev: np.ndarray, model: LinearModel) -> np.ndarray | None:
+    def update(self, x: np.ndarray, u_prev: np.ndarray, model: LinearModel,
+               gap_inputs=()) -> np.ndarray | None:
         """Fold in the state measured now and the input applied over the last period
         (deviation from trim); return the estimate (6,) or None when there is none. The
         estimate is handed out as it is (``ControlOutput.d_hat``): an array the observer does
-        not change afterwards (a new one each update)."""
+        not change afterwards (a new one each update).
+
+        ``gap_inputs``: when more than one control period has passed since the previous
+        update (lost or late states), the inputs applied over the earlier periods, oldest
+        first; ``u_prev`` is the one applied over the last period. The observer then
+        predicts across the whole gap with them and integrates over its real length."""
         return None
+
+    def resync(self, x: np.ndarray) -> None:
+        """Restart the differencing at ``x`` (after a gap too long to predict across),
+        keeping the estimate."""
 
     @property
     def estimate(self) -> np.ndarray:
@@ -93,7 +104,11 @@ class AstSmo(Observer):
     def estimate(self) -> np.ndarray:
         return self.d_hat
 
-    def update(self, x, u_prev, model):
+    def resync(self, x) -> None:
+        if self.x_prev is not None:
+            self.x_prev[:] = x
+
+    def update(self, x, u_prev, model, gap_inputs=()):
         """``x`` must be finite (the controller checks it before calling). The estimate
         returned is a new array each step (the previous one is left as it was)."""
         ws = self._ws
@@ -104,6 +119,16 @@ class AstSmo(Observer):
         if model is not self._model:
             self._model = model
             ws[:6] = np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]])  # kernels.SMO_ABE
+        scale = 1.0
+        if gap_inputs:
+            # a gap of n periods: x(k-1) becomes the last state propagated to one period
+            # before now with the inputs applied meanwhile and the current estimate; the
+            # kernel then takes the residual per period and makes one period's correction
+            xp = self.x_prev
+            Ed = model.E @ self.d_hat
+            for u in gap_inputs:
+                xp[:] = model.A @ xp + model.B @ u + Ed
+            scale = float(len(gap_inputs) + 1)
         # Eq. (19)-(20): s = Lambda (a_meas - a_hat) with a = (v(k) - v(k-1)) / Ts, so that
         # s = Lambda / Ts (v(k) - v_hat(k)), v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat]_v;
         # optionally filtered: res_f += alpha ((v(k) - v_hat(k)) / Ts - res_f), s = Lambda res_f.
@@ -114,7 +139,7 @@ class AstSmo(Observer):
         d = np.empty(6)
         kernels.ast_smo_update(x if type(x) is np.ndarray else np.asarray(x, float),
                                u_prev if type(u_prev) is np.ndarray else np.asarray(u_prev, float),
-                               ws, self.ts, self.alpha, d)
+                               ws, self.ts, self.alpha, scale, d)
         self.d_hat = d
         return d
 
@@ -163,7 +188,11 @@ class KalmanDisturbanceObserver(Observer):
     def estimate(self) -> np.ndarray:
         return np.zeros(6) if self.kf is None else self.kf.x[12:, 0].copy()
 
-    def update(self, x, u_prev, model):
+    def resync(self, x) -> None:
+        if self.kf is not None:
+            self.kf.x[:12, 0] = x
+
+    def update(self, x, u_prev, model, gap_inputs=()):
         if not np.all(np.isfinite(x)):
             return self.estimate
         if self.kf is None:
@@ -176,6 +205,8 @@ class KalmanDisturbanceObserver(Observer):
             self.kf = self._build(model)
             self.kf.P, self.kf.x = P, xa
             self._model_yaw = model.yaw
+        for u in gap_inputs:  # a gap: predict across each period with its input
+            self.kf.predict(u=np.asarray(u, float).reshape(4, 1))
         self.kf.predict(u=np.asarray(u_prev, float).reshape(4, 1))
         self.kf.update(np.asarray(x, float).reshape(12, 1))
         return self.estimate

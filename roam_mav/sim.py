@@ -26,6 +26,22 @@ from .model import Params, attitude_loop_torques, rk4_step
 from .paths import make_path
 
 
+@dataclass(frozen=True)
+class SimLink:
+    """An imperfect link between the controller and the plant, in-process: each state is
+    lost with ``state_loss``, each input with ``input_loss`` (the plant holds the last one
+    received), and an input takes effect ``delay_steps`` control periods after the state it
+    was computed from. ``compensate``: the controller is told that delay (it predicts
+    across it); otherwise it believes the link is perfect. The default is a perfect link."""
+
+    delay_steps: int = 0
+    state_loss: float = 0.0
+    input_loss: float = 0.0
+    seed: int = 0
+    compensate: bool = True
+    coast: bool = True       # a lost state's period gets the last plan's input for it
+
+
 class SimulationDiverged(FloatingPointError):
     """The closed loop left any physically meaningful state (a fly-away or a flip)."""
 
@@ -85,7 +101,7 @@ class SimResult:
 def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
              duration_s: float | None = None, seed: int | None = None,
              controller: Controller | None = None, warm_start: str | None = None,
-             policy=None) -> SimResult:
+             policy=None, link: SimLink | None = None) -> SimResult:
     params = Params.from_config(cfg.vehicle)
     ts = cfg.mpc.ts_s
     duration = cfg.sim.duration_s if duration_s is None else duration_s
@@ -113,31 +129,52 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     x = np.array(cfg.sim.initial_state, float)
     loop = cfg.mpc.attitude_loop if cfg.mpc.input_model == "attitude" else None
     ctrl.reset(x)
+    stepped = np.ones(n, dtype=bool)
+    if link is not None:
+        rng = np.random.default_rng([link.seed, 7])
+        pending: list = []                 # (period it takes effect, input)
+        u_cmd = ctrl.trim.copy()           # what the plant holds: hover until the first input
+        delay_s = link.delay_steps * ts if link.compensate else 0.0
     wall0 = time.perf_counter()
     for k in range(n):
         t = k * ts
         X[k] = x
         Dt[k] = dist(t)
-        t0 = time.perf_counter()
-        out = ctrl.step(t, x)
-        step_s[k] = time.perf_counter() - t0
-        if out.d_hat is not None:
-            Dh[k] = out.d_hat
-        solve_s[k] = out.qp.solve_time_s
-        iters[k] = out.qp.iterations
-        inf_s[k] = out.inference_s
-        sources.append(out.solution.source)
-        warm_sources.append(out.warm_source)
+        if link is None or rng.random() >= link.state_loss:
+            t0 = time.perf_counter()
+            out = ctrl.step(t, x) if link is None else ctrl.step(t, x, delay_s)
+            step_s[k] = time.perf_counter() - t0
+            if out.d_hat is not None:
+                Dh[k] = out.d_hat
+            solve_s[k] = out.qp.solve_time_s
+            iters[k] = out.qp.iterations
+            inf_s[k] = out.inference_s
+            sources.append(out.solution.source)
+            warm_sources.append(out.warm_source)
+            if link is not None and rng.random() >= link.input_loss:
+                pending.append((k + link.delay_steps, out.u))
+        else:
+            stepped[k] = False
+            Dh[k] = Dh[k - 1] if k else np.nan
+            uc = ctrl.coast(t, delay_s) if link.coast else None
+            if uc is not None and rng.random() >= link.input_loss:
+                pending.append((k + link.delay_steps, uc))
+        if link is None:
+            u_now = out.u
+        else:
+            while pending and pending[0][0] <= k:
+                u_cmd = pending.pop(0)[1]
+            u_now = u_cmd
         if loop is None:
-            u = np.clip(out.u, u_lo, u_hi)
+            u = np.clip(u_now, u_lo, u_hi)
             U[k] = u
         else:
-            U[k] = out.u
+            U[k] = u_now
             u = np.empty(4)
-            u[0] = min(max(out.u[0], u_lo[0]), u_hi[0])
+            u[0] = min(max(u_now[0], u_lo[0]), u_hi[0])
         for i in range(sub):
             if loop is not None:
-                u[1:] = np.clip(attitude_loop_torques(x, out.u, params, loop), u_lo[1:], u_hi[1:])
+                u[1:] = np.clip(attitude_loop_torques(x, u_now, params, loop), u_lo[1:], u_hi[1:])
             x = rk4_step(x, u, params, dist(t + i * h), h)
             if not (abs(x[9]) < DIVERGED_ANGLE_RAD and abs(x[10]) < DIVERGED_ANGLE_RAD):
                 raise SimulationDiverged(f"{which}: the vehicle flipped (roll {x[9]:.2f}, pitch "
@@ -146,6 +183,7 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
             raise SimulationDiverged(f"{which}: the closed loop diverged at t = {t:.2f} s "
                                      f"(position {x[:3]})")
     X[n] = x
+    solve_s, step_s, iters, inf_s = solve_s[stepped], step_s[stepped], iters[stepped], inf_s[stepped]
     Dt[n] = dist(n * ts)
     Dh[n] = Dh[n - 1]
     wall = time.perf_counter() - wall0

@@ -1,0 +1,90 @@
+"""The controller on an imperfect link, in process: measured sample times, gaps (lost states)
+and a loop delay (roam_mav.controller's timing notes; roam_mav.sim.SimLink is the link)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from roam_mav.config import load_config
+from roam_mav.controller import Controller
+from roam_mav.metrics import PathDistance
+from roam_mav.observers import AstSmo
+from roam_mav.paths import make_path
+from roam_mav.sim import SimLink, simulate
+
+SETTLE = 100  # samples after the first 2 s: the move onto the path is the same for all
+
+
+@pytest.fixture(scope="module")
+def cfg():
+    return load_config("attitude")
+
+
+def npe_settled(cfg, which, link=None, duration=12.0):
+    r = simulate(cfg, which, duration_s=duration, link=link)
+    return float(np.mean(PathDistance(r.path_vertices)(r.x[SETTLE:, :3])))
+
+
+@pytest.fixture(scope="module")
+def clean(cfg):
+    return npe_settled(cfg, "roam")
+
+
+def test_a_perfect_simlink_is_the_perfect_loop(cfg):
+    a = simulate(cfg, "roam", duration_s=2.0)
+    b = simulate(cfg, "roam", duration_s=2.0, link=SimLink())
+    assert np.array_equal(a.x, b.x)
+
+
+def test_delay_is_compensated(cfg, clean):
+    comp = npe_settled(cfg, "roam", SimLink(delay_steps=5))
+    blind = npe_settled(cfg, "roam", SimLink(delay_steps=5, compensate=False))
+    print(f"clean {clean:.4f} m, 100 ms compensated {comp:.4f} m, uncompensated {blind:.4f} m")
+    assert comp < 4.0 * clean
+    assert blind > 10.0 * comp
+
+
+def test_lost_states_are_predicted_across_and_coasted(cfg, clean):
+    # 40 % loss of each of the two state messages and of the setpoints
+    lossy = SimLink(state_loss=0.64, input_loss=0.4, seed=3)
+    coast = npe_settled(cfg, "roam", lossy)
+    hold = npe_settled(cfg, "roam", SimLink(state_loss=0.64, input_loss=0.4, seed=3, coast=False))
+    print(f"clean {clean:.4f} m, 40 % loss coasting {coast:.4f} m, holding {hold:.4f} m")
+    assert coast < 0.5 * hold
+
+
+def test_observer_gap_matches_the_disturbance(cfg):
+    """A constant disturbance on the observer's own linear model: with every other state lost
+    the estimate converges to the same value as without gaps."""
+    ctrl = Controller(cfg, "roam", make_path(cfg.reference))
+    model = ctrl.mpc.problem_for_yaw(0.0).model
+    d = np.array([0.3, -0.2, 0.1, 0.0, 0.0, 0.0])
+    u = np.array([0.05, 0.01, -0.01, 0.0])
+    est = {}
+    for gap in (1, 2, 3):
+        obs = AstSmo(cfg.observer.ast_smo, cfg.mpc.ts_s)
+        x = np.zeros(12)
+        d_hat = None
+        for k in range(300):
+            x = model.A @ x + model.B @ u + model.E @ d
+            if k % gap == gap - 1:
+                d_hat = obs.update(x, u, model, (u,) * (gap - 1))
+        est[gap] = d_hat
+    for gap in (2, 3):
+        np.testing.assert_allclose(est[gap][:3], d[:3], atol=0.02)
+        np.testing.assert_allclose(est[gap], est[1], atol=0.02)
+
+
+def test_coast_follows_the_plan_and_stops_at_the_horizon(cfg):
+    ctrl = Controller(cfg, "roam", make_path(cfg.reference))
+    x = np.zeros(12)
+    x[2] = 1.0
+    assert ctrl.coast(0.02) is None  # no plan yet
+    ctrl.step(0.0, x)
+    ts = ctrl.ts
+    u1 = ctrl.coast(ts)
+    np.testing.assert_allclose(u1, ctrl.plan[4:8] + ctrl.trim)
+    assert ctrl.coast(ts) is None  # that period has its input
+    assert ctrl.coast(ctrl.M * ts) is None  # beyond the plan
+    np.testing.assert_array_equal(ctrl.input_at(ts), ctrl.plan[4:8])
