@@ -274,15 +274,16 @@ def _output_problem(flag: str, path: Path, is_dir: bool) -> str | None:
     d = path if is_dir else path.parent
     if not is_dir and path.is_dir():
         return f"{flag} {path}: is a directory (give a file name)"
+    probe = d / f".roam-mav-write-test-{os.getpid()}"
     try:
         d.mkdir(parents=True, exist_ok=True)
-        probe = d / f".roam-mav-write-test-{os.getpid()}"
         os.close(os.open(probe, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
         os.unlink(probe)
     except FileExistsError:
         return f"{flag} {path}: {d} is not a directory"
     except OSError as e:
-        return f"{flag} {path}: cannot write in {e.filename or d}: {e.strerror or e}"
+        where = d if e.filename in (None, str(probe)) else e.filename
+        return f"{flag} {path}: cannot write in {where}: {e.strerror or e}"
     return None
 
 
