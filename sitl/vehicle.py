@@ -127,6 +127,10 @@ def validate_attitude_target(type_mask: int, q, rates, thrust) -> tuple:
 class Vehicle:
     """One simulated PX4 multicopter. Call :meth:`advance` to run physics and control."""
 
+    # events waiting to go out as STATUSTEXT; the server drains them at once, in-process users
+    # (QuadrotorEnv, the bench) never do, so only the newest are kept
+    MAX_EVENTS = 100
+
     def __init__(self, cfg: SitlConfig, seed: int | None = None):
         self.cfg = cfg
         self.plant = Plant(cfg, seed)
@@ -173,6 +177,8 @@ class Vehicle:
         return self.plant.t_us
 
     def event(self, severity: int, text: str) -> None:
+        if len(self.events) >= self.MAX_EVENTS:
+            del self.events[0]
         self.events.append((severity, text[:50]))
 
     # ------------------------------------------------------------------ offboard stream
