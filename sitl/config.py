@@ -171,13 +171,29 @@ class TelemetryConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class LinkFaultConfig:
-    """Faults on every link, in both directions, decided per packet by a seeded generator."""
+    """Faults on every link (or only on the links listed in ``links``), in both directions, from
+    sim time ``start_s`` on, decided per packet by a seeded generator (one per link)."""
     loss: float = field(0.0, doc="probability that a packet is dropped", min=0.0, max=1.0)
     duplicate: float = field(0.0, doc="probability that a packet is sent twice", min=0.0, max=1.0)
     reorder: float = field(0.0, doc="probability that a packet is held back behind the next one",
                            min=0.0, max=1.0)
     delay_s: float = field(0.0, doc="constant extra latency (sim time)", min=0.0, max=10.0)
     jitter_s: float = field(0.0, doc="uniform extra latency 0..jitter_s", min=0.0, max=10.0)
+    links: tuple[int, ...] = field((), doc="indices of the links the faults act on (0-based, in "
+                                   "the order of ``links`` or --link); empty = every link", min=0)
+    start_s: float = field(0.0, doc="sim time from which the faults act (0 = from the start)",
+                           min=0.0)
+
+    def applies_to(self, index: int) -> bool:
+        return not self.links or index in self.links
+
+
+def check_fault_links(faults: LinkFaultConfig, n_links: int) -> None:
+    """``faults.link.links`` must name links that exist (ConfigError naming the key)."""
+    bad = [i for i in faults.links if i >= n_links]
+    if bad:
+        raise ConfigError("faults.link.links", f"link index {bad[0]} does not exist: "
+                          f"{n_links} link(s) configured (indices 0..{n_links - 1})")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -236,6 +252,9 @@ class SitlConfig:
     seed: int = field(0, doc="seed of disturbance noise, turbulence, sensor noise and link faults",
                       min=0)
     source: str = field("", doc="the file this was loaded from")
+
+    def __post_init__(self):
+        check_fault_links(self.faults.link, len(self.links))
 
 
 def load_sitl_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> SitlConfig:

@@ -4,7 +4,8 @@ Faults (``[faults.link]``) act per packet in both directions, decided by a seede
 loss, duplication, reordering (a packet is held back and goes out right after the next one)
 and delay (constant + uniform jitter, in sim time, so lockstep runs stay reproducible).
 Outgoing packets are intercepted below pymavlink's packing (``mav.file``), incoming ones after
-parsing, so faults never corrupt the byte stream.
+parsing, so faults never corrupt the byte stream. ``faults.links`` limits them to some links
+(by index; empty = all) and ``faults.start_s`` to sim time from then on.
 """
 
 from __future__ import annotations
@@ -48,7 +49,8 @@ class Link:
         self.conn = mavutil.mavlink_connection(url, source_system=system_id,
                                                source_component=component_id)
         self.conn.mav.robust_parsing = True
-        self.faulty = any((faults.loss, faults.duplicate, faults.reorder, faults.delay_s, faults.jitter_s))
+        self.faulty = faults.applies_to(index) and any((faults.loss, faults.duplicate, faults.reorder,
+                                                        faults.delay_s, faults.jitter_s))
         if self.faulty:
             self.conn.mav.file = _FaultyWriter(self)
         self._out_q: list = []     # (release_t, n, bytes)
@@ -86,6 +88,9 @@ class Link:
 
     def _out(self, buf: bytes) -> None:
         f = self.faults
+        if self.clock() < f.start_s:
+            self._write(buf)
+            return
         r = self.rng.random(3)
         if r[0] < f.loss:
             self.stats["dropped_out"] += 1
@@ -165,7 +170,7 @@ class Link:
                 self.stats["bad_data"] += 1
                 continue
             self.stats["received"] += 1
-            if not self.faulty:
+            if not self.faulty or now < self.faults.start_s:
                 return msg
             f = self.faults
             r = self.rng.random(3)

@@ -67,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
             link_o["delay_s"] = args.delay
         if args.seed is not None:
             overrides["seed"] = args.seed
+        if args.link:
+            overrides["links"] = args.link  # --link replaces them (checked with faults.link.links)
         cfg = load_sitl_config(args.config, overrides)
     except ConfigError as e:
         print(f"roam-sitl: config error: {e}", file=sys.stderr)

@@ -28,7 +28,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
 from . import params  # noqa: E402
 from . import telemetry as tm  # noqa: E402
-from .config import SitlConfig  # noqa: E402
+from .config import SitlConfig, check_fault_links  # noqa: E402
 from .link import Link  # noqa: E402
 from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Vehicle  # noqa: E402
 
@@ -53,6 +53,7 @@ class SitlServer:
         self.sysid = cfg.autopilot.system_id
         self.compid = cfg.autopilot.component_id
         urls = list(links) if links else list(cfg.links)
+        check_fault_links(cfg.faults.link, len(urls))
         self.links: list[Link] = []
         for i, url in enumerate(urls):
             self.links.append(Link(url, i, self.sysid, self.compid, cfg.faults.link, self.seed,

@@ -441,3 +441,78 @@ def test_frames_the_autopilot_does_not_act_on_are_not_decoded():
     finally:
         tx.close()
         link.close()
+
+
+def test_link_faults_on_one_link_from_a_start_time():
+    """faults.link.links = [0], start_s = 2: link 0 loses about half of its packets (both
+    directions) from 2 s of sim time on, link 1 loses none, and nothing is lost before 2 s."""
+    c0, c1 = Client(), Client()
+    p = SitlProcess(c0, "--link", f"udpout:127.0.0.1:{c1.port}", "--set", "faults.link.links=[0]",
+                    "--set", "faults.link.start_s=2", "--set", "faults.link.loss=0.5",
+                    "--set", "timing.lockstep_timeout_s=5")
+    try:
+        c0.record = c1.record = True
+        c1.wait(lambda: "HEARTBEAT" in c1.last, 15, "the first HEARTBEAT on link 1")
+        periods = {"n": 0}
+
+        def on_lpn(m):  # link 1 drives the lockstep: one setpoint per state
+            if periods["n"] < 200:
+                c1.mav.set_attitude_target_send(m.time_boot_ms, 1, 1, 7, [1.0, 0.0, 0.0, 0.0],
+                                                0, 0, 0, HOVER)
+                periods["n"] += 1
+
+        c1.handlers["LOCAL_POSITION_NED"] = on_lpn
+        c1.mav.set_attitude_target_send(0, 1, 1, 7, [1.0, 0.0, 0.0, 0.0], 0, 0, 0, HOVER)
+        deadline = time.monotonic() + 30
+        while periods["n"] < 200 or c1.last["LOCAL_POSITION_NED"].time_boot_ms < 4000:
+            assert time.monotonic() < deadline, "200 lockstep periods"
+            c1.pump(0.01)
+            c0.pump(0.0)                      # read link 0 continuously too: no socket overflow
+        # incoming faults: 40 commands on each link at sim time >= 4 s (handled without a step)
+        n0, n1 = len(c0.acks), len(c1.acks)
+        for c in (c0, c1):
+            for _ in range(40):
+                c.mav.command_long_send(1, 1, 512, 0, 242, 0, 0, 0, 0, 0, 0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.5:
+            c0.pump(0.02)
+            c1.pump(0.02)
+
+        def lpn_ms(c):
+            return {m.time_boot_ms for t, m in c.log if t == "LOCAL_POSITION_NED"}
+
+        every = set(range(0, 4001, 20))
+        assert every <= lpn_ms(c1)                                    # link 1: nothing lost
+        assert len(c1.acks) - n1 == 40
+        got0 = lpn_ms(c0)
+        assert {t for t in every if t < 2000} <= got0                 # link 0 before start_s
+        after = [t for t in every if t >= 2000]
+        assert 0.3 < len(got0.intersection(after)) / len(after) < 0.7  # about half lost after
+        # a command and its ACK each survive with p = 0.5: about 10 of 40
+        assert 2 <= len(c0.acks) - n0 <= 22
+    finally:
+        c1.handlers.pop("LOCAL_POSITION_NED", None)
+        p.close()
+        c0.close()
+        c1.close()
+
+
+def test_link_fault_selection_is_validated_naming_the_key():
+    from roam_mav.configio import ConfigError
+    from sitl.config import load_sitl_config
+    from sitl.server import SitlServer
+
+    for over, key in (({"links": [-1]}, "faults.link.links[0]"), ({"links": [2]}, "faults.link.links"),
+                      ({"start_s": -1.0}, "faults.link.start_s")):
+        with pytest.raises(ConfigError) as e:
+            load_sitl_config("configs/sitl_calm.toml", {"faults": {"link": over}})
+        assert e.value.key == key
+    cfg = load_sitl_config("configs/sitl_calm.toml", {"faults": {"link": {"links": [1], "loss": 0.2}}})
+    assert cfg.faults.link.applies_to(1) and not cfg.faults.link.applies_to(0)
+    assert load_sitl_config("configs/sitl_calm.toml").faults.link.applies_to(1)  # default: all
+    with pytest.raises(ConfigError) as e:                                         # 1 link given
+        SitlServer(cfg, links=["udpout:127.0.0.1:9"], lockstep=True, log=lambda s: None)
+    assert e.value.key == "faults.link.links"
+    r = subprocess.run([sys.executable, "-m", "sitl.main", "--link", "udpout:127.0.0.1:9", "--set",
+                        "faults.link.links=[1]"], cwd=ROOT, capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "faults.link.links" in r.stderr and "Traceback" not in r.stderr
