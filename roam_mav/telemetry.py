@@ -17,6 +17,7 @@ NAMED_VALUE_FLOAT (time_boot_ms = vehicle/sim time in ms, value):
   RM_FS       failsafe/engagement state code (FAILSAFE_CODES)
   RM_QPSTAT   QP outcome code (QP_STATUS_CODES)
   RM_NPE      live nearest-point error (m)
+  RM_DELAYMS  measured loop delay (ms; -1: not measured), state sample to setpoint in effect
 """
 
 REF_NED = "REF_NED"
@@ -32,6 +33,7 @@ WARM_START = "RM_WS"
 FAILSAFE = "RM_FS"
 QP_STATUS = "RM_QPSTAT"
 NPE = "RM_NPE"
+DELAY = "RM_DELAYMS"
 
 WARM_START_CODES = {"none": 0, "shift": 1, "policy": 2}
 FAILSAFE_CODES = {"idle": 0, "priming": 1, "engaged": 2, "stale_state": 3, "pilot_override": 4,

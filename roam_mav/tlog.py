@@ -9,7 +9,8 @@ raw MAVLink packet bytes (``msg.get_msgbuf()``, v1 or v2, signature included if 
 
 The writer sits on the control path, so ``write`` only appends to an in-memory buffer (under a
 lock: the send callback and the receive loop may be on different threads); the buffer goes to
-the file when ~0.5 s have passed since the last flush, when it grows past ``buffer_bytes``, on
+the file when ``flush_interval_s`` (the service: ``logging.tlog_flush_s``, 0.1 s) has
+passed since the last flush, when it grows past ``buffer_bytes``, on
 ``flush()`` and on ``close()``. A disk error never propagates into the control loop: the writer
 remembers it in ``.error``, warns once and stops logging (``raise_errors=True`` to raise).
 
@@ -121,6 +122,12 @@ class TlogWriter:
                     self._drain()
             except OSError as e:
                 self._fail(e)
+
+    def flush_if_due(self) -> None:
+        """Flush when ``flush_interval_s`` has passed since the last flush (called from the
+        service's periodic work, so that records do not wait for the next write)."""
+        if self._buf and time.monotonic() - self._last_flush >= self.flush_interval_s:
+            self.flush()
 
     def flush(self) -> None:
         with self._lock:

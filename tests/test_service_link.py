@@ -165,8 +165,16 @@ def connect(peer: Peer, svc: Service, timeout=5.0, streams=2):
 
 
 def prime(peer: Peer, n=10):
+    seed(peer)
     for _ in range(n):
         assert peer.step() is not None
+
+
+def seed(peer: Peer, n=None):
+    """The first states that seed the innovation gate (state.evidence, 3: two go unanswered)."""
+    for _ in range(2 if n is None else n):
+        peer.state()
+        peer.pump(0.01)
 
 
 def bring_to_engaged(peer: Peer, svc: Service) -> None:
@@ -205,11 +213,14 @@ def test_identity_heartbeat_and_stream_requests(running):
         assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 191)
         reqs = [c for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]
         assert {int(c.param1) for c in reqs} == {ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                                                  ML.MAVLINK_MSG_ID_ATTITUDE}
-        assert all(c.param2 == pytest.approx(20000.0) for c in reqs)
+                                                  ML.MAVLINK_MSG_ID_ATTITUDE,
+                                                  ML.MAVLINK_MSG_ID_ATTITUDE_TARGET}
+        # the state at the control rate, the loop delay's echo at 10 Hz
+        assert all(c.param2 == pytest.approx(20000.0 if c.param1 != ML.MAVLINK_MSG_ID_ATTITUDE_TARGET
+                                             else 100000.0) for c in reqs)
         assert all((c.target_system, c.target_component) == (1, 1) for c in reqs)
         res = r.svc.commands.results
-        assert sorted(res.values()) == [ML.MAV_RESULT_ACCEPTED] * 2
+        assert sorted(res.values()) == [ML.MAV_RESULT_ACCEPTED] * 3
         # MAVLink 2 on the wire
         assert all(m.get_msgbuf()[0] == 0xFD for m in peer.msgs)
     finally:
@@ -224,9 +235,9 @@ def test_rejected_stream_request_is_reported(running):
     try:
         connect(peer, r.svc)
         t0 = time.monotonic()
-        while len(r.svc.commands.results) < 2 and time.monotonic() - t0 < 3:
+        while len(r.svc.commands.results) < 3 and time.monotonic() - t0 < 3:
             peer.pump(0.05)
-        assert list(r.svc.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 2
+        assert list(r.svc.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 3
     finally:
         r.stop()
         peer.close()
@@ -259,7 +270,7 @@ def test_manual_engage_fly_and_pilot_override(running):
     while r.svc.phase == "engaged" and time.monotonic() - t0 < 2:
         peer.pump(0.01)
     assert r.svc.phase == "pilot_override"
-    assert any("pilot switched" in t for t in peer.texts())
+    assert any("pilot switched" in t for t in peer.texts()), peer.texts()
     assert r.svc.ctrl.plan is None and r.svc.ctrl.k == 0
     for _ in range(5):
         assert peer.step(timeout=0.1) is None
@@ -298,23 +309,37 @@ def test_stale_state_stops_streaming_and_needs_reengage(running):
         peer.pump(0.05)
     assert r.svc.phase == "stale_state"
     assert any("stale" in t for t in peer.texts())
-    assert len(peer.setpoints()) == n
+    # within the stale window the plan is flown on (coasted), then nothing
+    coasted = len(peer.setpoints()) - n
+    assert 1 <= coasted <= r.scfg.state.stale_periods, coasted
+    assert r.svc.counters["coasted"] == coasted
     assert tm.FAILSAFE_CODES["stale_state"] in peer.fs()
-    # state returns: streaming resumes (priming), control does not until a re-engage
+    # state returns while the autopilot is still in OFFBOARD: silence, never a neutral
+    # setpoint (that would keep its offboard-loss failsafe from acting), never control
+    n = len(peer.setpoints())
+    for _ in range(20):
+        peer.step(timeout=0.05)
+        time.sleep(0.01)
+    assert r.svc.phase == "stale_state"
+    assert len(peer.setpoints()) == n
+    # the autopilot's failsafe acts (it leaves OFFBOARD): priming, then a fresh engage
+    peer.mode = POSCTL
+    peer.heartbeat()
     for _ in range(20):
         peer.step(timeout=0.05)
         time.sleep(0.01)
     assert r.svc.phase == "priming"
     assert r.svc.ctrl.k == 0
-    peer.mode = POSCTL
-    peer.heartbeat()
     prime(peer, 3)
     engage(peer, r.svc)
     assert peer.step() is not None and r.svc.ctrl.k > 0
+    assert any("mission continues" in t for t in peer.texts()), peer.texts()
 
 
-def _flight(r, peer, intruders=(), garbage=None, n=40):
-    """A fixed sequence of states; returns the setpoints' (q, rates, thrust)."""
+def _flight(r, peer, intruders=(), garbage=None, n=40, spoof=None):
+    """A fixed sequence of states; returns the setpoints' (q, rates, thrust). ``garbage``
+    (a socket of its own) sends junk from another address and, through the autopilot's own
+    socket, junk and a broken frame; ``spoof`` has the autopilot's ids on another address."""
     connect(peer, r.svc)
     prime(peer)
     engage(peer, r.svc)
@@ -327,10 +352,15 @@ def _flight(r, peer, intruders=(), garbage=None, n=40):
             it.mav.command_ack_send(ML.MAV_CMD_DO_SET_MODE, 0, 0, 0, 1, 191)
         if garbage is not None:
             garbage.sendto(rng.bytes(int(rng.integers(1, 280))), ("127.0.0.1", r.port))
+            peer.conn.write(rng.bytes(int(rng.integers(1, 280))))
             # a valid frame with a broken CRC
             buf = bytearray(peer.mav.local_position_ned_encode(peer.t_ms, 9, 9, 9, 9, 9, 9).pack(peer.mav))
             buf[-1] ^= 0xFF
-            garbage.sendto(bytes(buf), ("127.0.0.1", r.port))
+            peer.conn.write(bytes(buf))
+        if spoof is not None:  # the autopilot's ids and a newer time, from another address
+            spoof.t_ms = peer.t_ms + 5
+            spoof.heartbeat()
+            spoof.state(pos=(50.0, -20.0, -9.0), vel=(9.0, 9.0, 9.0), rpy=(1.0, -1.0, 2.0))
         z = -2.0 + 0.01 * k
         sp = peer.step(pos=(0.01 * k, -0.005 * k, z), vel=(0.3, -0.1, 0.2),
                        rpy=(0.01, -0.02, 0.1 + 0.001 * k), rates=(0.01, 0.0, -0.01))
@@ -349,16 +379,21 @@ def test_foreign_and_garbage_do_not_change_commands(running):
         p1.close()
     r2 = running()
     p2 = Peer(r2.port)
+    # other systems and components through the autopilot's address (it forwards them) ...
     intruders = [Peer(r2.port, sysid=2, compid=1), Peer(r2.port, sysid=1, compid=190)]
+    for it in intruders:
+        it.mav.file = p2.conn
+    spoof = Peer(r2.port)  # ... and the autopilot's own ids from another address
     garbage = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        dirty = _flight(r2, p2, intruders, garbage)
+        dirty = _flight(r2, p2, intruders, garbage, spoof=spoof)
         c = r2.svc.link.counters
-        assert c["foreign"] >= 40 * 4 and c["bad_data"] >= 40
+        assert c["foreign"] >= 40 * 4 and c["bad_data"] >= 2 * 40
+        assert c["other_address"] >= 40 * 4  # junk + spoofed heartbeat, position, attitude
     finally:
         r2.stop()
         p2.close()
-        for it in intruders:
+        for it in (*intruders, spoof):
             it.close()
         garbage.close()
     assert dirty == clean
@@ -371,8 +406,10 @@ def test_signing_required_drops_unsigned(running, tmp_path):
     ov = {"signing": {"key_file": str(keyfile), "require_signed": True}}
     r = running(overrides=ov)
     peer = Peer(r.port, key=KEY)
-    unsigned = Peer(r.port)          # the autopilot's ids, no key
-    wrong = Peer(r.port, key=bytes(32))  # the autopilot's ids, wrong key
+    # the autopilot's ids from the autopilot's address: no key, a wrong key
+    unsigned = Peer(r.port)
+    wrong = Peer(r.port, key=bytes(32))
+    unsigned.mav.file = wrong.mav.file = peer.conn
     try:
         bring_to_engaged(peer, r.svc)
         sps = []
@@ -420,9 +457,9 @@ def test_step_exceptions_and_nan_never_kill_the_link(running):
     real_step = r.svc.ctrl.step
     calls = {"n": 0}
 
-    def broken(t, x):  # fault injection in the controller library
+    def broken(t, x, *args):  # fault injection in the controller library
         calls["n"] += 1
-        out = real_step(t, x)
+        out = real_step(t, x, *args)
         if calls["n"] == 1:
             raise RuntimeError("injected")
         out.solution.U[:] = np.nan  # the predicted state and the thrust become NaN
@@ -504,15 +541,15 @@ def test_odometry_state_source(running):
     q, _ = frames.attitude_setpoint_to_ned(0.05, -0.02, 1.0, 0.0, 0.0, 0.0)
     v_ned = np.array([0.3, -0.2, 0.1])
     v_frd = frames.rot_from_quat(q).T @ v_ned
-    for _ in range(5):
+    for k in range(7):
         n0 = len(peer.setpoints())
         peer.mav.odometry_send(peer.t_ms * 1000, 1, 12, 1.0, 2.0, -3.0, q, *v_frd, 0.01, 0.02, 0.03,
                                [math.nan] * 21, [math.nan] * 21)
         peer.t_ms += 20
         t0 = time.monotonic()
-        while len(peer.setpoints()) == n0 and time.monotonic() - t0 < 1:
+        while len(peer.setpoints()) == n0 and time.monotonic() - t0 < (1 if k >= 2 else 0.1):
             peer.pump(0.005)
-        assert len(peer.setpoints()) > n0
+        assert len(peer.setpoints()) > n0 or k < 2  # the first two seed the gate
     x = r.svc.state.x
     np.testing.assert_allclose(x[0:3], (2.0, 1.0, 3.0), atol=1e-6)
     np.testing.assert_allclose(x[3:6], frames.ned_to_enu(v_ned), atol=1e-6)

@@ -37,6 +37,17 @@ class LinkConfig:
     command_timeout_s: float = field(1.0, doc="COMMAND_LONG resent when no COMMAND_ACK within this",
                                      positive=True)
     command_retries: int = field(3, doc="COMMAND_LONG attempts before giving up", min=1)
+    peer: str = field("", doc="UDP: the autopilot's address HOST:PORT; only datagrams from it "
+                      "count and everything goes to it ('': the udpout address, or with udpin "
+                      "the source of the first valid HEARTBEAT of autopilot_system/"
+                      "autopilot_component, signed when require_signed; it moves only on such a "
+                      "heartbeat from a new address after heartbeat_timeout_s of silence)")
+
+    def __post_init__(self):
+        if self.peer:
+            host, sep, port = self.peer.rpartition(":")
+            if not sep or not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+                raise ConfigError("peer", f"{self.peer!r}: expected HOST:PORT")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,11 +64,33 @@ class StateConfig:
                            "control rate 1 / mpc.ts_s)", min=0.0)
     stale_periods: float = field(5.0, doc="state older than this many control periods (wall "
                                  "time since it was received) is stale: stop streaming", positive=True)
-    max_skew_s: float = field(0.03, doc="LOCAL_POSITION_NED and ATTITUDE are one state only if "
-                              "their time_boot_ms differ by at most this", positive=True)
-    backwards_tolerance_s: float = field(0.5, doc="a time_boot_ms jump back by more than this is "
-                                         "an autopilot reboot (disengage); smaller ones are "
-                                         "reordered packets (dropped)", positive=True)
+    max_skew_s: float = field(0.009, doc="LOCAL_POSITION_NED and ATTITUDE are one state only if "
+                              "their time_boot_ms differ by at most this; must be under half a "
+                              "control period, so that a pair never spans two periods",
+                              positive=True)
+    backwards_tolerance_s: float = field(0.5, doc="time_boot_ms back by more than this is another "
+                                         "timeline (an autopilot reboot, once `evidence` states "
+                                         "confirm it); smaller steps back are reordered packets "
+                                         "(dropped)", positive=True)
+    max_forward_s: float = field(0.3, doc="time_boot_ms ahead of the last state by more than this "
+                                 "is another timeline too (adopted once `evidence` states confirm "
+                                 "it while the current one is silent): one odd frame never locks "
+                                 "out the stream", positive=True)
+    evidence: int = field(3, doc="complete states in a row that confirm a new timeline, or re-seed "
+                          "the innovation gate after `reseed_s` without a state", min=1)
+    max_position_m: float = field(10000.0, doc="plausibility bound on each local position axis",
+                                  positive=True)
+    max_speed_m_s: float = field(50.0, doc="plausibility bound on the speed", positive=True)
+    max_rate_rad_s: float = field(35.0, doc="plausibility bound on each body rate (a 2000 deg/s "
+                                  "gyro's range)", positive=True)
+    gate_accel_m_s2: float = field(40.0, doc="innovation gate: the largest acceleration the vehicle "
+                                   "can have between two states", positive=True)
+    gate_pos_margin_m: float = field(0.5, doc="innovation gate: position noise allowance",
+                                     positive=True)
+    gate_vel_margin_m_s: float = field(1.0, doc="innovation gate: velocity noise allowance",
+                                       positive=True)
+    reseed_s: float = field(1.0, doc="without an accepted state for this long the gate re-seeds "
+                            "(see evidence)", positive=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -117,6 +150,27 @@ class EngageConfig:
                                            "not granted", positive=True)
     max_consecutive_errors: int = field(3, doc="control-step exceptions or non-finite setpoints "
                                         "in a row before disengaging", min=1)
+    after_outage: str = field("continue", doc="re-engaged after a failsafe or an override within "
+                              "the same flight: continue (the mission where it stopped, at its "
+                              "anchor) or restart (from its start, anchored where the vehicle is)",
+                              choices=("continue", "restart"))
+    reengage_holdoff_s: float = field(2.0, doc="with auto_engage: after a failsafe, no automatic "
+                                      "re-engage for this long", min=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class DelayConfig:
+    mode: str = field("measured", doc="loop delay compensated: measured (from the autopilot's "
+                      "ATTITUDE_TARGET echoes, fixed_s until measured) or fixed (fixed_s)",
+                      choices=("measured", "fixed"))
+    fixed_s: float = field(0.0, doc="loop delay to compensate when not measured (s, state "
+                          "sample to setpoint in effect, beyond the one period the model has)",
+                          min=0.0, max=1.0)
+    max_s: float = field(0.3, doc="a measured loop delay above this is a failsafe (setpoints "
+                         "stop)", positive=True)
+    window_s: float = field(2.0, doc="the loop delay is the smallest echo sample in this much "
+                            "autopilot time", positive=True)
+    echo_hz: float = field(10.0, doc="ATTITUDE_TARGET rate asked for (0: do not ask)", min=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -137,6 +191,11 @@ class SigningConfig:
     passphrase: str = field("", doc="or a passphrase, key = SHA-256(passphrase) as MAVProxy")
     require_signed: bool = field(False, doc="drop unsigned incoming messages (counted)")
     link_id: int = field(0, doc="signing link id of our outgoing messages", min=0, max=255)
+    timestamp_file: str = field("", doc="where the last accepted signing timestamp of each stream "
+                                "and our outgoing one persist across restarts (JSON, replaced "
+                                "atomically about once a second and at exit; relative to this "
+                                "file); '': $STATE_DIRECTORY/signing-timestamps.json under "
+                                "systemd, else signing-timestamps.json beside the tlogs")
 
     def __post_init__(self):
         if self.key_file and self.passphrase:
@@ -160,6 +219,10 @@ class LoggingConfig:
     status_every_s: float = field(5.0, doc="summary line on stdout every so often (0: off)",
                                   min=0.0)
     level: str = field("info", doc="log level", choices=("debug", "info", "warning", "error"))
+    tlog_flush_s: float = field(0.1, doc="the tlog buffer goes to the file at least this often "
+                                "(what a kill -9 can lose)", positive=True)
+    summary_every_s: float = field(1.0, doc="<tlog>.summary.json rewritten this often during the "
+                                   "flight (and at exit)", positive=True)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -174,6 +237,7 @@ class ServiceConfig:
     setpoint: SetpointConfig = field(SetpointConfig, doc="setpoint output and limits")
     engage: EngageConfig = field(EngageConfig, doc="engagement")
     mission: MissionConfig = field(MissionConfig, doc="the reference flown")
+    delay: DelayConfig = field(DelayConfig, doc="loop delay: measured, compensated, limited")
     signing: SigningConfig = field(SigningConfig, doc="MAVLink 2 signing")
     logging: LoggingConfig = field(LoggingConfig, doc="tlogs and log lines")
     source: str = field("", doc="the file this was loaded from")

@@ -34,6 +34,7 @@ import json
 import logging
 import math
 import os
+import struct
 import time
 from collections import Counter, deque
 from pathlib import Path
@@ -49,11 +50,14 @@ from ..mpc import shifted_plan_if_feasible
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .config import ServiceConfig
+from .delay import DelayEstimator
+from .engagement import CONTROL, NEUTRAL, Engagement, Phase
 from .link import Link, load_signing_key, mavlink
 from .mission import anchored, make_mission
 from .sdnotify import Notifier
 from .setpoint import NonFiniteSetpoint, SetpointBuilder
 from .state import Reboot, StateInput
+from .stats import Quantiles
 
 log = logging.getLogger("roam_mav.service")
 
@@ -69,6 +73,7 @@ B_REF, B_DLIN, B_DANG = tm.REF_NED.encode(), tm.DHAT_LIN.encode(), tm.DHAT_ANG.e
 B_STEP, B_SOLVE, B_ITERS = tm.STEP_US.encode(), tm.SOLVE_US.encode(), tm.ITERS.encode()
 B_WS, B_QP, B_FS, B_NPE = (tm.WARM_START.encode(), tm.QP_STATUS.encode(), tm.FAILSAFE.encode(),
                            tm.NPE.encode())
+B_DELAY = tm.DELAY.encode()
 
 
 def polyline_distance(p: np.ndarray, v: np.ndarray) -> float:
@@ -158,9 +163,15 @@ class Service:
         self.cfg = cfg
         self.which = controller or scfg.controller
         self.ts = cfg.mpc.ts_s
+        src = scfg.source or None
+        if scfg.state.max_skew_s >= 0.5 * self.ts:
+            raise ConfigError("state.max_skew_s", f"{scfg.state.max_skew_s} s is not under half the "
+                              f"control period ({self.ts} s): a state could pair one period's "
+                              "position with another's attitude", src)
         self.ap = Autopilot(scfg.autopilot.kind)
         self.mission = make_mission(scfg, cfg)
-        self.ctrl = Controller(cfg, self.which, self.mission)
+        self.ctrl = Controller(cfg, self.which, self.mission,
+                               max_gap_s=scfg.state.stale_periods * self.ts)
         self.attitude_input = cfg.mpc.input_model == "attitude"
         self.inv_yaw_p = 1.0 / cfg.mpc.attitude_loop.attitude_p[2]
         self.inv_ts = 1.0 / self.ts
@@ -169,21 +180,23 @@ class Service:
             raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
                               "attitude setpoint (mpc.input_model = attitude): it steps from the "
                               "measured attitude and sends its input; set attitude_state = "
-                              "\"measured\" and lead_steps = 1 (torque presets only)",
-                              scfg.source or None)
+                              "\"measured\" and lead_steps = 1 (torque presets only)", src)
         if self.attitude_input and scfg.setpoint.mode == "rates":
             raise ConfigError("setpoint.mode", "the controller preset's MPC models the autopilot's "
                               "attitude loop (mpc.input_model = attitude): send attitudes "
-                              "(mode = \"attitude\"); rates need a torque preset", scfg.source or None)
+                              "(mode = \"attitude\"); rates need a torque preset", src)
         self._prewarm()
         thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
         self.state = StateInput(scfg.state)
         self.stale_s = scfg.state.stale_periods * self.ts
+        self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
+        self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
         self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
         key = load_signing_key(scfg.signing, scfg.source or None,
                                Path(scfg.source).parent if scfg.source else None)
-        self.link = Link(scfg.link, scfg.signing, key, connect)
+        self.link = Link(scfg.link, scfg.signing, key, connect, env=env, log_dir=self.log_dir,
+                         base=Path(scfg.source).parent if scfg.source else None)
         self.target = (scfg.link.autopilot_system, scfg.link.autopilot_component)
         self.commands = CommandQueue(self.link, self.target, scfg.link.command_timeout_s,
                                      scfg.link.command_retries)
@@ -191,39 +204,41 @@ class Service:
         self.counters: Counter = Counter()
         self.t_start = time.perf_counter()
         self.stop_requested = False
-        self.phase = IDLE
-        self.phase_since = self.t_start
-        # autopilot
-        self.ap_last_hb = None
-        self.ap_armed = False
+        self.announced = Phase.IDLE
         self.ap_mode = None
-        self.ap_engaged_mode = False
+        self.ap_armed = False
         self.ap_seen = False
-        self.auto_suppressed = False
-        self.pilot_engage_edge = False
         self.flown = False
-        # engagement
-        self.prime_since = None
-        self.engage_t0 = None
         self.engage_anchor = None
-        self.last_mode_request = -1e9
         self.consecutive_errors = 0
         self.step_k = 0
         self.npe_k = 0
         self.x_model = None
-        # timing
-        self.latency_us: list[float] = []      # wall time, state bytes read -> setpoint written
-        self.latency_cpu_us: list[float] = []  # the same span in this thread's CPU time
+        self.last_npe = float("nan")
+        self.last_latency_us = 0.0
+        # control timing: the last control step (wall, state time s, mission time) and coasting
+        self.last_ctrl_wall = None
+        self.last_ctrl_t = None
+        self.coasted = 0
+        # fixed-size figures: the service runs for hours
+        self.latency = Quantiles()      # wall time, state bytes read -> setpoint written (us)
+        self.latency_cpu = Quantiles()  # the same span in this thread's CPU time (us)
         self.engaged_setpoints = 0
         self.engaged_time_s = 0.0
+        self.engaged_since = None
         self.next_tick = 0.0
         self.next_hb = 0.0
         self.next_rate_check = self.t_start + 5.0
         self.next_status = self.t_start + (scfg.logging.status_every_s or 1e12)
+        self.next_summary = self.t_start + scfg.logging.summary_every_s
         self.ref_hist: deque = deque()
         self.tlog: TlogWriter | None = None
         self.tlog_paths: list[str] = []
         self._open_tlog()
+
+    @property
+    def phase(self) -> str:
+        return self.eng.phase.value
 
     # -- set-up ------------------------------------------------------------------------------
     def _prewarm(self) -> None:
@@ -238,37 +253,52 @@ class Service:
         x = np.zeros(12)
         for k in range(5):
             self.ctrl.step(k * self.ts, x)
+        self.ctrl.coast(5 * self.ts)
+        self.ctrl.step(6 * self.ts, x, 2 * self.ts)
         self.ctrl.reset()
 
     def _open_tlog(self) -> None:
         if self.tlog is not None:
             self.tlog.close()
         self.tlog = TlogWriter(self.log_dir, prefix=f"roam_{self.which}",
-                               max_bytes=self.scfg.logging.tlog_max_bytes)
+                               max_bytes=self.scfg.logging.tlog_max_bytes,
+                               flush_interval_s=self.scfg.logging.tlog_flush_s)
         self.tlog_paths.append(str(self.tlog.path))
         if hasattr(self, "link"):
             self.link.set_tlog(self.tlog)
         log.info("tlog: %s", self.tlog.path)
 
     # -- phases ------------------------------------------------------------------------------
-    def set_phase(self, phase: str, why: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        if phase == self.phase:
-            return
-        now = time.perf_counter()
-        log.info("phase %s -> %s: %s", self.phase, phase, why)
-        if self.phase == ENGAGED:
-            self.engaged_time_s += (self.state.t_s or 0.0) - (self.engage_t0 or 0.0)
-        self.phase = phase
-        self.phase_since = now
-        self.counters[f"phase_{phase}"] += 1
-        self.statustext(f"roam-mav: {phase}: {why}", severity)
-        self.send_fs()
-        self.notifier.status(f"{phase}: {why}")
-        if phase != PRIMING:
-            self.prime_since = None
-        if phase != ENGAGED:
-            self.ctrl.reset()
-            self.engage_t0 = None
+    def announce(self) -> None:
+        """Carry out what the engagement logic decided: phase changes (log, STATUSTEXT, RM_FS,
+        systemd status) and command requests."""
+        eng = self.eng
+        while eng.transitions:
+            tr = eng.transitions.pop(0)
+            old = self.announced
+            self.announced = tr.phase
+            log.info("phase %s -> %s: %s", old.value, tr.phase.value, tr.why)
+            if old == Phase.ENGAGED and self.engaged_since is not None:
+                self.engaged_time_s += (self.state.t_s or 0.0) - self.engaged_since
+                self.engaged_since = None
+            self.counters[f"phase_{tr.phase.value}"] += 1
+            if tr.phase == Phase.STALE:
+                self.counters["stale_events"] += 1
+            self.statustext(f"roam-mav: {tr.phase.value}: {tr.why}", tr.severity)
+            self.send_fs()
+            self.notifier.status(f"{tr.phase.value}: {tr.why}")
+            if tr.phase != Phase.ENGAGED:
+                self.ctrl.reset()
+                self.delay.reset()
+                self.last_ctrl_wall = None
+        while eng.requests:
+            req = eng.requests.pop(0)
+            if req == "arm" and not self.commands.pending("arm"):
+                self.commands.push(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+            elif req == "set_mode":
+                p1, p2 = self.ap.set_mode_params()
+                self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2),
+                                   "set mode " + self.ap.engage_mode_name)
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         try:
@@ -281,22 +311,27 @@ class Service:
         self.link.mav.named_value_float_send(t_ms, tm.FAILSAFE.encode(),
                                              float(tm.FAILSAFE_CODES[self.phase]))
 
-    def engage(self, x: np.ndarray, t_s: float) -> None:
-        self.engage_anchor = x[:3].copy()
-        self.engage_t0 = t_s
-        self.ctrl.path = anchored(self.mission, self.engage_anchor)
+    def engage(self, x: np.ndarray, t_s: float, kind: str) -> None:
+        """Set the controller up for a mission that starts, restarts or continues here."""
+        if kind != "continue" or self.engage_anchor is None:
+            self.engage_anchor = x[:3].copy()
+            self.ctrl.path = anchored(self.mission, self.engage_anchor)
         self.ctrl.reset(x)
+        self.delay.reset()
         self.x_model = None
         self.npe_k = NPE_EVERY - 1
         self.ref_hist.clear()
         self.consecutive_errors = 0
-        self.auto_suppressed = False
+        self.engaged_since = t_s
+        self.last_ctrl_wall = None
         n = enu_to_ned(self.engage_anchor)
-        self.set_phase(ENGAGED, f"{self.ap.engage_mode_name} at N{n[0]:.1f} E{n[1]:.1f} D{n[2]:.1f}")
+        log.info("%s: anchor N%.1f E%.1f D%.1f, mission t = %.2f s", kind, n[0], n[1], n[2],
+                 self.eng.mission_t)
 
     # -- receive -----------------------------------------------------------------------------
     def dispatch(self, m, t_rx: float) -> None:
         mt = m.get_type()
+        self.eng.on_autopilot_message(t_rx)  # the link passes the autopilot's messages only
         if mt == "LOCAL_POSITION_NED":
             if not self.state.odometry:
                 self.state.on_local_position(m)
@@ -311,6 +346,8 @@ class Service:
                 self._maybe_step(t_rx)
         elif mt == "HEARTBEAT":
             self.on_heartbeat(m, t_rx)
+        elif mt == "ATTITUDE_TARGET":
+            self.delay.on_echo(m.time_boot_ms / 1000.0, m.thrust)
         elif mt == "COMMAND_ACK":
             self.commands.on_ack(m, t_rx)
         else:
@@ -319,11 +356,10 @@ class Service:
     def on_heartbeat(self, m, now: float) -> None:
         if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
             return  # another component's heartbeat relayed with the autopilot's ids
-        first = not self.ap_seen or self.ap_last_hb is None
+        first = not self.ap_seen
         self.ap_seen = True
-        self.ap_last_hb = now
         armed = Autopilot.armed(m.base_mode)
-        engaged_mode = self.ap.is_engaged_mode(m.custom_mode)
+        in_mode = self.ap.is_engaged_mode(m.custom_mode)
         mode = self.ap.mode_name(m.custom_mode)
         if first:
             log.info("autopilot %d/%d: type %d autopilot %d mode %s %s", *self.target, m.type,
@@ -336,22 +372,13 @@ class Service:
             log.info("vehicle armed")
         elif self.ap_armed and not armed:
             self.flown = True
-            self.auto_suppressed = False
             log.info("vehicle disarmed")
         if mode != self.ap_mode:
             log.info("autopilot mode %s", mode)
-        if engaged_mode and not self.ap_engaged_mode and self.ap_mode is not None:
-            self.pilot_engage_edge = True
         self.ap_armed = armed
         self.ap_mode = mode
-        self.ap_engaged_mode = engaged_mode
-        if self.phase == ENGAGED:
-            if not armed:
-                self.set_phase(IDLE, "vehicle disarmed")
-            elif not engaged_mode:
-                self.set_phase(OVERRIDE, f"pilot switched to {mode}, setpoints stopped",
-                               mavlink.MAV_SEVERITY_WARNING)
-                self.auto_suppressed = True
+        self.eng.on_heartbeat(now, armed, in_mode, mode)
+        self.announce()
 
     def request_streams(self) -> None:
         rate = self.scfg.state.rate_hz or 1.0 / self.ts
@@ -362,6 +389,10 @@ class Service:
             name = mavlink.mavlink_map[mid].msgname
             self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval),
                                f"SET_MESSAGE_INTERVAL {name} {rate:.0f} Hz")
+        if self.scfg.delay.mode == "measured" and self.scfg.delay.echo_hz > 0:
+            mid = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET  # the loop delay's echo
+            self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, 1e6 / self.scfg.delay.echo_hz),
+                               f"SET_MESSAGE_INTERVAL ATTITUDE_TARGET {self.scfg.delay.echo_hz:.0f} Hz")
 
     # -- control -----------------------------------------------------------------------------
     def _maybe_step(self, t_rx: float) -> None:
@@ -369,32 +400,27 @@ class Service:
         if got is None:
             return
         x, t_s = got
-        if self.phase == IDLE:
-            self._maybe_prime(t_rx)
-        phase = self.phase
-        if phase != PRIMING and phase != ENGAGED:
+        pos = self.state.position_ned()
+        act = self.eng.on_state(t_rx, t_s, float(math.sqrt(x[3] ** 2 + x[4] ** 2 + x[5] ** 2)),
+                                None if pos is None else -pos[2])
+        kind = self.eng.engage_kind
+        if kind is not None:
+            self.engage(x, t_s, kind)
+        self.announce()
+        if act == NEUTRAL:
+            self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None)
             return
-        if phase == PRIMING:
-            if self.prime_since is None:
-                self.prime_since = t_s  # vehicle time: what the autopilot counts
-            engage_now = self.ap_engaged_mode and (
-                self.pilot_engage_edge or (self.scfg.engage.auto_engage and not self.auto_suppressed))
-            if engage_now and self.ap_armed:
-                self.pilot_engage_edge = False
-                self.engage(x, t_s)
-            else:
-                self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None)
-                return
-        if self.phase != ENGAGED:
+        if act != CONTROL:
             return
         try:
             self.control_step(x, t_s, t_rx)
             self.consecutive_errors = 0
         except Exception as e:  # the link must not die silently
             self.consecutive_errors += 1
-            kind = "non-finite setpoint" if isinstance(e, NonFiniteSetpoint) else type(e).__name__
+            bad = isinstance(e, NonFiniteSetpoint)
+            kind = "non-finite setpoint" if bad else type(e).__name__
             self.counters["step_errors"] += 1
-            if isinstance(e, NonFiniteSetpoint):
+            if bad:
                 self.counters["nonfinite_setpoints"] += 1
             if self.counters["step_errors"] <= 5:
                 log.exception("control step failed (%s); no setpoint this step", kind)
@@ -402,12 +428,12 @@ class Service:
                 log.error("control step failed (%s): %s", kind, e)
             self.statustext(f"roam-mav: step error {kind}"[:50], mavlink.MAV_SEVERITY_ERROR)
             if self.consecutive_errors >= self.scfg.engage.max_consecutive_errors:
-                self.set_phase(STALE, f"{self.consecutive_errors} step errors, setpoints stopped",
-                               mavlink.MAV_SEVERITY_CRITICAL)
+                self.eng.fault(t_rx, f"{self.consecutive_errors} step errors, setpoints stopped")
+                self.announce()
 
     def control_step(self, x: np.ndarray, t_s: float, t_rx: float) -> None:
         ctrl = self.ctrl
-        t = t_s - self.engage_t0
+        t = self.eng.mission_t
         spc = self.scfg.setpoint
         if spc.attitude_state == "model":
             xm = self.x_model
@@ -421,11 +447,12 @@ class Service:
                     self.counters["attitude_resync"] += 1
         plan_before = ctrl.plan
         u_prev_before = ctrl.u_prev.copy()
-        out = ctrl.step(t, x)
+        delay_s = self.delay_s()
+        out = ctrl.step(t, x, delay_s)
         sol = out.solution
         source = sol.source
         U = sol.U
-        if time.perf_counter() - t_rx > self.scfg.setpoint.deadline_s:
+        if time.perf_counter() - t_rx > spc.deadline_s:
             # late: the explicit fallback is the previous plan shifted (when it is feasible)
             self.counters["deadline_miss"] += 1
             Ufb = shifted_plan_if_feasible(sol.problem, plan_before, u_prev_before)
@@ -435,25 +462,12 @@ class Service:
                 ctrl.u_prev = U[:4].copy()
                 ctrl.plan = U
                 ctrl.dual = None
-        thrust_n = float(U[0] + ctrl.trim[0])
-        if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
-            # feed-forward: the rate at which the planned attitude setpoint moves (what
-            # ArduPilot takes the rates for; PX4 ignores them beside an attitude)
-            phi, theta, r_sp = float(U[1]), float(U[2]), float(U[3])
-            if len(U) >= 8:
-                p_ff, q_ff = (float(U[5]) - phi) * self.inv_ts, (float(U[6]) - theta) * self.inv_ts
-            else:
-                p_ff = q_ff = 0.0
-            sp = self.builder.build_from(phi, theta, float(x[11]) + r_sp * self.inv_yaw_p,
-                                         p_ff, q_ff, r_sp, thrust_n)
-        else:
-            prob = sol.problem
-            x_next = out.predicted_next(x, 1, U)
-            self.x_model = x_next
-            lead = spc.lead_steps
-            x_pred = x_next if lead == 1 else out.predicted_next(x, min(lead, prob.P), U)
-            sp = self.builder.build(x_pred, thrust_n)
+        sp = self.setpoint_from(U, out.x_start, out)
         self.send_setpoint(sp, t_rx, t_s)
+        self.delay.on_sent(t_s, sp.thrust)
+        self.last_ctrl_wall = t_rx
+        self.last_ctrl_t = t
+        self.coasted = 0
         if sp.clamped:
             self.counters["clamped"] += 1
         if source != "qp":
@@ -465,8 +479,66 @@ class Service:
             link.begin_batch()
             try:
                 self.send_internals(out, source, x, t, t_s)
+            except (OverflowError, ValueError, struct.error) as e:  # never fails a step
+                self.counters["telemetry_errors"] += 1
+                log.debug("internals: %s", e)
             finally:
                 link.end_batch()
+
+    def setpoint_from(self, U: np.ndarray, xs: np.ndarray, out=None):
+        """The SET_ATTITUDE_TARGET for the plan U from the state xs (the state when it takes
+        effect). A torque preset needs the step's output ``out`` (its model prediction); None
+        without one."""
+        thrust_n = float(U[0] + self.ctrl.trim[0])
+        if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
+            # feed-forward: the rate at which the planned attitude setpoint moves (what
+            # ArduPilot takes the rates for; PX4 ignores them beside an attitude)
+            phi, theta, r_sp = float(U[1]), float(U[2]), float(U[3])
+            if len(U) >= 8:
+                p_ff, q_ff = (float(U[5]) - phi) * self.inv_ts, (float(U[6]) - theta) * self.inv_ts
+            else:
+                p_ff = q_ff = 0.0
+            return self.builder.build_from(phi, theta, float(xs[11]) + r_sp * self.inv_yaw_p,
+                                           p_ff, q_ff, r_sp, thrust_n)
+        if out is None:
+            return None
+        prob = out.solution.problem
+        x_next = out.predicted_next(xs, 1, U)
+        self.x_model = x_next
+        lead = self.scfg.setpoint.lead_steps
+        x_pred = x_next if lead == 1 else out.predicted_next(xs, min(lead, prob.P), U)
+        return self.builder.build(x_pred, thrust_n)
+
+    def delay_s(self) -> float:
+        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one."""
+        d = self.scfg.delay
+        if d.mode == "fixed":
+            return d.fixed_s
+        return self.delay.delay_s if self.delay.loop_s is not None else d.fixed_s
+
+    def coast(self, now: float) -> None:
+        """Engaged, and the state due has not come: the plan's input for that period (rule 2
+        of the engagement: a gap shorter than the stale window is flown through on the plan,
+        not held)."""
+        if self.last_ctrl_wall is None or self.ctrl.plan is None:
+            return
+        if now - self.last_ctrl_wall < (1.5 + self.coasted) * self.ts:
+            return
+        self.coasted += 1
+        x = self.state.x
+        u = self.ctrl.coast(self.last_ctrl_t + self.coasted * self.ts, self.delay_s())
+        if u is None or x is None:
+            return
+        j = self.coasted
+        U = self.ctrl.plan[4 * j:]
+        try:
+            sp = self.setpoint_from(U, x)
+        except NonFiniteSetpoint:
+            return
+        if sp is None:
+            return
+        self.send_setpoint(sp, now, None)
+        self.counters["coasted"] += 1
 
     def send_setpoint(self, sp, t_rx: float, t_s) -> None:
         t_boot = int((time.perf_counter() - self.t_start) * 1000) & 0xFFFFFFFF
@@ -482,8 +554,8 @@ class Service:
         lat = (time.perf_counter() - t_rx) * 1e6
         self.last_latency_us = lat
         if t_s is not None:
-            self.latency_us.append(lat)
-            self.latency_cpu_us.append((time.thread_time() - self.link.last_rx_cpu) * 1e6)
+            self.latency.add(lat)
+            self.latency_cpu.add((time.thread_time() - self.link.last_rx_cpu) * 1e6)
         self.counters["setpoints"] += 1
 
     def send_internals(self, out, source: str, x: np.ndarray, t: float, t_s: float) -> None:
@@ -521,6 +593,8 @@ class Service:
         self.npe_k += 1
         if self.npe_k >= NPE_EVERY:
             self.npe_k = 0
+            nv(t_ms, B_DELAY, float(self.delay.loop_s * 1000.0) if self.delay.loop_s is not None
+               else -1.0)
             ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
             verts = np.vstack([np.array(self.ref_hist), ahead])
             self.last_npe = polyline_distance(x[:3], verts)
@@ -531,87 +605,53 @@ class Service:
         if now >= self.next_hb:
             self.next_hb = now + 1.0
             self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0, MAV_STATE[self.phase])
+                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                         MAV_STATE[self.phase])
             if self.phase != ENGAGED:
                 self.send_fs()
         self.notifier.watchdog()
         self.commands.tick(now)
-        ecfg = self.scfg.engage
-        hb_ok = self.ap_last_hb is not None and now - self.ap_last_hb < self.scfg.link.heartbeat_timeout_s
-        fresh = self.state.last_fresh_wall is not None and now - self.state.last_fresh_wall <= self.stale_s
-        ph = self.phase
-        if ph in (PRIMING, ENGAGED):
-            if not fresh:
-                age = (now - self.state.last_fresh_wall) * 1000 if self.state.last_fresh_wall else 0
-                self.set_phase(STALE, f"state stale {age:.0f} ms, setpoints stopped",
-                               mavlink.MAV_SEVERITY_CRITICAL)
-                self.counters["stale_events"] += 1
-            elif not hb_ok:
-                self.set_phase(IDLE, "autopilot heartbeat lost", mavlink.MAV_SEVERITY_CRITICAL)
-            elif not self.ap_armed and not (ecfg.auto_engage and ecfg.arm):
-                self.set_phase(IDLE, "vehicle disarmed")
-        elif ph == STALE:
-            if fresh and now - self.phase_since > 2 * self.stale_s:
-                self.set_phase(IDLE, "state is back; re-engage needed")
-        elif ph == OVERRIDE:
-            if now - self.phase_since >= ecfg.override_holdoff_s:
-                self.set_phase(IDLE, "override hold-off over")
-        if self.phase == IDLE:
-            self._maybe_prime(now)
-        if self.phase == PRIMING and ecfg.auto_engage and not self.auto_suppressed:
-            self._auto_engage(now)
+        eng = self.eng
+        if eng.phase == Phase.ENGAGED:
+            loop = self.delay.loop_s
+            if self.scfg.delay.mode == "measured" and loop is not None and loop > self.scfg.delay.max_s:
+                self.counters["delay_failsafes"] += 1
+                eng.fault(now, f"loop delay {loop * 1000:.0f} ms > {self.scfg.delay.max_s * 1000:.0f} ms")
+            else:
+                self.coast(now)
+        eng.on_tick(now)
+        self.announce()
         if now >= self.next_rate_check:
             self.next_rate_check = now + 5.0
             rate = self.state.rate_hz()
             if rate is not None and rate < 0.8 / self.ts:
                 self.counters["slow_state_rate"] += 1
                 log.warning("state rate %.1f Hz in vehicle time, below the control rate %.0f Hz: "
-                            "the MPC's model assumes %.0f ms steps", rate, 1 / self.ts, self.ts * 1e3)
+                            "states are lost or the stream is slow", rate, 1 / self.ts)
                 self.statustext(f"roam-mav: state {rate:.0f} Hz < {1 / self.ts:.0f} Hz",
                                 mavlink.MAV_SEVERITY_WARNING)
+        if self.tlog is not None:
+            self.tlog.flush_if_due()
+        if now >= self.next_summary:
+            self.next_summary = now + self.scfg.logging.summary_every_s
+            self.write_summary()
         if now >= self.next_status:
             self.next_status = now + self.scfg.logging.status_every_s
             log.info(self.status_line())
 
-    def _maybe_prime(self, now: float) -> None:
-        ecfg = self.scfg.engage
-        hb_ok = self.ap_last_hb is not None and now - self.ap_last_hb < self.scfg.link.heartbeat_timeout_s
-        fresh = self.state.last_fresh_wall is not None and now - self.state.last_fresh_wall <= self.stale_s
-        if hb_ok and fresh and (self.ap_armed or (ecfg.auto_engage and ecfg.arm)):
-            self.pilot_engage_edge = False
-            self.set_phase(PRIMING, "streaming, waiting for " + self.ap.engage_mode_name +
-                           (" (auto)" if ecfg.auto_engage and not self.auto_suppressed else ""))
-
-    def _auto_engage(self, now: float) -> None:
-        ecfg = self.scfg.engage
-        if self.prime_since is None or (self.state.t_s or 0.0) - self.prime_since < ecfg.prime_s:
-            return
-        if not self.ap_armed:
-            if ecfg.arm and not self.commands.pending("arm"):
-                self.commands.push(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
-            return
-        pos = self.state.position_ned()
-        if ecfg.min_altitude_m > 0 and (pos is None or -pos[2] < ecfg.min_altitude_m):
-            return
-        x = self.state.x
-        if x is None or float(np.linalg.norm(x[3:6])) > ecfg.max_speed_m_s:
-            return  # e.g. still climbing in the takeoff
-        if self.ap_engaged_mode:
-            return  # granted: the next state engages
-        if now - self.last_mode_request >= ecfg.mode_request_interval_s:
-            self.last_mode_request = now
-            p1, p2 = self.ap.set_mode_params()
-            self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2), "set mode " + self.ap.engage_mode_name)
-
     def status_line(self) -> str:
-        lat = self.latency_us[-500:]
+        lat = list(self.latency.recent)
         lat_s = (f"latency med {np.median(lat):.0f} us p99 {np.percentile(lat, 99):.0f} us"
                  if lat else "latency -")
         c = self.link.counters
+        loop = self.delay.loop_s
+        sc = self.state.counters
         return (f"status {self.phase} mode {self.ap_mode} {'armed' if self.ap_armed else 'disarmed'} "
-                f"setpoints {self.counters['setpoints']} {lat_s} npe "
-                f"{getattr(self, 'last_npe', float('nan')):.3f} m foreign {c['foreign']} "
+                f"setpoints {self.counters['setpoints']} {lat_s} npe {self.last_npe:.3f} m "
+                f"delay {'-' if loop is None else f'{loop * 1000:.0f} ms'} "
+                f"coasted {self.counters['coasted']} foreign {c['foreign']} "
                 f"bad {c['bad_data']} unsigned {c['unsigned_dropped']} "
+                f"rejected {sc['implausible'] + sc['gated']} "
                 f"fallbacks {self.counters['fallback_shift'] + self.counters['fallback_unconstrained']} "
                 f"deadline {self.counters['deadline_miss']} errors {self.counters['step_errors']}")
 
@@ -639,12 +679,13 @@ class Service:
                         except Reboot as e:
                             self.counters["reboots"] += 1
                             self.state.reset()
-                            self.set_phase(IDLE, f"autopilot reboot ({e})", mavlink.MAV_SEVERITY_CRITICAL)
+                            self.eng.on_reboot(t_rx, str(e))
+                            self.announce()
                         except Exception:
                             self.counters["dispatch_errors"] += 1
                             log.exception("handling %s failed", m.get_type())
                 if now >= self.next_tick:
-                    self.next_tick = now + 0.01
+                    self.next_tick = now + 0.005
                     try:
                         self.tick(now)
                     except Exception:
@@ -653,15 +694,16 @@ class Service:
                 if t_end is not None and now > t_end:
                     break
                 if got is None:
-                    link.wait(max(0.0, min(self.next_tick - now, 0.01)))
+                    link.wait(max(0.0, min(self.next_tick - now, 0.005)))
         finally:
             self.shutdown()
         return 0
 
     def shutdown(self) -> None:
-        if self.phase == STOPPED:
+        if self.eng.phase == Phase.STOPPED:
             return
-        self.set_phase(STOPPED, "service stopping", mavlink.MAV_SEVERITY_WARNING)
+        self.eng.stop(time.perf_counter())
+        self.announce()
         self.notifier.stopping()
         try:
             self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
@@ -669,36 +711,45 @@ class Service:
                                          mavlink.MAV_STATE_POWEROFF)
         except Exception:
             pass
-        summary = self.summary()
         log.info(self.status_line())
         if self.tlog is not None:
             self.tlog.close()
-        try:
-            p = self.log_dir / f"{Path(self.tlog_paths[-1]).stem}.summary.json"
-            p.write_text(json.dumps(summary, indent=1))
-        except OSError as e:
-            log.warning("summary: %s", e)
+        self.write_summary()
         log.info("stopped; tlogs: %s", ", ".join(self.tlog_paths))
         self.link.close()
 
+    def write_summary(self) -> None:
+        """``<tlog>.summary.json`` beside the current tlog, replaced atomically: written as
+        the flight goes (every ``logging.summary_every_s``) and at exit, so a killed service
+        leaves one."""
+        try:
+            p = self.log_dir / f"{Path(self.tlog_paths[-1]).stem}.summary.json"
+            tmp = p.with_suffix(".json.tmp")
+            tmp.write_text(json.dumps(self.summary(), indent=1))
+            os.replace(tmp, p)
+        except OSError as e:
+            self.counters["summary_errors"] += 1
+            log.warning("summary: %s", e)
+
     def summary(self) -> dict:
-        lat = np.asarray(self.latency_us)
-        lat_cpu = np.asarray(self.latency_cpu_us)
         wall = time.perf_counter() - getattr(self, "t_wall0", self.t_start)
         cpu = time.process_time() - getattr(self, "t_cpu0", 0.0)
+        loop = self.delay.loop_s
         return {
             "controller": self.which,
+            "phase": self.phase,
             "tlogs": self.tlog_paths,
             "setpoints": self.counters["setpoints"],
             "engaged_setpoints": self.engaged_setpoints,
-            "loop_latency_us": ({"median": float(np.median(lat)), "p99": float(np.percentile(lat, 99)),
-                                 "max": float(lat.max()), "n": int(lat.size)} if lat.size else None),
-            "loop_latency_cpu_us": ({"median": float(np.median(lat_cpu)),
-                                     "p99": float(np.percentile(lat_cpu, 99)),
-                                     "max": float(lat_cpu.max())} if lat_cpu.size else None),
+            "engaged_s": self.engaged_time_s,
+            "loop_latency_us": self.latency.summary(),
+            "loop_latency_cpu_us": self.latency_cpu.summary(),
+            "loop_delay_ms": None if loop is None else loop * 1000.0,
+            "delay_compensated_periods": self.delay.periods,
             "cpu_s": cpu, "wall_s": wall, "cpu_fraction": cpu / wall if wall > 0 else None,
             "counters": dict(self.counters), "link": dict(self.link.counters),
             "state": dict(self.state.counters),
+            "controller_gaps": {"gaps": self.ctrl.gaps, "resyncs": self.ctrl.resyncs},
         }
 
 
