@@ -25,6 +25,7 @@ from .controller import Controller
 from .metrics import percentile_summary
 from .observers import AstSmo, KalmanDisturbanceObserver
 from .paths import make_path
+from .service import faultbench
 from .sim import simulate
 
 
@@ -119,7 +120,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--skip-warmstart", action="store_true", help="skip the warm-start section")
     ap.add_argument("--quick", action="store_true", help="fewer samples (for a smoke run)")
     ap.add_argument("--json", help="write the figures as JSON here")
+    faultbench.add_arguments(ap)
     a = ap.parse_args(argv)
+    rc = faultbench.dispatch(a, ap)  # --suite faults: roam_mav/service/faultbench.py
+    if rc is not None:
+        return rc
     if a.quick:
         a.repeats, a.duration = 1, min(a.duration, 4.0)
     t0 = time.perf_counter()
