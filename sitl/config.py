@@ -234,6 +234,24 @@ class TimingConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class SigningConfig:
+    """MAVLink 2 signing on every link (roam_mav.mavsign, the service's implementation)."""
+    key_file: str = field("", doc="32-byte key (raw, or 64 hex digits), mode 0600; relative to "
+                          "this file")
+    passphrase: str = field("", doc="or a passphrase, key = SHA-256(passphrase) as MAVProxy")
+    require_signed: bool = field(False, doc="drop unsigned incoming frames (counted); frames with "
+                                 "a wrong signature or an old timestamp are always dropped")
+    link_id: int = field(0, doc="signing link id of the first link; link i signs as link_id + i",
+                         min=0, max=255)
+
+    def __post_init__(self):
+        if self.key_file and self.passphrase:
+            raise ConfigError("passphrase", "give key_file or passphrase, not both")
+        if self.require_signed and not (self.key_file or self.passphrase):
+            raise ConfigError("require_signed", "needs a key_file or passphrase")
+
+
+@dataclass(frozen=True, kw_only=True)
 class SitlConfig:
     vehicle: SitlVehicleConfig = field(SitlVehicleConfig, doc="airframe")
     disturbance: DisturbanceConfig = field(DisturbanceConfig, doc="external disturbance "
@@ -247,6 +265,7 @@ class SitlConfig:
     telemetry: TelemetryConfig = field(TelemetryConfig, doc="stream rates")
     faults: FaultConfig = field(FaultConfig, doc="fault injection")
     timing: TimingConfig = field(TimingConfig, doc="time stepping")
+    signing: SigningConfig = field(SigningConfig, doc="MAVLink 2 signing (off without a key)")
     links: tuple[str, ...] = field(("udpout:127.0.0.1:14540", "udpout:127.0.0.1:14550"),
                                    doc="pymavlink connection strings (companion, ground station)")
     seed: int = field(0, doc="seed of disturbance noise, turbulence, sensor noise and link faults",

@@ -18,6 +18,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
+from roam_mav import mavsign  # noqa: E402
 from roam_mav.mavwire import split_frames  # noqa: E402
 
 from .config import LinkFaultConfig  # noqa: E402
@@ -38,9 +39,24 @@ class _FaultyWriter:
         self.link._out(bytes(buf))
 
 
+class _SigningWriter:
+    """Stands in for ``mav.file`` on a signed link: signs each packed frame
+    (:mod:`roam_mav.mavsign`), then hands it on (to the faults, or the connection)."""
+
+    def __init__(self, inner, signer: mavsign.Signer):
+        self.inner = inner
+        self.signer = signer
+
+    def write(self, buf: bytes) -> None:
+        frame = bytes(buf)
+        self.inner.write(self.signer.sign(frame) if frame[0] == 0xFD else frame)
+
+
 class Link:
     def __init__(self, url: str, index: int, system_id: int, component_id: int,
-                 faults: LinkFaultConfig, seed: int, clock):
+                 faults: LinkFaultConfig, seed: int, clock, signing: tuple | None = None):
+        """``signing``: (key, require_signed, link_id) or None: everything sent is signed,
+        everything received verified before it is decoded (HMAC first, then the timestamp)."""
         self.url = url
         self.index = index
         self.faults = faults
@@ -53,6 +69,13 @@ class Link:
                                                         faults.delay_s, faults.jitter_s))
         if self.faulty:
             self.conn.mav.file = _FaultyWriter(self)
+        self.verifier = None
+        self.require_signed = False
+        if signing is not None:
+            key, self.require_signed, link_id = signing
+            self.verifier = mavsign.Verifier(key)
+            signer = mavsign.Signer(key, link_id, crc_extra=mavsign.crc_extras(mavutil.mavlink))
+            self.conn.mav.file = _SigningWriter(self.conn.mav.file, signer)
         self._out_q: list = []     # (release_t, n, bytes)
         self._in_q: list = []      # (release_t, n, msg)
         self._held_out: bytes | None = None
@@ -124,7 +147,11 @@ class Link:
         try:
             if self._datagrams:
                 return self._recv_datagram()
-            return self.conn.recv_msg()
+            msg = self.conn.recv_msg()
+            if (msg is not None and self.verifier is not None and msg.get_type() != "BAD_DATA"
+                    and not self._verified(bytes(msg.get_msgbuf()))):
+                return None
+            return msg
         except Exception:  # noqa: BLE001 - garbage on a link must never stop the vehicle
             self.stats["bad_data"] += 1
             return None
@@ -149,6 +176,14 @@ class Link:
                     if not keep:
                         continue
                     data = b"".join(keep)
+                if self.verifier is not None:  # signed: verified before anything decodes them
+                    keep = [f for f in keep if self._verified(f)]
+                    if not keep:
+                        continue
+                    data = b"".join(keep)
+            elif self.verifier is not None:
+                self.stats["bad_data"] += 1  # not whole frames: nothing that could be verified
+                continue
             msgs = mav.parse_buffer(data) or []
             if not msgs:
                 self.stats["bad_data"] += 1  # a datagram without one complete frame
@@ -156,6 +191,20 @@ class Link:
                 self.conn.post_message(m)
             self._pending = msgs
         return self._pending.pop(0)
+
+    def _verified(self, frame: bytes) -> bool:
+        """A signed frame that passes :meth:`roam_mav.mavsign.Verifier.check`, or an unsigned
+        one on a link that does not require signing; refusals are counted in ``stats``."""
+        if frame[0] == 0xFD and frame[2] & mavsign.SIGNED:
+            r = self.verifier.check(frame)
+            if r is mavsign.OK:
+                return True
+        else:
+            if not self.require_signed:
+                return True
+            r = "unsigned_dropped"
+        self.stats[r] = self.stats.get(r, 0) + 1
+        return False
 
     def recv(self):
         """The next incoming message after faults, or None. BAD_DATA is counted and dropped."""

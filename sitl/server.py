@@ -39,6 +39,17 @@ CMD_TAKEOFF, CMD_LAND, CMD_DO_SET_MODE, CMD_ARM = 22, 21, 176, 400
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
 
 
+def signing_key(cfg: SitlConfig) -> bytes | None:
+    """The ``[signing]`` key (the service's key rules, roam_mav.service.keys), or None."""
+    if not (cfg.signing.key_file or cfg.signing.passphrase):
+        return None
+    from pathlib import Path
+
+    from roam_mav.service.keys import load_signing_key
+    return load_signing_key(cfg.signing, cfg.source or None,
+                            Path(cfg.source).parent if cfg.source else None)
+
+
 class SitlServer:
     def __init__(self, cfg: SitlConfig, links: list[str] | None = None, lockstep: bool = False,
                  speed: float = 1.0, seed: int | None = None, log=print):
@@ -54,10 +65,13 @@ class SitlServer:
         self.compid = cfg.autopilot.component_id
         urls = list(links) if links else list(cfg.links)
         check_fault_links(cfg.faults.link, len(urls))
+        key = signing_key(cfg)
         self.links: list[Link] = []
         for i, url in enumerate(urls):
+            sig = None if key is None else (key, cfg.signing.require_signed,
+                                            min(255, cfg.signing.link_id + i))
             self.links.append(Link(url, i, self.sysid, self.compid, cfg.faults.link, self.seed,
-                                   clock=lambda: self.vehicle.t))
+                                   clock=lambda: self.vehicle.t, signing=sig))
         self.streams = [tm.Streams(cfg.telemetry) for _ in self.links]
         self.period_us = int(round(cfg.timing.lockstep_period_s * 1e6))
         self.stop = False
@@ -266,6 +280,9 @@ class SitlServer:
                  f"thrust / {c.vehicle.thrust_max_n} N)")
         for link in self.links:
             self.log(f"roam-sitl: link {link.index}: {link.url}")
+        if c.signing.key_file or c.signing.passphrase:
+            self.log("roam-sitl: MAVLink 2 signing: everything sent is signed; unsigned frames "
+                     + ("dropped" if c.signing.require_signed else "accepted"))
 
     def step_lockstep(self) -> bool:
         """Wait for one fresh setpoint (or the timeout), advance one period, send telemetry."""

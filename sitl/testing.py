@@ -24,9 +24,13 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 class Client:
-    def __init__(self, system_id: int = 1, component_id: int = 191):
+    def __init__(self, system_id: int = 1, component_id: int = 191, signing_key: bytes | None = None):
+        """``signing_key``: sign everything sent and accept only frames signed with it
+        (pymavlink's own signing: the SITL and the service verify it with roam_mav.mavsign)."""
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=system_id,
                                                source_component=component_id)
+        if signing_key is not None:
+            self.conn.setup_signing(signing_key, sign_outgoing=True)
         self.port = self.conn.port.getsockname()[1]
         self.last: dict = {}
         self.counts: dict = defaultdict(int)

@@ -516,3 +516,44 @@ def test_link_fault_selection_is_validated_naming_the_key():
     r = subprocess.run([sys.executable, "-m", "sitl.main", "--link", "udpout:127.0.0.1:9", "--set",
                         "faults.link.links=[1]"], cwd=ROOT, capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "faults.link.links" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_signed_links_sign_everything_and_refuse_unsigned_wrong_and_forged_frames():
+    """[signing] with require_signed: the SITL signs with roam_mav.mavsign, a pymavlink client
+    with the key accepts every frame, and commands that are unsigned, signed with another key,
+    or forged a day ahead with a wrong HMAC get no ACK; the genuine one after them does."""
+    import hashlib
+
+    from roam_mav import mavsign
+
+    ml = mavutil.mavlink
+    key = hashlib.sha256(b"sitl-test").digest()
+    c = Client(255, 190, signing_key=key)
+    p = SitlProcess(c, "--set", 'signing.passphrase="sitl-test"', "--set", "signing.require_signed=true")
+    try:
+        c.wait(lambda: "HEARTBEAT" in c.last and "LOCAL_POSITION_NED" in c.last, 15, "signed telemetry")
+        assert c.last["HEARTBEAT"].get_msgbuf()[2] & mavsign.SIGNED
+        assert c.mav.signing.goodsig_count > 0 and c.mav.signing.badsig_count == 0
+        plain = ml.MAVLink(None, 255, 190)
+        other = ml.MAVLink(None, 255, 190)
+        other.signing.secret_key, other.signing.sign_outgoing = bytes(31) + b"\1", True
+        other.signing.timestamp = mavsign.now_timestamp()
+        forged = bytearray(c.mav.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(c.mav))
+        ts = mavsign.frame_timestamp(bytes(forged)) + 86400 * mavsign.UNITS_PER_S
+        forged[-12:-6] = ts.to_bytes(6, "little")
+        forged[-6:] = bytes(6)
+        for buf in (plain.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(plain),
+                    other.command_long_encode(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0).pack(other),
+                    bytes(forged)):
+            c.conn.write(buf)
+        c.pump(0.5)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:
+            c.pump(0.05)
+        assert not c.acks
+        ack = c.command(400, 1)  # genuine, after the forged future frame
+        assert ack.result == ACCEPTED
+    finally:
+        p.close()
+        c.close()
+    assert "MAVLink 2 signing" in p.output
