@@ -4,6 +4,8 @@ Children are always stopped (the Flight context)."""
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import time
 
@@ -36,7 +38,9 @@ def test_paper_path_roam_within_reproduce_and_better_than_baseline(flights):
 
 
 def test_kill_triggers_offboard_loss_and_a_restart_reengages(tmp_path):
-    with Flight("roam", tmp_path / "kill") as f:
+    """Signed: SITL, service and ground station sign everything and require signed frames;
+    the restarted service starts from the signing timestamps the killed one persisted."""
+    with Flight("roam", tmp_path / "kill", signing_key=os.urandom(32)) as f:
         f.start()
         f.takeoff()
         f.wait_engaged()
@@ -54,6 +58,21 @@ def test_kill_triggers_offboard_loss_and_a_restart_reengages(tmp_path):
         f.fly(1.0)
         assert gcs.offboard() and gcs.sim_t > t0
         assert f.stop_service() == 0  # SIGTERM: clean exit
+        log = f.svc.output()
+        tlog = f.tlog()
+    assert "signing timestamps:" in log and "(1 streams)" in log  # the killed run's, reloaded
+    assert "MAVLink 2 signing" in f.sitl.output()
+    summary = json.loads(tlog.with_name(f"{tlog.stem}.summary.json").read_text())
+    assert summary["link"].get("bad_signature", 0) == 0 and summary["link"].get("unsigned_dropped", 0) == 0
+    # every frame in the restarted service's tlog, both directions, is signed
+    from pymavlink import mavutil
+
+    m = mavutil.mavlink_connection(str(tlog))
+    n = 0
+    while (msg := m.recv_msg()) is not None:
+        assert msg.get_msgbuf()[2] & 1, msg.get_type()
+        n += 1
+    assert n > 100
 
 
 def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):

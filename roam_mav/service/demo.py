@@ -86,8 +86,8 @@ class Gcs(Client):
     """The ground station end of the SITL's second link (a :class:`sitl.testing.Client` as
     system 255, component 190): the vehicle's heartbeat, sim time and position."""
 
-    def __init__(self):
-        super().__init__(255, 190)
+    def __init__(self, signing_key: bytes | None = None):
+        super().__init__(255, 190, signing_key=signing_key)
         self.hb = None
         self.sim_t = 0.0
         self.pos = None
@@ -114,11 +114,16 @@ class Gcs(Client):
 class Flight:
     """SITL + service + this ground station, as separate processes over loopback UDP.
     ``with Flight(...) as f: f.start(); f.takeoff(); f.wait_engaged(); f.fly(10)``; leaving
-    the block stops everything (SIGTERM, then kill)."""
+    the block stops everything (SIGTERM, then kill).
+
+    ``signing_key`` (32 bytes): all three sign everything and require signed frames: the key
+    goes into ``run_dir/signing.key`` (mode 0600), the SITL gets ``[signing]`` through
+    ``--set``, the service a config file on top of ``service_config``, the ground station
+    pymavlink's signing."""
 
     def __init__(self, controller: str, run_dir: Path, seed: int = 0, sitl_config: str | None = None,
                  service_config: str | None = None, extra_service=(), extra_sitl=(),
-                 lockstep: bool = True, nice: int = 0):
+                 lockstep: bool = True, nice: int = 0, signing_key: bytes | None = None):
         self.controller = controller
         self.lockstep = lockstep
         self.nice = nice
@@ -126,16 +131,30 @@ class Flight:
         self.log_dir = self.run_dir / "tlogs"
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.port = free_udp_port()
-        self.gcs = Gcs()
+        self.gcs = Gcs(signing_key)
         self.seed = seed
         self.sitl_config = sitl_config
         self.service_config = service_config or str(ROOT / "configs" / "service_demo.toml")
         self.extra_service = list(extra_service)
         self.extra_sitl = list(extra_sitl)
+        if signing_key is not None:
+            self._signed(signing_key)
         self.svc: Proc | None = None
         self.sitl: Proc | None = None
         self.n_services = 0
         self.t_engage_sim = None
+
+    def _signed(self, key: bytes) -> None:
+        key_path = self.run_dir / "signing.key"
+        fd = os.open(key_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+        with os.fdopen(fd, "w") as fh:
+            fh.write(key.hex())
+        svc_cfg = self.run_dir / "service_signed.toml"
+        svc_cfg.write_text(f"base = {json.dumps(str(Path(self.service_config).resolve()))}\n\n"
+                           f"[signing]\nkey_file = {json.dumps(str(key_path))}\nrequire_signed = true\n")
+        self.service_config = str(svc_cfg)
+        self.extra_sitl += ["--set", f"signing.key_file={json.dumps(str(key_path))}",
+                            "--set", "signing.require_signed=true"]
 
     def __enter__(self):
         return self
@@ -220,12 +239,12 @@ class Flight:
 
 def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
         service_config: str | None = None, extra_service=(), extra_sitl=(), quiet: bool = False,
-        lockstep: bool = True, nice: int = 0) -> dict:
+        lockstep: bool = True, nice: int = 0, signing_key: bytes | None = None) -> dict:
     """One flight: take off, engage, fly, stop. Returns the figures and paths."""
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     t_wall0 = time.monotonic()
     with Flight(controller, Path(out_dir) / controller, seed, sitl_config, service_config,
-                extra_service, extra_sitl, lockstep, nice) as f:
+                extra_service, extra_sitl, lockstep, nice, signing_key) as f:
         f.start()
         f.takeoff()
         t_takeoff = time.monotonic()
@@ -319,6 +338,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="run directory (default out/demo/<UTC time>)")
     ap.add_argument("--seed", type=int, default=0, help="SITL seed (disturbance noise)")
     ap.add_argument("--no-in-process", action="store_true", help="skip the in-process comparison")
+    ap.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every link (a fresh "
+                    "random key): SITL, service and ground station sign and require signed frames")
     args = ap.parse_args(argv)
     if not args.duration > 0:
         print("roam-mav demo: --duration must be > 0", file=sys.stderr)
@@ -328,10 +349,12 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     names = ["roam", "baseline"] if args.controller == "both" else [args.controller]
     print(f"roam-mav demo: SITL (lockstep) + service over loopback UDP, paper's path and "
-          f"disturbance, {args.duration:g} s each; run dir {out}", flush=True)
+          f"disturbance, {args.duration:g} s each{', signed' if args.signed else ''}; run dir {out}",
+          flush=True)
     results = {}
     for name in names:
-        r = fly(name, args.duration, out, seed=args.seed)
+        r = fly(name, args.duration, out, seed=args.seed,
+                signing_key=os.urandom(32) if args.signed else None)
         if not args.no_in_process:
             r["in_process"] = in_process(name, args.duration)
         results[name] = r
@@ -340,7 +363,8 @@ def main(argv=None) -> int:
     print()
     for name, r in results.items():
         print(f"  {name} tlog: {r['tlog']}")
-    doc = {"duration_s": args.duration, "seed": args.seed, "run_dir": str(out), "controllers": results}
+    doc = {"duration_s": args.duration, "seed": args.seed, "signed": args.signed, "run_dir": str(out),
+           "controllers": results}
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2))
         print(f"  JSON: {args.json}")
