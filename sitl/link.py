@@ -81,6 +81,8 @@ class Link:
         self._held_out: bytes | None = None
         self._held_in = None
         self._n = 0
+        self.setpoints_arrived = 0  # SET_ATTITUDE_TARGETs put behind a delay (see recv)
+        self.released_delayed = False  # the message recv returned had been delayed
         self.stats = {"sent": 0, "received": 0, "dropped_out": 0, "dropped_in": 0, "bad_data": 0,
                       "ignored": 0}
         self.peers: set[tuple[int, int]] = set()
@@ -211,7 +213,10 @@ class Link:
         while True:
             now = self.clock()
             if self._in_q and self._in_q[0][0] <= now:
-                return heapq.heappop(self._in_q)[2]
+                item = heapq.heappop(self._in_q)
+                self.released_delayed = item[3]
+                return item[2]
+            self.released_delayed = False
             msg = self._recv_raw()
             if msg is None:
                 return None
@@ -236,7 +241,12 @@ class Link:
                 self._held_in = None
             for m in items:
                 self._n += 1
-                heapq.heappush(self._in_q, (now + d, self._n, m))
+                heapq.heappush(self._in_q, (now + d, self._n, m, d > 0))
+            if d > 0 and msg.get_type() == "SET_ATTITUDE_TARGET":
+                # lockstep's clock: a setpoint that arrived drives time even while its delay
+                # holds it back (else sim time would wait for it and the delay would grow);
+                # released, it does not drive time again (released_delayed)
+                self.setpoints_arrived += len(items)
 
     def close(self) -> None:
         try:

@@ -79,6 +79,7 @@ class SitlServer:
         self._last_reject_note = -1e9
         self._last_mode = None
         self.steps = 0
+        self._arrivals_used = 0  # delayed setpoint arrivals that have moved lockstep time
 
     # ------------------------------------------------------------------ output
     def _drain_events(self) -> None:
@@ -248,7 +249,7 @@ class SitlServer:
                     self.vehicle.counters["bad_data"] += 1
                     self.log(f"[{self.vehicle.t:9.3f}] WARNING: ignored {msg.get_type()}: {e!r}")
                     got = False
-                if got:
+                if got and not (self.lockstep and link.released_delayed):
                     fresh = True
                     if stop_on_setpoint:
                         return True
@@ -290,6 +291,10 @@ class SitlServer:
         fresh = False
         while not self.stop:
             if self.poll(stop_on_setpoint=True):
+                fresh = True
+                break
+            if sum(link.setpoints_arrived for link in self.links) > self._arrivals_used:
+                self._arrivals_used += 1  # a delayed setpoint arrived: one period, it acts when due
                 fresh = True
                 break
             now = time.monotonic()

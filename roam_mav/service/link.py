@@ -157,7 +157,7 @@ def decode_state_frame(frame: bytes, signed: bool = False) -> StateMsg | None:
 
 
 # the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
-USED_IDS = frozenset((0, 30, 32, 77, 331))
+USED_IDS = frozenset((0, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
 
 
 OTHER_ADDRESSES_KEPT = 64     # the table of other source addresses (status, logs)

@@ -409,6 +409,8 @@ class Service:
         self.announce()
         if act == NEUTRAL:
             self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None)
+            self.last_ctrl_wall = t_rx
+            self.coasted = 0
             return
         if act != CONTROL:
             return
@@ -517,22 +519,30 @@ class Service:
         return self.delay.delay_s if self.delay.loop_s is not None else d.fixed_s
 
     def coast(self, now: float) -> None:
-        """Engaged, and the state due has not come: the plan's input for that period (rule 2
-        of the engagement: a gap shorter than the stale window is flown through on the plan,
-        not held)."""
-        if self.last_ctrl_wall is None or self.ctrl.plan is None:
-            return
-        if now - self.last_ctrl_wall < (1.5 + self.coasted) * self.ts:
+        """The state due has not come (1.5 periods and more since the last step): engaged, the
+        plan's input for that period (rule 2 of the engagement: a gap shorter than the stale
+        window is flown through on the plan, not held); priming outside the mode, the neutral
+        setpoint again (the stream must not stall: in lockstep nothing moves without it).
+        Within the stale window only."""
+        ph = self.eng.phase
+        last = self.last_ctrl_wall
+        if last is None or now - last < (1.5 + self.coasted) * self.ts:
             return
         self.coasted += 1
         x = self.state.x
-        u = self.ctrl.coast(self.last_ctrl_t + self.coasted * self.ts, self.delay_s())
-        if u is None or x is None:
+        if x is None:
             return
-        j = self.coasted
-        U = self.ctrl.plan[4 * j:]
+        if ph == Phase.PRIMING:
+            if not self.eng.in_mode:
+                self.send_setpoint(self.builder.neutral(float(x[11])), now, None)
+                self.counters["coasted_neutral"] += 1
+            return
+        if self.ctrl.plan is None:
+            return
+        if self.ctrl.coast(self.last_ctrl_t + self.coasted * self.ts, self.delay_s()) is None:
+            return
         try:
-            sp = self.setpoint_from(U, x)
+            sp = self.setpoint_from(self.ctrl.plan[4 * self.coasted:], x)
         except NonFiniteSetpoint:
             return
         if sp is None:
@@ -619,6 +629,8 @@ class Service:
                 eng.fault(now, f"loop delay {loop * 1000:.0f} ms > {self.scfg.delay.max_s * 1000:.0f} ms")
             else:
                 self.coast(now)
+        elif eng.phase == Phase.PRIMING:
+            self.coast(now)
         eng.on_tick(now)
         self.announce()
         if now >= self.next_rate_check:
