@@ -189,16 +189,18 @@ class StateInput:
         self.counters["timeline_candidate"] += 1
         return c
 
-    def _adopt(self) -> None:
-        """The candidate timeline has given enough evidence: it becomes the current one."""
+    def _adopt(self, t_ms: float) -> None:
+        """The candidate timeline has given enough evidence (its state at ``t_ms``): it
+        becomes the current one."""
         c, back = self.cand, self.cand_back
         self.cand = None
         self.main = c
+        self.last_used_ms = t_ms
         self.gate_ref = None
         self.seed_run.clear()
         if back:
             self.counters["reboots"] += 1
-            raise Reboot(f"time_boot went back from {self.last_used_ms:.0f} to {c.last_ms:.0f} ms "
+            raise Reboot(f"time_boot went back to {t_ms:.0f} ms "
                          f"over {self.cfg.evidence} consistent states")
         self.counters["timeline_jumps"] += 1
 
@@ -265,7 +267,7 @@ class StateInput:
             tl.states += 1
             if tl.states < self.cfg.evidence:
                 return
-            self._adopt()  # raises Reboot for a timeline that went back
+            self._adopt(ts)  # raises Reboot for a timeline that went back
         pos, vel = pv
         roll, pitch, yaw, rates = av
         if not self._gate(ts, pos, vel, roll, pitch):
