@@ -150,15 +150,16 @@ def test_the_real_suite_clean_and_20_percent_loss(tmp_path, capsys):
             assert r[k] is not None and math.isfinite(r[k]), (k, r[k])
         assert isinstance(r["stale_events"], int)
         assert r["phases"]["engaged"] >= 1
-        assert 3.0 <= r["engaged_s"] <= 4.5
+        assert 0.0 < r["engaged_s"] <= 4.5  # under loss the service may be engaged for less
         assert r["npe_max_m"] >= r["npe_avg_m"] > 0
     if loss["status"] != "ok":
         assert loss["reason"]
         assert loss["ratio_to_clean"] is None or math.isfinite(loss["ratio_to_clean"])
-        assert f"roam FAILED: {loss['reason'][:40]}" in printed
+        assert f"roam FAILED: {fb.short_reason(loss['reason'])}" in printed
     else:
         assert loss["ratio_to_clean"] == pytest.approx(loss["npe_avg_m"] / clean["npe_avg_m"])
     assert clean["ratio_to_clean"] == 1.0
+    assert 3.5 <= clean["engaged_s"] <= 4.5
     # the fault acted: the service logged every state of the clean flight and about 80 % of
     # them under 20 % loss (LOCAL_POSITION_NED is a packet of its own)
     assert clean["state_delivery"] == 1.0

@@ -370,8 +370,11 @@ def checks(faults_doc: dict) -> dict:
                 c["roam_saturation_ok"] = bool(roam["max_saturation_run_s"] <= SATURATION_RUN_MAX_S)
             if base is not None and roam.get("npe_avg_m") is not None and base.get("npe_avg_m") is not None:
                 c["roam_at_or_below_baseline"] = bool(roam["npe_avg_m"] <= base["npe_avg_m"])
-            if roam.get("status") != "ok":
+            if roam.get("status") != "ok":  # a flight that did not fly through meets nothing
                 c["roam_flight_failed"] = roam.get("reason")
+                for k in ("roam_ratio_ok", "roam_at_or_below_baseline", "roam_saturation_ok"):
+                    if k != "roam_ratio_ok" or fault in RATIO_MAX:
+                        c[k] = False
         out[fault] = c
     return out
 
@@ -396,6 +399,14 @@ def run_suite(faults: list[str], controllers: list[str], duration_s: float, seed
         for ctrl in controllers:
             r = fly_one(ctrl, fault, duration_s, Path(out_dir) / ctrl, seed, lim, links_sel,
                         service_config, engage_timeout_s)
+            if r["status"] != "ok" and _port_race(r["reason"]):
+                # demo.free_udp_port closes the port before the service binds it: another
+                # process on the machine took it. Not a figure of the flight: fly again, once.
+                say(f"  {fault:<12} {ctrl:<9} port taken before the service bound it; again")
+                again = fly_one(ctrl, fault, duration_s, Path(out_dir) / f"{ctrl}-again", seed, lim,
+                                links_sel, service_config, engage_timeout_s)
+                again["retried_after"] = r["reason"]
+                r = again
             doc["faults"][fault][ctrl] = r
             clean = doc["faults"]["clean"].get(ctrl, {}).get("npe_avg_m")
             r["ratio_to_clean"] = (r["npe_avg_m"] / clean if r["npe_avg_m"] is not None and clean
@@ -409,8 +420,22 @@ def run_suite(faults: list[str], controllers: list[str], duration_s: float, seed
     return doc
 
 
+def _port_race(reason: str | None) -> bool:
+    return bool(reason) and reason.startswith("start:") and "Address already in use" in reason
+
+
 def _f(v, nd: int) -> str:
     return "-" if v is None else f"{v:.{nd}f}"
+
+
+def short_reason(reason: str | None, n: int = 90) -> str:
+    """A failure reason for the table: its first line, without the list of recent STATUSTEXTs
+    (the JSON keeps the whole reason)."""
+    lines = [ln.strip() for ln in (reason or "").strip().splitlines() if ln.strip()]
+    text = lines[0].split(": [", 1)[0] if lines else ""
+    if text.endswith(":") and len(lines) > 1:  # e.g. "service exited:" + a traceback
+        text += " " + lines[-1]
+    return text if len(text) <= n else text[:n - 3] + "..."
 
 
 def table(doc: dict) -> str:
@@ -441,17 +466,17 @@ def table(doc: dict) -> str:
             if odd:
                 notes.append(f"{c} phases: {', '.join(odd)}")
             if r["status"] != "ok":
-                notes.append(f"{c} FAILED: {r['reason']}".replace("\n", " ")[:160])
+                notes.append(f"{c} FAILED: {short_reason(r['reason'])}")
         if len(ctrls) == 2:
             a, b = rs.get("roam", {}).get("npe_avg_m"), rs.get("baseline", {}).get("npe_avg_m")
             row.append(_f(a / b, 2) if a is not None and b else "-")
         ck = doc.get("checks", {}).get(fault, {})
         fails = []
-        if ck.get("roam_ratio_ok") is False:
+        if ck.get("roam_ratio_ok") is False and not ck.get("roam_flight_failed"):
             fails.append(f"roam x clean > {ck['roam_ratio_max']:g}")
-        if ck.get("roam_at_or_below_baseline") is False:
+        if ck.get("roam_at_or_below_baseline") is False and not ck.get("roam_flight_failed"):
             fails.append("roam > baseline")
-        if ck.get("roam_saturation_ok") is False:
+        if ck.get("roam_saturation_ok") is False and not ck.get("roam_flight_failed"):
             fails.append(f"roam at a limit > {SATURATION_RUN_MAX_S:g} s")
         row.append("; ".join(fails + notes) or "ok")
         rows.append(row)
