@@ -82,7 +82,8 @@ def flood(tmp_path: Path, n_junk: int = 6000, per_step: int = 30, quiet: bool = 
     """The service engaged on a hover; 100 steps, then ``n_junk`` datagrams from fresh source
     ports (``per_step`` before each state), then 100 more steps. The step latency median of
     each phase from the service's own figures (the RM_STEPUS it sends), and what the junk
-    ports received."""
+    ports received. The junk sockets are opened before the first phase (the test runs in the
+    service's process: its own work must be the same in every phase) and each sends once."""
     r = Running(tmp_path)
     peer = Peer(r.port)
     spoofer = Peer(r.port)  # only packs frames: they go out through the junk sockets
@@ -90,26 +91,33 @@ def flood(tmp_path: Path, n_junk: int = 6000, per_step: int = 30, quiet: bool = 
     missed = 0
     wrong_state = 0
     try:
+        for _ in range(n_junk):
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.bind(("127.0.0.1", 0))
+            s.setblocking(False)
+            socks.append(s)
         bring_to_engaged(peer, r.svc)
         for _ in range(20):
             peer.step(pos=HOME)
+        sent = 0
 
         def phase(n, junk):
-            nonlocal missed, wrong_state
-            i0 = len(peer.msgs)
+            nonlocal missed, wrong_state, sent
+            lat = []
             for _ in range(n):
-                for _ in range(junk):
-                    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                    s.bind(("127.0.0.1", 0))
-                    s.setblocking(False)
-                    s.sendto(_junk(len(socks), spoofer, peer.t_ms + 10), ("127.0.0.1", r.port))
-                    socks.append(s)
+                for _ in range(min(junk, n_junk - sent)):
+                    socks[sent].sendto(_junk(sent, spoofer, peer.t_ms + 10), ("127.0.0.1", r.port))
+                    sent += 1
                 if peer.step(pos=HOME) is None:
                     missed += 1
                 if not np.allclose(r.svc.state.x[:3], (0.0, 0.0, 2.0)):  # ENU of HOME
                     wrong_state += 1
+                lat += step_us(peer, 0)
+                peer.msgs.clear()  # (the peer scans its messages on every pump)
             peer.pump(0.05)
-            return float(np.median(step_us(peer, i0)))
+            lat += step_us(peer, 0)
+            peer.msgs.clear()
+            return float(np.median(lat))
 
         before = phase(100, 0)
         during = phase(max(1, n_junk // per_step), per_step)
@@ -123,7 +131,7 @@ def flood(tmp_path: Path, n_junk: int = 6000, per_step: int = 30, quiet: bool = 
             except BlockingIOError:
                 pass
         out = {"latency_median_us": {"before": before, "during": during, "after": after},
-               "junk_datagrams": len(socks), "bytes_to_junk_ports": received,
+               "junk_datagrams": sent, "bytes_to_junk_ports": received,
                "missed_setpoints": missed, "steps_from_a_wrong_state": wrong_state,
                "phase": final_phase, "link": dict(r.svc.link.counters),
                "other_addresses_kept": len(r.svc.link.other_addresses)}
@@ -145,7 +153,7 @@ def flood(tmp_path: Path, n_junk: int = 6000, per_step: int = 30, quiet: bool = 
 def test_junk_from_fresh_ports_costs_little_and_never_becomes_a_destination(tmp_path):
     f = flood(tmp_path)
     assert f["bytes_to_junk_ports"] == 0
-    assert f["link"]["other_address"] >= 6000
+    assert f["junk_datagrams"] == 6000 and f["link"]["other_address"] >= 6000
     assert f["other_addresses_kept"] <= 64
     assert f["missed_setpoints"] == 0 and f["steps_from_a_wrong_state"] == 0
     assert f["phase"] == "engaged"
