@@ -6,8 +6,6 @@ import json
 import os
 import stat
 
-import pytest
-
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
@@ -221,11 +219,11 @@ def test_signed_state_frames_decode_with_struct_after_the_check():
         assert decode_state_frame(bytes(make(plain).pack(plain)), signed=True) is None
 
 
-@pytest.mark.parametrize("n", [1, 1000])
-def test_signed_check_cost_is_small(n):
-    """Not a timing assertion: the check runs n times without error (cost printed)."""
+def test_signed_check_cost_is_printed():
+    """Not a timing assertion: 1000 checks, the cost per frame printed (pytest -s)."""
     import time
 
+    n = 1000
     src = pymav_signer()
     frames = [bytes(src.attitude_encode(k, 0, 0, 0, 0, 0, 0).pack(src)) for k in range(n)]
     v = mavsign.Verifier(KEY)

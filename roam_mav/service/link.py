@@ -404,9 +404,10 @@ class Link:
         now = time.monotonic()
         if now - self._other_logged >= 10.0:
             self._other_logged = now
-            log.warning("dropped %d datagrams from %d+ addresses that are not the autopilot's "
-                        "(peer %s), last from %s:%d", c["other_address"], len(t),
-                        _addr(self.peer), *addr)
+            # before the autopilot is heard its own telemetry lands here too: info, not warning
+            log.log(logging.INFO if self.peer is None else logging.WARNING,
+                    "dropped %d datagrams from %d+ addresses that are not the autopilot's "
+                    "(peer %s), last from %s:%d", c["other_address"], len(t), _addr(self.peer), *addr)
         return None
 
     def _peer_heartbeat(self, data: bytes) -> list | None:
