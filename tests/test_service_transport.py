@@ -315,6 +315,37 @@ def test_signed_link_locks_only_on_a_signed_heartbeat_and_survives_a_forged_futu
     assert not unsigned.msgs and not wrong.msgs  # they never became destinations
 
 
+def test_signed_link_logs_only_verified_frames(running, tmp_path):
+    """Frames of a type the service does not use, from the autopilot's ids and address, go to
+    the tlog only when their signature checks out; the others are counted."""
+    keyfile = tmp_path / "key"
+    keyfile.write_bytes(KEY)
+    keyfile.chmod(0o600)
+    r = running(overrides={"signing": {"key_file": str(keyfile), "require_signed": True}})
+    peer = Peer(r.port, key=KEY)
+    r.peers.append(peer)
+    unsigned = Peer(r.port)
+    wrong = Peer(r.port, key=bytes(31) + b"\1")
+    r.peers += [unsigned, wrong]
+    unsigned.mav.file = wrong.mav.file = peer.conn  # from the autopilot's address
+    connect(peer, r.svc)
+    for _ in range(5):
+        peer.mav.statustext_send(6, b"GENUINE")
+        unsigned.mav.statustext_send(6, b"UNSIGNED")
+        wrong.mav.statustext_send(6, b"WRONGKEY")
+    peer.pump(0.3)
+    r.stop()
+    c = r.svc.link.counters
+    assert c["unsigned_dropped"] >= 5 and c["bad_signature"] >= 5
+    texts = []
+    for path in (tmp_path / "tlogs").glob("*.tlog"):
+        m = mavutil.mavlink_connection(str(path))
+        while (msg := m.recv_msg()) is not None:
+            if msg.get_type() == "STATUSTEXT" and msg.get_srcComponent() == 1:
+                texts.append(msg.text)
+    assert texts == ["GENUINE"] * 5
+
+
 # --- a Link alone: persistence of the signing timestamps across a restart ---------------------
 def _signed_link(port: int, log_dir: Path, peer: str = "") -> Link:
     return Link(LinkConfig(peer=peer), SigningConfig(passphrase="p", require_signed=True),
