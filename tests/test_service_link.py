@@ -214,13 +214,14 @@ def test_identity_heartbeat_and_stream_requests(running):
         reqs = [c for c in peer.commands if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL]
         assert {int(c.param1) for c in reqs} == {ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
                                                   ML.MAVLINK_MSG_ID_ATTITUDE,
+                                                  ML.MAVLINK_MSG_ID_ODOMETRY,  # state.source redundant
                                                   ML.MAVLINK_MSG_ID_ATTITUDE_TARGET}
         # the state at the control rate, the loop delay's echo at 10 Hz
         assert all(c.param2 == pytest.approx(20000.0 if c.param1 != ML.MAVLINK_MSG_ID_ATTITUDE_TARGET
                                              else 100000.0) for c in reqs)
         assert all((c.target_system, c.target_component) == (1, 1) for c in reqs)
         res = r.svc.commands.results
-        assert sorted(res.values()) == [ML.MAV_RESULT_ACCEPTED] * 3
+        assert sorted(res.values()) == [ML.MAV_RESULT_ACCEPTED] * 4
         # MAVLink 2 on the wire
         assert all(m.get_msgbuf()[0] == 0xFD for m in peer.msgs)
     finally:
@@ -235,9 +236,9 @@ def test_rejected_stream_request_is_reported(running):
     try:
         connect(peer, r.svc)
         t0 = time.monotonic()
-        while len(r.svc.commands.results) < 3 and time.monotonic() - t0 < 3:
+        while len(r.svc.commands.results) < 4 and time.monotonic() - t0 < 4:
             peer.pump(0.05)
-        assert list(r.svc.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 3
+        assert list(r.svc.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 4
     finally:
         r.stop()
         peer.close()

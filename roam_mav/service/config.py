@@ -58,8 +58,11 @@ class AutopilotConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class StateConfig:
-    source: str = field("local_position_ned+attitude", doc="state messages",
-                        choices=("local_position_ned+attitude", "odometry"))
+    source: str = field("redundant", doc="state messages: local_position_ned+attitude, odometry, "
+                        "or redundant (both streams: a state is whichever complete one comes "
+                        "first for a period, so a lost message costs that period only when "
+                        "its twin is lost too)",
+                        choices=("redundant", "local_position_ned+attitude", "odometry"))
     rate_hz: float = field(0.0, doc="SET_MESSAGE_INTERVAL rate of the state messages (0: the "
                            "control rate 1 / mpc.ts_s)", min=0.0)
     stale_periods: float = field(5.0, doc="state older than this many control periods (wall "

@@ -271,7 +271,7 @@ def phase_entries(tlog) -> dict:
 # one flight
 def fly_one(controller: str, fault: str, duration_s: float, out_dir: Path, seed: int,
             lim: Limits, links_selectable: bool, service_config: str | None = None,
-            engage_timeout_s: float = 120.0) -> dict:
+            engage_timeout_s: float = 120.0, lockstep: bool = True) -> dict:
     """One flight of the demo under ``fault``; never raises for a failed flight."""
     from ..analyze.core import analyze_tlog
     from .demo import Flight
@@ -283,7 +283,8 @@ def fly_one(controller: str, fault: str, duration_s: float, out_dir: Path, seed:
     run_dir = Path(out_dir) / fault
     sim_flown = fly_wall = None
     stage = "start"
-    with Flight(controller, run_dir, seed, service_config=service_config, extra_sitl=extra) as f:
+    with Flight(controller, run_dir, seed, service_config=service_config, extra_sitl=extra,
+                lockstep=lockstep) as f:
         try:
             f.start()
             stage = "takeoff"
@@ -381,14 +382,14 @@ def checks(faults_doc: dict) -> dict:
 
 def run_suite(faults: list[str], controllers: list[str], duration_s: float, seed: int,
               out_dir: Path, service_config: str | None = None, say=print,
-              engage_timeout_s: float = 120.0) -> dict:
+              engage_timeout_s: float = 120.0, lockstep: bool = True) -> dict:
     lim = limits_from_config(service_config)
     links_sel = sitl_supports_link_selection()
     if not links_sel:
         say("roam-mav bench --suite faults: WARNING: this SITL has no faults.link.links; the "
             "faults act on every link, the ground station's too")
     doc: dict = {"suite": "faults", "duration_s": duration_s, "seed": seed, "run_dir": str(out_dir),
-                 "engage_timeout_s": engage_timeout_s,
+                 "engage_timeout_s": engage_timeout_s, "lockstep": lockstep,
                  "fault_links": [COMPANION_LINK] if links_sel else "all",
                  "fault_settings": {k: FAULTS[k][0] for k in faults},
                  "limits": lim.to_dict(), "saturation_run_max_s": SATURATION_RUN_MAX_S,
@@ -398,13 +399,13 @@ def run_suite(faults: list[str], controllers: list[str], duration_s: float, seed
         doc["faults"][fault] = {}
         for ctrl in controllers:
             r = fly_one(ctrl, fault, duration_s, Path(out_dir) / ctrl, seed, lim, links_sel,
-                        service_config, engage_timeout_s)
+                        service_config, engage_timeout_s, lockstep)
             if r["status"] != "ok" and _port_race(r["reason"]):
                 # demo.free_udp_port closes the port before the service binds it: another
                 # process on the machine took it. Not a figure of the flight: fly again, once.
                 say(f"  {fault:<12} {ctrl:<9} port taken before the service bound it; again")
                 again = fly_one(ctrl, fault, duration_s, Path(out_dir) / f"{ctrl}-again", seed, lim,
-                                links_sel, service_config, engage_timeout_s)
+                                links_sel, service_config, engage_timeout_s, lockstep)
                 again["retried_after"] = r["reason"]
                 r = again
             doc["faults"][fault][ctrl] = r
@@ -500,6 +501,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     g = ap.add_argument_group("--suite faults (the demo's flight under link faults)")
     ap.add_argument("--suite", choices=("controller", "faults"), default="controller",
                     help="controller: the speed benchmark (default); faults: the fault suite")
+    g.add_argument("--realtime", action="store_true", help="fly the SITL in real time, not in "
+                   "lockstep (link delays are then wall time, as on a real link)")
     g.add_argument("--faults", default=None, help=f"comma-separated, of {', '.join(FAULTS)} "
                    "(default all; clean is always flown)")
     g.add_argument("--controllers", default=None, help="comma-separated, of roam, baseline (default both)")
@@ -545,7 +548,8 @@ def main_from_args(a: argparse.Namespace, ap: argparse.ArgumentParser) -> int:
     print(f"roam-mav bench --suite faults: {', '.join(faults)} x {', '.join(controllers)}, "
           f"{duration:g} s of flight each, seed {a.seed}; run dir {out}", flush=True)
     doc = run_suite(faults, controllers, duration, a.seed, out, a.service_config,
-                    say=lambda s: print(s, flush=True), engage_timeout_s=engage_timeout)
+                    say=lambda s: print(s, flush=True), engage_timeout_s=engage_timeout,
+                    lockstep=not a.realtime)
     print()
     print(table(doc))
     print(f"suite wall time {doc['wall_s']:.0f} s")

@@ -188,7 +188,7 @@ class Service:
         self._prewarm()
         thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
-        self.state = StateInput(scfg.state)
+        self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
         self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
         self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
@@ -333,15 +333,15 @@ class Service:
         mt = m.get_type()
         self.eng.on_autopilot_message(t_rx)  # the link passes the autopilot's messages only
         if mt == "LOCAL_POSITION_NED":
-            if not self.state.odometry:
+            if self.state.pairs:
                 self.state.on_local_position(m)
                 self._maybe_step(t_rx)
         elif mt == "ATTITUDE":
-            if not self.state.odometry:
+            if self.state.pairs:
                 self.state.on_attitude(m)
                 self._maybe_step(t_rx)
         elif mt == "ODOMETRY":
-            if self.state.odometry:
+            if self.state.odometry_too:
                 self.state.on_odometry(m)
                 self._maybe_step(t_rx)
         elif mt == "HEARTBEAT":
@@ -383,8 +383,9 @@ class Service:
     def request_streams(self) -> None:
         rate = self.scfg.state.rate_hz or 1.0 / self.ts
         interval = 1e6 / rate
-        ids = ([mavlink.MAVLINK_MSG_ID_ODOMETRY] if self.state.odometry else
-               [mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE])
+        ids = ([mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE]
+               if self.state.pairs else []) + (
+            [mavlink.MAVLINK_MSG_ID_ODOMETRY] if self.state.odometry_too else [])
         for mid in ids:
             name = mavlink.mavlink_map[mid].msgname
             self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval),

@@ -89,9 +89,12 @@ class _Timeline:
 
 
 class StateInput:
-    def __init__(self, cfg: StateConfig):
+    def __init__(self, cfg: StateConfig, ts: float = 0.02):
         self.cfg = cfg
-        self.odometry = cfg.source == "odometry"
+        self.odometry = cfg.source == "odometry"          # ODOMETRY only
+        self.pairs = cfg.source != "odometry"             # LOCAL_POSITION_NED + ATTITUDE
+        self.odometry_too = cfg.source in ("odometry", "redundant")
+        self.min_gap_ms = 0.5 * ts * 1000.0  # one state a period: a twin within half is a duplicate
         self.counters: Counter = Counter()
         self.skew_ms = cfg.max_skew_s * 1000.0
         self.back_ms = cfg.backwards_tolerance_s * 1000.0
@@ -170,13 +173,16 @@ class StateInput:
         last = self.last_used_ms
         if last is None:
             return self.main
+        if last < t < last + self.min_gap_ms:
+            self.counters["twins"] += 1  # the same period again (redundant streams, jitter)
+            return None
         if last < t <= last + self.fwd_ms:
             if self.cand is not None:  # the current timeline is alive: the candidate was noise
                 self.counters["timeline_outliers"] += 1
                 self.cand = None
             return self.main
         if last - self.back_ms <= t <= last:
-            self.counters["reordered"] += 1
+            self.counters["reordered" if t < last else "twins"] += 1
             return None
         back = t < last
         c = self.cand
@@ -244,7 +250,7 @@ class StateInput:
             return
         tl.put("pos", t, (pv[:3], vel))
         tl.put("att", t, (roll, pitch, yaw, rates))
-        self._form(tl, "pos", t, (pv[:3], vel))
+        self._form(tl, "pos", t, (pv[:3], vel), both=True)
 
     def _message(self, kind: str, t: float, payload) -> None:
         tl = self._route(t)
@@ -253,11 +259,10 @@ class StateInput:
         tl.put(kind, t, payload)
         self._form(tl, kind, t, payload)
 
-    def _form(self, tl: _Timeline, kind: str, t: float, payload) -> None:
-        got = tl.pair(kind, t, 0.0 if self.odometry else self.skew_ms)
+    def _form(self, tl: _Timeline, kind: str, t: float, payload, both: bool = False) -> None:
+        got = tl.pair(kind, t, 0.0 if both else self.skew_ms)
         if got is None:
-            if not self.odometry:
-                self.counters["waiting"] += 1
+            self.counters["waiting"] += 1
             return
         to, other = got
         (tp, pv), (ta, av) = ((t, payload), (to, other)) if kind == "pos" else ((to, other), (t, payload))

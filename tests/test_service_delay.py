@@ -1,0 +1,57 @@
+"""The loop delay from ATTITUDE_TARGET echoes (roam_mav.service.delay), without sockets."""
+
+from __future__ import annotations
+
+import pytest
+
+from roam_mav.service.delay import DelayEstimator, as_float32
+
+TS = 0.02
+
+
+def feed(est, delay_periods, n=100, echo_every=5, hold=0):
+    """Setpoints from states k*TS, thrust unique per state; the autopilot flies the one from
+    ``delay_periods`` earlier (``hold`` more when the newest was lost) and echoes every
+    ``echo_every`` periods."""
+    for k in range(n):
+        est.on_sent(k * TS, 0.5 + 1e-4 * k)
+        j = k - delay_periods - hold
+        if k % echo_every == 0 and j >= 0:
+            est.on_echo(k * TS, as_float32(0.5 + 1e-4 * j))
+
+
+@pytest.mark.parametrize("d", [1, 3, 7])
+def test_the_smallest_echo_is_the_loop_delay(d):
+    est = DelayEstimator(TS)
+    feed(est, d)
+    assert est.loop_s == pytest.approx(d * TS)
+    assert est.periods == d and est.delay_s == pytest.approx(d * TS)
+
+
+def test_held_setpoints_only_lengthen_samples():
+    est = DelayEstimator(TS)
+    feed(est, 3, n=50)
+    feed_late = [(k, k - 3 - 2) for k in range(50, 100, 5)]
+    for k, j in feed_late:  # two setpoints lost: the autopilot holds an older one
+        est.on_sent(k * TS, 0.5 + 1e-4 * k)
+        est.on_echo(k * TS, as_float32(0.5 + 1e-4 * j))
+    assert est.periods == 3
+
+
+def test_ambiguous_and_unknown_echoes_are_not_samples():
+    est = DelayEstimator(TS)
+    est.on_sent(0.0, 0.5)
+    est.on_sent(0.02, 0.5)    # the same thrust twice (e.g. at a clamp)
+    est.on_echo(0.1, as_float32(0.5))
+    est.on_echo(0.1, as_float32(0.7))  # not ours (the autopilot's own setpoint)
+    assert est.loop_s is None and est.periods == 0 and est.ambiguous == 1
+
+
+def test_the_window_forgets_old_samples():
+    est = DelayEstimator(TS, window_s=1.0)
+    feed(est, 2, n=50)
+    for k in range(50, 200):
+        est.on_sent(k * TS, 0.6 + 1e-4 * k)
+        if k % 5 == 0:
+            est.on_echo(k * TS, as_float32(0.6 + 1e-4 * (k - 6)))
+    assert est.periods == 6  # the link got slower: the old, shorter samples are gone
