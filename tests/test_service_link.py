@@ -271,6 +271,7 @@ def test_manual_engage_fly_and_pilot_override(running):
     while r.svc.phase == "engaged" and time.monotonic() - t0 < 2:
         peer.pump(0.01)
     assert r.svc.phase == "pilot_override"
+    peer.pump(0.1)  # the phase changes before its STATUSTEXT goes out
     assert any("pilot switched" in t for t in peer.texts()), peer.texts()
     assert r.svc.ctrl.plan is None and r.svc.ctrl.k == 0
     for _ in range(5):
@@ -564,10 +565,10 @@ def test_a_new_tlog_per_flight(running, tmp_path):
     prime(peer, 3)
     peer.armed = False
     peer.heartbeat()
-    peer.pump(0.1)
+    peer.pump(0.05)
     peer.armed = True
     peer.heartbeat()
-    peer.pump(0.1)
+    peer.pump(0.05)  # within the stale window: priming goes on
     prime(peer, 3)
     r.stop()  # the tlogs are closed (flushed)
     tlogs = sorted((tmp_path / "tlogs").glob("*.tlog"))

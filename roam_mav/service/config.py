@@ -65,8 +65,11 @@ class StateConfig:
                         choices=("redundant", "local_position_ned+attitude", "odometry"))
     rate_hz: float = field(0.0, doc="SET_MESSAGE_INTERVAL rate of the state messages (0: the "
                            "control rate 1 / mpc.ts_s)", min=0.0)
-    stale_periods: float = field(5.0, doc="state older than this many control periods (wall "
-                                 "time since it was received) is stale: stop streaming", positive=True)
+    stale_periods: float = field(10.0, doc="no fresh state for this many control periods (wall "
+                                 "time since one was received) is stale: stop streaming. Until "
+                                 "then each period without a state is flown on the plan (coasted). "
+                                 "5 periods failed 40 % loss flights (a stale failsafe every few "
+                                 "seconds); 10 leave them flying", positive=True)
     max_skew_s: float = field(0.009, doc="LOCAL_POSITION_NED and ATTITUDE are one state only if "
                               "their time_boot_ms differ by at most this; must be under half a "
                               "control period, so that a pair never spans two periods",

@@ -513,8 +513,12 @@ class Service:
         return self.builder.build(x_pred, thrust_n)
 
     def delay_s(self) -> float:
-        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one."""
+        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one.
+        Only with an attitude-input preset, whose model is the autopilot's loop: the torque
+        bridge (attitude_state = "model") leads by ``lead_steps`` its own way."""
         d = self.scfg.delay
+        if not self.attitude_input:
+            return 0.0
         if d.mode == "fixed":
             return d.fixed_s
         return self.delay.delay_s if self.delay.loop_s is not None else d.fixed_s
