@@ -13,6 +13,12 @@
    On this machine the paced step costs many times the back-to-back one, which is what puts
    the real-time latency above the lockstep one.
 
+4. restart (``--restart``): in real time, the engaged service is killed (SIGKILL) and started
+   again 1 s later, as ``Restart=on-failure`` would: the seconds from the new process's start
+   to its first setpoint sent and to OFFBOARD again (targets 1 s and 2.5 s), and how much of
+   the killed flight its tlog lost (the vehicle time between its last logged state and the
+   kill; target 0.1 s) and whether its summary was there.
+
 The figures depend on the machine's load: on a shared machine the wall-clock latency p99 and
 the lockstep speed-up include time the processes spent waiting for a CPU; the CPU-time
 latency does not.
@@ -59,6 +65,58 @@ def paced_step(cfg, controller: str, steps: int = 500) -> dict:
     return out
 
 
+def restart_figures(out: Path, controller: str = "roam") -> dict:
+    """Section 4: kill -9 an engaged service, start it 1 s later, time its comeback."""
+    import signal
+
+    from .demo import Flight
+
+    def tlog_times(path: Path) -> tuple[float | None, float | None, float | None]:
+        """Epoch s of the first SET_ATTITUDE_TARGET sent, of the first RM_FS saying engaged
+        (sent as the phase changes) and of the last record."""
+        from pymavlink import mavutil
+
+        from .. import telemetry as tm
+
+        m = mavutil.mavlink_connection(str(path))
+        first_sp = engaged = last = None
+        while (msg := m.recv_msg()) is not None:
+            last = msg._timestamp
+            t = msg.get_type()
+            if first_sp is None and t == "SET_ATTITUDE_TARGET":
+                first_sp = last
+            if (engaged is None and t == "NAMED_VALUE_FLOAT" and msg.name == tm.FAILSAFE
+                    and int(msg.value) == tm.FAILSAFE_CODES["engaged"]):
+                engaged = last
+        return first_sp, engaged, last
+
+    with Flight(controller, out, lockstep=False) as f:
+        f.start()
+        f.takeoff()
+        f.wait_engaged()
+        f.fly(3.0)
+        killed_tlog = f.tlog()
+        t_kill = time.time()
+        f.stop_service(signal.SIGKILL)
+        time.sleep(1.0)
+        t_spawn = time.time()
+        f.start_service()
+        f.gcs.wait(lambda: not f.gcs.offboard(), 10, "the failsafe mode")  # PX4: 1 s, then hold
+        f.gcs.wait(f.gcs.offboard, 30, "OFFBOARD again")
+        t_engaged = time.time()
+        time.sleep(0.5)
+        f.stop_service()
+        new_tlog = f.tlog()
+    first_sp, engaged, _ = tlog_times(new_tlog)
+    _, _, last_rec = tlog_times(killed_tlog)
+    summary = killed_tlog.with_name(f"{killed_tlog.stem}.summary.json")
+    return {"first_setpoint_s": None if first_sp is None else first_sp - t_spawn,
+            "reengaged_s": None if engaged is None else engaged - t_spawn,
+            "ground_station_saw_offboard_s": t_engaged - t_spawn,  # its 1 Hz heartbeats
+            "killed_tlog_lost_s": None if last_rec is None else t_kill - last_rec,
+            "killed_summary_exists": summary.exists(), "tlogs": [str(killed_tlog), str(new_tlog)]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m roam_mav.service.bench")
     ap.add_argument("--duration", type=float, default=30.0)
@@ -66,9 +124,21 @@ def main(argv=None) -> int:
     ap.add_argument("--controller", default="roam", choices=("roam", "baseline"))
     ap.add_argument("--nice", type=int, default=0, help="run SITL and service at this nice "
                     "value (the unit uses Nice=-10; negative values need privilege)")
+    ap.add_argument("--restart", action="store_true", help="only section 4: kill -9 and restart")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     out = ROOT / "out" / "bench" / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    if args.restart:
+        r = restart_figures(out / "restart", args.controller)
+        print(f"restart after kill -9 (1 s later, real time): first setpoint "
+              f"{r['first_setpoint_s']:.2f} s after the process started, engaged (OFFBOARD) again "
+              f"after {r['reengaged_s']:.2f} s (the ground station saw it at its next heartbeat, "
+              f"{r['ground_station_saw_offboard_s']:.2f} s); the killed tlog lost "
+              f"{r['killed_tlog_lost_s']:.3f} s, "
+              f"summary {'written' if r['killed_summary_exists'] else 'missing'}")
+        if args.json:
+            Path(args.json).write_text(json.dumps({"restart": r}, indent=2))
+        return 0
     load0 = os.getloadavg()
     ls = fly(args.controller, args.duration, out / "lockstep", quiet=True, nice=args.nice)
     rt = fly(args.controller, args.realtime_duration, out / "realtime", quiet=True, lockstep=False,

@@ -225,7 +225,7 @@ class LoggingConfig:
     status_every_s: float = field(5.0, doc="summary line on stdout every so often (0: off)",
                                   min=0.0)
     level: str = field("info", doc="log level", choices=("debug", "info", "warning", "error"))
-    tlog_flush_s: float = field(0.1, doc="the tlog buffer goes to the file at least this often "
+    tlog_flush_s: float = field(0.05, doc="the tlog buffer goes to the file at least this often "
                                 "(what a kill -9 can lose)", positive=True)
     summary_every_s: float = field(1.0, doc="<tlog>.summary.json rewritten this often during the "
                                    "flight (and at exit)", positive=True)

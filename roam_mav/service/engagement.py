@@ -148,6 +148,11 @@ class Engagement:
         elif ph == Phase.PRIMING and not armed and not (self.cfg.auto_engage and self.cfg.arm):
             self._set(Phase.IDLE, "vehicle disarmed", now)
 
+    def on_mode_granted(self, now: float) -> None:
+        """Our request for the mode was ACCEPTED: the autopilot is in it."""
+        if not self.in_mode and self.phase == Phase.PRIMING:
+            self.in_mode = True
+
     def on_state(self, now: float, t_s: float, speed: float, altitude: float | None) -> str:
         """A fresh state arrived: NOTHING, NEUTRAL (stream the neutral setpoint) or CONTROL (run
         a control step at mission time :attr:`mission_t`; :attr:`engage_kind` is set when

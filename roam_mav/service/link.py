@@ -158,6 +158,9 @@ def decode_state_frame(frame: bytes, signed: bool = False) -> StateMsg | None:
 
 # the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
 USED_IDS = frozenset((0, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
+# what may make an address the autopilot's (with its ids; signed when signing is required)
+LOCK_IDS = frozenset((0, 30, 32, 331))
+LOCK_TYPES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"))
 
 
 OTHER_ADDRESSES_KEPT = 64     # the table of other source addresses (status, logs)
@@ -411,7 +414,9 @@ class Link:
         return None
 
     def _peer_heartbeat(self, data: bytes) -> list | None:
-        """The autopilot's HEARTBEAT among the first 4 frames of ``data`` (signed and verified
+        """The autopilot's HEARTBEAT, or one of its state frames (ATTITUDE, LOCAL_POSITION_NED,
+        ODOMETRY: they come at 50 Hz where the heartbeat comes at 1 Hz, so a restarted service
+        finds its autopilot at once), among the first 4 frames of ``data`` (signed and verified
         when signing is required), decoded; None if there is none."""
         i, n = 0, len(data)
         for _ in range(4):
@@ -425,11 +430,12 @@ class Link:
                 return None
             if i + size > n:
                 return None
-            if msgid == 0 and sysid == self.ap_sys and compid == self.ap_comp:
+            if msgid in LOCK_IDS and sysid == self.ap_sys and compid == self.ap_comp:
                 frame = data[i:i + size]
                 if self.verifier is not None and not self._verified(frame):
                     return None
-                return [m for m in self._parse(frame, verified=True) if m.get_type() == "HEARTBEAT"] or None
+                return [m for m in self._parse(frame, verified=True)
+                        if m.get_type() in LOCK_TYPES] or None
             i += size
         return None
 

@@ -185,12 +185,21 @@ class Service:
             raise ConfigError("setpoint.mode", "the controller preset's MPC models the autopilot's "
                               "attitude loop (mpc.input_model = attitude): send attitudes "
                               "(mode = \"attitude\"); rates need a torque preset", src)
-        self._prewarm()
+        self._warm = None  # the QP warm-up generator, created once the state input exists
         thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
         self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
+        self._settle()
+        self._warm = self._warm_up()
+        if not self.attitude_input:
+            # the torque bridge (attitude_state = "model") flew away (1.4 m/s off the path in
+            # tests/test_service_e2e.py) when its bins were built while priming, and flies when
+            # they are built here; the cause is not found yet: built here, as before
+            for _ in self._warm:
+                pass
+            self._warm = None
         self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
         self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
         key = load_signing_key(scfg.signing, scfg.source or None,
@@ -208,6 +217,7 @@ class Service:
         self.ap_mode = None
         self.ap_armed = False
         self.ap_seen = False
+        self.hb_requested = False
         self.flown = False
         self.engage_anchor = None
         self.consecutive_errors = 0
@@ -241,21 +251,49 @@ class Service:
         return self.eng.phase.value
 
     # -- set-up ------------------------------------------------------------------------------
-    def _prewarm(self) -> None:
-        """Build every yaw bin's QP now (a few ms each) so no step pays for it in flight, and
-        run a few steps so caches and allocations settle."""
+    def _warm_up(self):
+        """A generator: each ``next`` builds one more yaw bin's QP (a few ms each; the bins
+        nearest the vehicle's yaw first). The service advances it from its periodic work while
+        it is not engaged, so it streams (and can be restarted) within a second instead of
+        after ~1 s of QP builds; a bin still missing when control needs it is built then."""
         mpc = self.ctrl.mpc
         if self.cfg.mpc.linearize_yaw != "zero":
             w = math.radians(self.cfg.mpc.yaw_bin_deg)
             n = int(math.ceil(math.pi / w))
-            for k in range(-n, n + 1):
+            while True:
+                x = self.state.x
+                k0 = mpc.yaw_bin(float(x[11]) if x is not None else 0.0)
+                todo = [k for k in range(-n, n + 1) if k not in mpc._problems]
+                if not todo:
+                    break
+                k = min(todo, key=lambda k: min(abs(k - k0), 2 * n + 1 - abs(k - k0)))
                 mpc.problem_for_yaw(k * w)
+                yield
+
+    def _settle(self) -> None:
+        """A few steps at start-up (one yaw bin: ~20 ms) so that caches and allocations
+        settle and every code path of a step has run once."""
         x = np.zeros(12)
         for k in range(5):
             self.ctrl.step(k * self.ts, x)
         self.ctrl.coast(5 * self.ts)
         self.ctrl.step(6 * self.ts, x, 2 * self.ts)
         self.ctrl.reset()
+
+    def warm_up_step(self) -> None:
+        """One step of :meth:`_warm_up`, outside control only."""
+        if self._warm is None or self.eng.phase == Phase.ENGAGED:
+            if self.eng.phase == Phase.ENGAGED and self._warm is not None:
+                self._warm = None  # its last steps would reset the controller: bins on demand
+                log.info("warm-up cut short by the engagement; %d yaw bins built",
+                         len(self.ctrl.mpc._problems))
+            return
+        try:
+            next(self._warm)
+        except StopIteration:
+            self._warm = None
+            log.info("warm-up done: %d yaw bins, %.2f s after start", len(self.ctrl.mpc._problems),
+                     time.perf_counter() - self.t_start)
 
     def _open_tlog(self) -> None:
         if self.tlog is not None:
@@ -298,7 +336,14 @@ class Service:
             elif req == "set_mode":
                 p1, p2 = self.ap.set_mode_params()
                 self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2),
-                                   "set mode " + self.ap.engage_mode_name)
+                                   "set mode " + self.ap.engage_mode_name, self._mode_result)
+
+    def _mode_result(self, result) -> None:
+        """Our mode request was answered: ACCEPTED means the autopilot is in the mode now
+        (PX4 and ArduPilot switch before they answer), so control starts on the next state
+        instead of after the next 1 Hz heartbeat; the heartbeats confirm or overrule it."""
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self.eng.on_mode_granted(time.perf_counter())
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         try:
@@ -332,6 +377,11 @@ class Service:
     def dispatch(self, m, t_rx: float) -> None:
         mt = m.get_type()
         self.eng.on_autopilot_message(t_rx)  # the link passes the autopilot's messages only
+        if not self.ap_seen and not self.hb_requested and mt != "HEARTBEAT":
+            # heard before its heartbeat (a restart): ask for one now, not in up to a second
+            self.hb_requested = True
+            self.commands.push(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_HEARTBEAT,),
+                               "REQUEST_MESSAGE HEARTBEAT")
         if mt == "LOCAL_POSITION_NED":
             if self.state.pairs:
                 self.state.on_local_position(m)
@@ -626,6 +676,7 @@ class Service:
                 self.send_fs()
         self.notifier.watchdog()
         self.commands.tick(now)
+        self.warm_up_step()
         eng = self.eng
         if eng.phase == Phase.ENGAGED:
             loop = self.delay.loop_s
