@@ -19,6 +19,10 @@
    the killed flight its tlog lost (the vehicle time between its last logged state and the
    kill; target 0.1 s) and whether its summary was there.
 
+5. soak (``--soak HOURS``): one lockstep flight of that much sim time on the paper's path
+   (repeating), the RSS of the service and of the SITL every 5 min of sim time, and their
+   growth per hour after the first 5 min (target < 2 MB/h each).
+
 The figures depend on the machine's load: on a shared machine the wall-clock latency p99 and
 the lockstep speed-up include time the processes spent waiting for a CPU; the CPU-time
 latency does not.
@@ -117,6 +121,45 @@ def restart_figures(out: Path, controller: str = "roam") -> dict:
             "killed_summary_exists": summary.exists(), "tlogs": [str(killed_tlog), str(new_tlog)]}
 
 
+def rss_kb(pid: int) -> int:
+    with open(f"/proc/{pid}/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS"):
+                return int(line.split()[1])
+    raise RuntimeError(f"no VmRSS for pid {pid}")
+
+
+def soak_figures(out: Path, hours: float, controller: str = "roam") -> dict:
+    """Section 5: RSS of service and SITL over a long lockstep flight."""
+    from .demo import Flight
+
+    duration = hours * 3600.0
+    rows = []
+    with Flight(controller, out) as f:
+        f.start()
+        f.takeoff()
+        t0 = f.wait_engaged()
+        pids = (f.svc.p.pid, f.sitl.p.pid)
+        w0 = time.monotonic()
+        next_t = t0
+        while f.gcs.sim_t < t0 + duration:
+            f.gcs.pump(0.2)
+            if f.gcs.sim_t >= next_t:
+                rows.append((f.gcs.sim_t - t0, *(rss_kb(p) for p in pids)))
+                next_t += 300.0
+            if not f.gcs.offboard():
+                raise RuntimeError(f"left OFFBOARD in the soak: {f.gcs.texts[-3:]}")
+        wall = time.monotonic() - w0
+        rows.append((f.gcs.sim_t - t0, *(rss_kb(p) for p in pids)))
+        assert f.stop_service() == 0
+    a, b = rows[1], rows[-1]
+    h = (b[0] - a[0]) / 3600.0
+    return {"sim_h": (b[0] - rows[0][0]) / 3600.0, "wall_s": wall,
+            "service_mb_per_h": (b[1] - a[1]) / 1024.0 / h, "sitl_mb_per_h": (b[2] - a[2]) / 1024.0 / h,
+            "service_rss_mb": [b[1] / 1024.0, a[1] / 1024.0], "sitl_rss_mb": [b[2] / 1024.0, a[2] / 1024.0],
+            "rows": rows}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m roam_mav.service.bench")
     ap.add_argument("--duration", type=float, default=30.0)
@@ -125,9 +168,20 @@ def main(argv=None) -> int:
     ap.add_argument("--nice", type=int, default=0, help="run SITL and service at this nice "
                     "value (the unit uses Nice=-10; negative values need privilege)")
     ap.add_argument("--restart", action="store_true", help="only section 4: kill -9 and restart")
+    ap.add_argument("--soak", type=float, default=None, metavar="HOURS",
+                    help="only section 5: RSS over a lockstep flight of HOURS sim hours")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
     out = ROOT / "out" / "bench" / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    if args.soak is not None:
+        r = soak_figures(out / "soak", args.soak, args.controller)
+        print(f"soak: {r['sim_h']:.2f} h of sim time in {r['wall_s']:.0f} s wall; RSS growth after "
+              f"the first 5 min: service {r['service_mb_per_h']:.3f} MB/h (now "
+              f"{r['service_rss_mb'][0]:.1f} MB), SITL {r['sitl_mb_per_h']:.3f} MB/h (now "
+              f"{r['sitl_rss_mb'][0]:.1f} MB)")
+        if args.json:
+            Path(args.json).write_text(json.dumps({"soak": r}, indent=2))
+        return 0
     if args.restart:
         r = restart_figures(out / "restart", args.controller)
         print(f"restart after kill -9 (1 s later, real time): first setpoint "
