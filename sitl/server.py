@@ -80,6 +80,7 @@ class SitlServer:
         self._last_mode = None
         self.steps = 0
         self._arrivals_used = 0  # delayed setpoint arrivals that have moved lockstep time
+        self._poll_first = 0  # the link poll() reads first (round robin after a setpoint)
 
     # ------------------------------------------------------------------ output
     def _drain_events(self) -> None:
@@ -238,7 +239,10 @@ class SitlServer:
     def poll(self, stop_on_setpoint: bool) -> bool:
         """Read and dispatch everything waiting on every link. True if a fresh setpoint came."""
         fresh = False
-        for i, link in enumerate(self.links):
+        n = len(self.links)
+        first = self._poll_first
+        for i in [(first + j) % n for j in range(n)]:
+            link = self.links[i]
             while True:
                 msg = link.recv()
                 if msg is None:
@@ -252,6 +256,9 @@ class SitlServer:
                 if got and not (self.lockstep and link.released_delayed):
                     fresh = True
                     if stop_on_setpoint:
+                        # the next poll starts with the next link: a companion that drives
+                        # lockstep at full speed must not starve the ground station's link
+                        self._poll_first = (i + 1) % n
                         return True
         return fresh
 

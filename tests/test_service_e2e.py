@@ -11,7 +11,7 @@ import time
 
 import pytest
 
-from roam_mav.service.demo import Flight, figures_from_tlog, fly, in_process
+from roam_mav.service.demo import ROOT, Flight, figures_from_tlog, fly, in_process
 
 FLIGHT_S = 15.0
 
@@ -93,6 +93,7 @@ def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):
         log = f.svc.output()
         tlog = f.tlog()
     assert "engaged -> stale_state: state stale" in log
+    assert "command set mode hold (failsafe): accepted" in log
     assert "stale_state -> idle: state is back" in log
     assert log.count("-> engaged") >= 2
     fig = figures_from_tlog(tlog)
@@ -118,3 +119,63 @@ def test_torque_preset_bridged_through_the_predicted_attitude_still_flies(tmp_pa
     assert r["npe_avg_m"] < 0.1, r["npe_avg_m"]
     c = r["service_counters"]
     assert c.get("step_errors", 0) == 0 and c.get("nonfinite_setpoints", 0) == 0
+
+
+@pytest.mark.parametrize("sitl_config, max_drift", [("configs/sitl_calm.toml", 0.5), (None, None)])
+def test_short_dropout_after_a_pilot_engage_never_flies_open_loop(tmp_path, sitl_config, max_drift):
+    """Defect 1 of issue 10: with auto_engage = false, a telemetry gap shorter than the
+    autopilot's COM_OF_LOSS_T left OFFBOARD under a neutral stream that nobody controlled (2.1 m
+    of drift in 10 s). Now the stream stops, the service asks for the autopilot's hold at once,
+    and it stays silent until the pilot engages again. The drift is pinned in calm air; under
+    the paper's disturbance (configs/sitl.toml) it is printed: there the SITL's own position
+    hold wanders some 0.4 m, which is the autopilot's figure, not the service's."""
+    import math
+
+    from pymavlink import mavutil
+
+    ML = mavutil.mavlink
+    cfg = tmp_path / "service.toml"
+    cfg.write_text('base = "service_demo"\n\n[engage]\nauto_engage = false\n')
+    t_drop = 60.0
+    extra = ["--set", f"faults.telemetry_dropout_start_s=[{t_drop}]",
+             "--set", "faults.telemetry_dropout_duration_s=[0.5]"]
+    with Flight("roam", tmp_path / "dropout", service_config=str(cfg), extra_sitl=extra,
+                sitl_config=str(ROOT / sitl_config) if sitl_config else None) as f:
+        f.start()
+        f.takeoff()
+        gcs = f.gcs
+        gcs.wait(lambda: gcs.sim_t > 6.0, 60, "the takeoff")
+        # the pilot switches to OFFBOARD (the service has been priming)
+        for _ in range(50):  # until the service's stream makes OFFBOARD available
+            if gcs.command(ML.MAV_CMD_DO_SET_MODE, 1, 6).result == ML.MAV_RESULT_ACCEPTED:
+                break
+            gcs.pump(0.1)
+        gcs.wait(gcs.offboard, 10, "OFFBOARD")
+        assert gcs.sim_t < t_drop - 1.0, "engaged too late for the dropout window"
+        gcs.wait(lambda: gcs.sim_t >= t_drop - 0.05, 30, "the dropout")
+        p0 = gcs.pos
+        track = []
+
+        def on_pos(m):
+            track.append((m.time_boot_ms / 1000.0, m.x, m.y, m.z))
+
+        gcs.handlers["LOCAL_POSITION_NED"] = on_pos
+        t_end = time.monotonic() + 60
+        while (not track or track[-1][0] < t_drop + 10.0) and time.monotonic() < t_end:
+            gcs.pump(0.1)
+            if track:
+                gcs.sim_t = track[-1][0]
+        assert track and track[-1][0] >= t_drop + 10.0
+        assert not gcs.offboard()  # in the autopilot's hold (asked for by the service)
+        assert f.stop_service() == 0
+        log = f.svc.output()
+    drift = max(math.dist(p0, p[1:]) for p in track)
+    print(f"drift over the 10 s after a 0.5 s dropout ({sitl_config or 'configs/sitl.toml'}): "
+          f"{drift:.3f} m")
+    if max_drift is not None:
+        assert drift <= max_drift, drift
+    # the service stopped streaming and never primed while the autopilot was in OFFBOARD
+    assert "engaged -> stale_state: state stale" in log
+    assert "command set mode hold (failsafe): accepted" in log
+    after = log[log.index("engaged -> stale_state"):]
+    assert "-> priming" not in after.split("stale_state -> idle")[0]

@@ -9,6 +9,8 @@ mode request       DO_SET_MODE(176) p1 = 1, p2 = 6              DO_SET_MODE(176)
 entry condition    > 1 s of setpoints at > 2 Hz before the      none; the target must be fresh
                    switch (we prime ``engage.prime_s``)
 stream loss        COM_OF_LOSS_T (1 s), then COM_OBL_RC_ACT     GUID_TIMEOUT (3 s): levels and holds
+hold (our stale    DO_SET_MODE p1 = 1, p2 = 4, p3 = 3           DO_SET_MODE p1 = 1, p2 = 17 (BRAKE)
+failsafe)          (AUTO.LOITER: brakes and holds position)
 thrust             normalized 0..1 thrust                       climb rate unless GUID_OPTIONS bit 3 (8):
                                                                 set it, then 0..1 is thrust
 q / rates          rates used when attitude is ignored          q must be unit within 1e-3; all three rates
@@ -34,6 +36,7 @@ ARDUCOPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUI
                     6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
 ARDU_GUIDED = 4
 ARDU_GUIDED_NOGPS = 20
+ARDU_BRAKE = 17
 
 
 class Autopilot:
@@ -64,6 +67,14 @@ class Autopilot:
     def set_mode_params(self) -> tuple[float, float]:
         """(param1, param2) of MAV_CMD_DO_SET_MODE for the engage mode."""
         return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(self.engage_mode)
+
+    def hold_mode_params(self) -> tuple[float, float, float]:
+        """(param1, param2, param3) of MAV_CMD_DO_SET_MODE for the autopilot's own position
+        hold, asked for when our state goes stale while engaged: the autopilot brakes at once
+        on its own estimate instead of flying our last setpoint until its stream-loss timeout."""
+        if self.kind == "px4":
+            return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 4.0, 3.0  # AUTO.LOITER
+        return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ARDU_BRAKE), 0.0
 
     @staticmethod
     def armed(base_mode: int) -> bool:

@@ -162,6 +162,11 @@ class EngageConfig:
                               choices=("continue", "restart"))
     reengage_holdoff_s: float = field(2.0, doc="with auto_engage: after a failsafe, no automatic "
                                       "re-engage for this long", min=0.0)
+    on_stale: str = field("hold", doc="when our state goes stale while engaged, besides stopping "
+                          "the stream: hold (ask for the autopilot's own position hold, PX4 "
+                          "AUTO.LOITER / ArduPilot BRAKE, so it brakes at once instead of flying our "
+                          "last setpoint until its stream-loss timeout) or silent (only stop)",
+                          choices=("hold", "silent"))
 
 
 @dataclass(frozen=True, kw_only=True)

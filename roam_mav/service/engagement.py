@@ -246,6 +246,8 @@ class Engagement:
         """Stop streaming now (stale state, too much delay, control faults): the autopilot's
         failsafe takes over."""
         if self.phase in (Phase.PRIMING, Phase.ENGAGED):
+            if self.phase == Phase.ENGAGED and self.cfg.on_stale == "hold" and self.in_mode:
+                self.requests.append("hold")
             self.outage_since = now
             self._set(Phase.STALE, why, now, SEV_CRITICAL)
 

@@ -333,6 +333,9 @@ class Service:
             req = eng.requests.pop(0)
             if req == "arm" and not self.commands.pending("arm"):
                 self.commands.push(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
+            elif req == "hold":
+                self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, self.ap.hold_mode_params(),
+                                   "set mode hold (failsafe)")
             elif req == "set_mode":
                 p1, p2 = self.ap.set_mode_params()
                 self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2),
