@@ -103,6 +103,7 @@ def test_outage_stops_the_stream_and_never_streams_neutral_in_the_mode():
     e, c = engaged()
     c.silence(2 * STALE)
     assert e.phase == Phase.STALE
+    assert "hold" in e.requests                # the autopilot's hold, asked for at once
     assert c.states(200) == [NOTHING] * 200    # 4 s of fresh states, still in the mode
     assert e.phase == Phase.STALE
     c.hb(in_mode=False, mode="AUTO_LOITER")  # the autopilot's failsafe acted
@@ -161,3 +162,17 @@ def test_faults_stop_the_stream():
     e, c = engaged()
     e.fault(c.now, "loop delay 400 ms > 300 ms")
     assert e.phase == Phase.STALE and c.states(3) == [NOTHING] * 3
+
+
+def test_silent_on_stale_asks_for_nothing():
+    e, c = engaged(on_stale="silent")
+    c.silence(2 * STALE)
+    assert e.phase == Phase.STALE and "hold" not in e.requests
+
+
+def test_an_accepted_mode_request_engages_before_the_heartbeat():
+    e, c = primed(auto_engage=True, prime_s=0.1)
+    c.states(20)
+    assert "set_mode" in e.requests
+    e.on_mode_granted(c.now)
+    assert c.states(1) == [CONTROL] and e.phase == Phase.ENGAGED
