@@ -135,21 +135,6 @@ class Running:
         assert not self.thread.is_alive()
 
 
-@pytest.fixture
-def running(tmp_path):
-    made = []
-
-    def make(**kw):
-        r = Running(tmp_path, **kw)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        if r.thread.is_alive():
-            r.stop()
-        for peer in r.peers:
-            peer.close()
 
 
 def connect(peer: Peer, svc: Service, timeout=5.0, streams=2):
@@ -298,8 +283,26 @@ def test_auto_engage_requests_offboard_after_priming(running):
     assert n_before >= 5
 
 
-def test_stale_state_stops_streaming_and_needs_reengage(running):
+def test_stale_state_asks_for_the_autopilots_hold(running):
     r = running()
+    peer = r.new_peer()
+    bring_to_engaged(peer, r.svc)
+    for _ in range(10):
+        assert peer.step() is not None
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 0.5:  # telemetry stops (heartbeat goes on)
+        peer.heartbeat()
+        peer.pump(0.05)
+    assert r.svc.phase == "stale_state"
+    holds = [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE and int(c.param2) == 4]
+    assert holds and int(holds[0].param3) == 3  # PX4 AUTO.LOITER
+    assert not any(int(c.param2) == 4 for c in peer.commands[:peer.commands.index(holds[0])]
+                   if c.command == ML.MAV_CMD_DO_SET_MODE)
+
+
+def test_stale_state_stops_streaming_and_needs_reengage(running):
+    # on_stale = silent: the rule "silent while the autopilot is still in the mode" alone
+    r = running(overrides={"engage": {"on_stale": "silent"}})
     peer = r.new_peer()
     bring_to_engaged(peer, r.svc)
     for _ in range(10):

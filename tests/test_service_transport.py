@@ -32,24 +32,6 @@ from roam_mav.service.link import Link  # noqa: E402
 HOME = (0.0, 0.0, -2.0)
 
 
-@pytest.fixture
-def running(tmp_path):
-    """Services on free ports (tests/test_service_link.py's Running), stopped at the end."""
-    made = []
-
-    def make(**kw):
-        r = Running(tmp_path, **kw)
-        made.append(r)
-        return r
-
-    yield make
-    for r in made:
-        if r.thread.is_alive():
-            r.stop()
-        for peer in r.peers:
-            peer.close()
-
-
 def addr_of(peer: Peer) -> tuple[str, int]:
     """The loopback address a Peer sends from."""
     return ("127.0.0.1", peer.conn.port.getsockname()[1])
