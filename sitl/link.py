@@ -83,6 +83,7 @@ class Link:
         self._n = 0
         self.setpoints_arrived = 0  # SET_ATTITUDE_TARGETs put behind a delay (see recv)
         self.released_delayed = False  # the message recv returned had been delayed
+        self.new_period = lambda msg: True  # the server's period rule, for delayed arrivals
         self.stats = {"sent": 0, "received": 0, "dropped_out": 0, "dropped_in": 0, "bad_data": 0,
                       "ignored": 0}
         self.peers: set[tuple[int, int]] = set()
@@ -242,7 +243,7 @@ class Link:
             for m in items:
                 self._n += 1
                 heapq.heappush(self._in_q, (now + d, self._n, m, d > 0))
-            if d > 0 and msg.get_type() == "SET_ATTITUDE_TARGET":
+            if d > 0 and msg.get_type() == "SET_ATTITUDE_TARGET" and self.new_period(msg):
                 # lockstep's clock: a setpoint that arrived drives time even while its delay
                 # holds it back (else sim time would wait for it and the delay would grow);
                 # released, it does not drive time again (released_delayed)

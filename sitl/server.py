@@ -72,6 +72,8 @@ class SitlServer:
                                             min(255, cfg.signing.link_id + i))
             self.links.append(Link(url, i, self.sysid, self.compid, cfg.faults.link, self.seed,
                                    clock=lambda: self.vehicle.t, signing=sig))
+        for link in self.links:
+            link.new_period = lambda m: self._new_period(m.time_boot_ms)
         self.streams = [tm.Streams(cfg.telemetry) for _ in self.links]
         self.period_us = int(round(cfg.timing.lockstep_period_s * 1e6))
         self.stop = False
@@ -81,6 +83,7 @@ class SitlServer:
         self.steps = 0
         self._arrivals_used = 0  # delayed setpoint arrivals that have moved lockstep time
         self._poll_first = 0  # the link poll() reads first (round robin after a setpoint)
+        self._last_period_ms = -1  # the newest period a setpoint has named (_new_period)
 
     # ------------------------------------------------------------------ output
     def _drain_events(self) -> None:
@@ -146,7 +149,8 @@ class SitlServer:
                 n = v.counters["setpoints_rejected"]
                 self.log(f"[{v.t:9.3f}] WARNING: rejected setpoint ({n} so far): {v.last_reject}")
                 link.mav.statustext_send(M.MAV_SEVERITY_WARNING, f"Rejected: {v.last_reject}"[:50].encode())
-            return ok
+            # a delayed setpoint moved time when it arrived (Link.recv): not again when released
+            return ok and not link.released_delayed and self._new_period(msg.time_boot_ms)
         if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if not self._for_us(msg):
                 v.counters["foreign_messages"] += 1
@@ -236,6 +240,18 @@ class SitlServer:
         if after is not None:
             tm.send_message(link.mav, after, v, self.sysid)
 
+    def _new_period(self, time_boot_ms: int) -> bool:
+        """Lockstep's clock: a setpoint moves time one period unless it names (time_boot_ms, the
+        sim time of the period it is for; 0 = no period named) a period already answered: a
+        second setpoint for one period (sent for a state that was late after the controller
+        had already sent one without it) updates the setpoint and does not add a period, which
+        would put the controller a period behind for the rest of the flight."""
+        if time_boot_ms == 0 or time_boot_ms > self._last_period_ms:
+            self._last_period_ms = max(self._last_period_ms, time_boot_ms)
+            return True
+        self.vehicle.counters["setpoints_same_period"] += 1
+        return False
+
     def poll(self, stop_on_setpoint: bool) -> bool:
         """Read and dispatch everything waiting on every link. True if a fresh setpoint came."""
         fresh = False
@@ -253,7 +269,7 @@ class SitlServer:
                     self.vehicle.counters["bad_data"] += 1
                     self.log(f"[{self.vehicle.t:9.3f}] WARNING: ignored {msg.get_type()}: {e!r}")
                     got = False
-                if got and not (self.lockstep and link.released_delayed):
+                if got:
                     fresh = True
                     if stop_on_setpoint:
                         # the next poll starts with the next link: a companion that drives
@@ -297,11 +313,13 @@ class SitlServer:
         deadline = time.monotonic() + self.cfg.timing.lockstep_timeout_s
         fresh = False
         while not self.stop:
-            if self.poll(stop_on_setpoint=True):
+            arrived = sum(link.setpoints_arrived for link in self.links)
+            if arrived > self._arrivals_used:
+                self._arrivals_used = arrived  # delayed setpoints arrived: one period, they act when due
                 fresh = True
+            if fresh:
                 break
-            if sum(link.setpoints_arrived for link in self.links) > self._arrivals_used:
-                self._arrivals_used += 1  # a delayed setpoint arrived: one period, it acts when due
+            if self.poll(stop_on_setpoint=True):
                 fresh = True
                 break
             now = time.monotonic()

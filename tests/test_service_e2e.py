@@ -84,8 +84,9 @@ def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):
         t_eng = f.wait_engaged()
         assert t_eng < 9.0, "engaged after the dropout window: the test needs a later window"
         gcs = f.gcs
-        gcs.wait(lambda: any("Failsafe" in t and "offboard" in t for t in gcs.texts), 60,
-                 "the offboard-loss failsafe after the service stopped streaming")
+        # the service stops streaming and asks for the autopilot's hold (engage.on_stale)
+        gcs.wait(lambda: gcs.sim_t > 9.0 and not gcs.offboard(), 60,
+                 "the autopilot's hold after the service stopped streaming")
         # telemetry returns at 11 s: the service re-engages (auto) only after priming again
         gcs.wait(lambda: gcs.sim_t > 11.5 and gcs.offboard(), 60, "the re-engagement")
         time.sleep(0.2)

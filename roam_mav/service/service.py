@@ -462,7 +462,7 @@ class Service:
             self.engage(x, t_s, kind)
         self.announce()
         if act == NEUTRAL:
-            self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None)
+            self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None, t_s)
             self.last_ctrl_wall = t_rx
             self.coasted = 0
             return
@@ -592,7 +592,8 @@ class Service:
             return
         if ph == Phase.PRIMING:
             if not self.eng.in_mode:
-                self.send_setpoint(self.builder.neutral(float(x[11])), now, None)
+                self.send_setpoint(self.builder.neutral(float(x[11])), now, None,
+                                   self.state.t_s + self.coasted * self.ts)
                 self.counters["coasted_neutral"] += 1
             return
         if self.ctrl.plan is None:
@@ -605,11 +606,17 @@ class Service:
             return
         if sp is None:
             return
-        self.send_setpoint(sp, now, None)
+        self.send_setpoint(sp, now, None, self.state.t_s + self.coasted * self.ts)
         self.counters["coasted"] += 1
 
-    def send_setpoint(self, sp, t_rx: float, t_s) -> None:
-        t_boot = int((time.perf_counter() - self.t_start) * 1000) & 0xFFFFFFFF
+    def send_setpoint(self, sp, t_rx: float, t_s, t_period: float | None = None) -> None:
+        """``t_period``: the autopilot time (s) of the period the setpoint is for (the state's,
+        or a coasted period's), sent as time_boot_ms: PX4 and ArduPilot ignore it, and the
+        lockstep SITL counts one period per period named, so that a late state's answer after
+        a coasted one does not put the loop a period behind."""
+        if t_period is None:
+            t_period = t_s if t_s is not None else self.state.t_s
+        t_boot = int(round((t_period or 0.0) * 1000)) & 0xFFFFFFFF
         link = self.link
         fast = link.fast
         if fast is not None:  # unsigned: the frame built directly, as pymavlink packs it
