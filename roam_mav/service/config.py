@@ -36,7 +36,8 @@ class LinkConfig:
                                        "its HEARTBEAT", positive=True)
     command_timeout_s: float = field(1.0, doc="COMMAND_LONG resent when no COMMAND_ACK within this",
                                      positive=True)
-    command_retries: int = field(3, doc="COMMAND_LONG attempts before giving up", min=1)
+    command_retries: int = field(6, doc="COMMAND_LONG attempts before giving up (at 40 % loss "
+                                 "each way 7 % of commands still fail after 6, 26 % after 3)", min=1)
     peer: str = field("", doc="UDP: the autopilot's address HOST:PORT; only datagrams from it "
                       "count and everything goes to it ('': the udpout address, or with udpin "
                       "the source of the first valid HEARTBEAT of autopilot_system/"
