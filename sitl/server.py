@@ -326,6 +326,11 @@ class SitlServer:
             if now >= deadline:
                 break
             self._wait(min(deadline - now, 0.05))
+        if not fresh:
+            self.vehicle.counters["lockstep_timeouts"] += 1
+            # a timeout: this period is gone, and so is a late answer to it (it must not move
+            # time again: that would put the controller a period behind for good)
+            self._last_period_ms = max(self._last_period_ms, self.vehicle.t_us // 1000)
         self.vehicle.advance(self.period_us * 1e-6)
         self.steps += 1
         self.send_telemetry()

@@ -139,7 +139,10 @@ class Vehicle:
         self.dt_us = int(round(1e6 / cfg.timing.physics_rate_hz))
         self.events: list[tuple[int, str]] = []
         self.counters = {"setpoints_accepted": 0, "setpoints_rejected": 0, "foreign_messages": 0,
-                         "commands": 0, "failsafes": 0, "bad_data": 0}
+                         "commands": 0, "failsafes": 0, "bad_data": 0,
+                         # lockstep (sitl.server): answers to a period already answered, and
+                         # periods that passed on the timeout without a setpoint
+                         "setpoints_same_period": 0, "lockstep_timeouts": 0}
         self.last_reject: str = ""
         self.reset()
 
