@@ -259,7 +259,3 @@ class Engagement:
 
     def stop(self, now: float) -> None:
         self._set(Phase.STOPPED, "service stopping", now, SEV_WARNING)
-
-    @property
-    def streaming(self) -> bool:
-        return self.phase in (Phase.PRIMING, Phase.ENGAGED)

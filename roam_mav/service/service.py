@@ -8,23 +8,9 @@ the setpoint was handed to the link. The periodic work (heartbeat, watchdog, sta
 check, command retries, engagement decisions, status lines) runs from the same loop, so the
 heartbeat and the systemd watchdog report the health of the loop that controls.
 
-Phases (RM_FS codes in :mod:`roam_mav.telemetry`):
-
-* ``idle`` -- no autopilot, no fresh state, or disarmed: nothing streamed.
-* ``priming`` -- armed with a fresh state: a neutral setpoint (level, current yaw, hover thrust)
-  on every state, which the autopilot ignores outside OFFBOARD / GUIDED_NOGPS but which makes
-  the mode available. With ``auto_engage`` the service asks for the mode after ``prime_s``
-  (and above ``min_altitude_m``); without, it waits for the pilot to switch.
-* ``engaged`` -- the autopilot is in the mode: the controller flies the mission, anchored at the
-  position where it engaged, time from the engage state.
-* ``pilot_override`` -- the pilot switched away: setpoints stop at once, the observer and warm
-  start are reset; after ``override_holdoff_s`` back to priming, without auto re-engage until
-  the pilot engages again.
-* ``stale_state`` -- no fresh state for ``stale_periods`` control periods (or a fault: control-step
-  exceptions or non-finite setpoints in a row): setpoints stop so the autopilot's own offboard-loss
-  failsafe takes over, STATUSTEXT says why. When states return: priming, i.e. control resumes
-  only after a re-engage.
-* ``stopped`` -- SIGTERM: setpoints stop, the tlog is closed.
+The phases and the rules of when to stream, engage and stop are decided in
+:mod:`roam_mav.service.engagement` (events in, decisions out); this module carries them out on
+the link (:meth:`Service.announce`).
 """
 
 from __future__ import annotations
@@ -61,11 +47,10 @@ from .stats import Quantiles
 
 log = logging.getLogger("roam_mav.service")
 
-IDLE, PRIMING, ENGAGED, OVERRIDE, STALE, STOPPED = (
-    "idle", "priming", "engaged", "pilot_override", "stale_state", "stopped")
-MAV_STATE = {IDLE: mavlink.MAV_STATE_STANDBY, PRIMING: mavlink.MAV_STATE_STANDBY,
-             ENGAGED: mavlink.MAV_STATE_ACTIVE, OVERRIDE: mavlink.MAV_STATE_STANDBY,
-             STALE: mavlink.MAV_STATE_CRITICAL, STOPPED: mavlink.MAV_STATE_POWEROFF}
+# system_status of our HEARTBEAT per phase (the phases: engagement.Phase)
+MAV_STATE = {Phase.IDLE: mavlink.MAV_STATE_STANDBY, Phase.PRIMING: mavlink.MAV_STATE_STANDBY,
+             Phase.ENGAGED: mavlink.MAV_STATE_ACTIVE, Phase.OVERRIDE: mavlink.MAV_STATE_STANDBY,
+             Phase.STALE: mavlink.MAV_STATE_CRITICAL, Phase.STOPPED: mavlink.MAV_STATE_POWEROFF}
 QP_CODES = {"qp": 0, "qp_inexact": 0, "fallback_shift": 1, "fallback_unconstrained": 2}
 NPE_WINDOW_S = (3.0, 1.0)  # live NPE: the reference polyline from t - 3 s to t + 1 s
 NPE_EVERY = 5              # live NPE every 5th telemetry step
@@ -681,8 +666,8 @@ class Service:
             self.next_hb = now + 1.0
             self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
                                          mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         MAV_STATE[self.phase])
-            if self.phase != ENGAGED:
+                                         MAV_STATE[self.eng.phase])
+            if self.eng.phase != Phase.ENGAGED:
                 self.send_fs()
         self.notifier.watchdog()
         self.commands.tick(now)

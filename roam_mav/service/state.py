@@ -91,7 +91,6 @@ class _Timeline:
 class StateInput:
     def __init__(self, cfg: StateConfig, ts: float = 0.02):
         self.cfg = cfg
-        self.odometry = cfg.source == "odometry"          # ODOMETRY only
         self.pairs = cfg.source != "odometry"             # LOCAL_POSITION_NED + ATTITUDE
         self.odometry_too = cfg.source in ("odometry", "redundant")
         self.min_gap_ms = 0.5 * ts * 1000.0  # one state a period: a twin within half is a duplicate
