@@ -13,12 +13,17 @@ inputs it has given with the time each takes effect, so that on a real link
   ``gap_inputs``) and integrated over its real length; a gap longer than ``max_gap_s``
   restarts the observer's differencing instead, keeping its estimate;
 * a loop delay (``step(t, x, delay_s)``: from the state's sample time to the moment the
-  input computed from it takes effect, in whole control periods) is compensated: the state
-  is predicted to that moment with the model, the disturbance estimate and the inputs that
-  will act until then (given earlier, already on their way), the MPC plans from there
-  against the reference at that time, and the observer pairs each measured period with the
-  input that really acted in it. With no gap and no delay every step is what it was before
-  this existed, to the bit.
+  input computed from it takes effect) is compensated: the state is predicted to that moment
+  with the model, the disturbance estimate and the inputs that will act until then (given
+  earlier, already on their way), the MPC plans from there against the reference at that
+  time, and the observer pairs each measured period with the input that really acted in it.
+  The delay need not be a whole number of periods: with nd whole periods and a fraction f,
+  an input takes effect f Ts after the period boundary nd periods on, so each period is flown
+  by the previous input for f Ts and by the new one for the rest (``acting``: their
+  time-weighted mean), and the prediction ends f Ts into its last period. Rounding the delay
+  to whole periods instead costs much: in process, a true delay of 5.4 periods compensated as
+  6 flew 2.4x the tracking error of the same delay compensated as 5.4 (``SimLink``).
+  With no gap and no delay every step is what it was before this existed, to the bit.
 """
 
 from __future__ import annotations
@@ -55,7 +60,7 @@ class ControlOutput:
     reference_now: np.ndarray | None = None  # (12,) the reference at t itself (read-only)
     x_start: np.ndarray | None = None        # the state the MPC planned from (x, or x
     #                                          predicted across the loop delay)
-    delay_periods: int = 0                   # the loop delay compensated, in control periods
+    delay_periods: float = 0                 # the loop delay compensated, in control periods
 
     @property
     def qp(self):
@@ -140,7 +145,10 @@ class Controller:
         self._obs_model = None
         self.observer.reset()
         self.t_prev: float | None = None
-        self.inputs: deque = deque(maxlen=self.HISTORY)  # (t it takes effect, u deviation)
+        # (the period boundary it takes effect at, u deviation); it really takes effect
+        # delay_frac periods after that boundary (the fraction of the loop delay)
+        self.inputs: deque = deque(maxlen=self.HISTORY)
+        self.delay_frac = 0.0
         self.gaps = 0           # steps that followed more than one period
         self.resyncs = 0        # gaps too long to predict across
 
@@ -153,6 +161,26 @@ class Controller:
                 return u
         return ZERO_U
 
+    def acting(self, t0: float) -> np.ndarray:
+        """The input that acts, on average, over the period from ``t0``: the one due at t0
+        (``input_at``), with a fractional loop delay f blended with the one before it, which
+        still acts for the first f of the period."""
+        f = self.delay_frac
+        if not f:
+            return self.input_at(t0)
+        return (1.0 - f) * self.input_at(t0) + f * self.input_at(t0 - self.ts)
+
+    def _split_delay(self, delay_s: float) -> int:
+        """Whole periods of ``delay_s`` (returned) and the fraction (kept in delay_frac)."""
+        if not delay_s > 0:
+            self.delay_frac = 0.0
+            return 0
+        q = delay_s / self.ts
+        nd = int(math.floor(q + 1e-6))
+        f = q - nd
+        self.delay_frac = f if f > 1e-6 else 0.0
+        return nd
+
     def _observe(self, t: float, x: np.ndarray, model) -> np.ndarray | None:
         """The observer's update for the interval since the previous step."""
         obs = self.observer
@@ -161,15 +189,15 @@ class Controller:
         ts = self.ts
         n = int(round((t - self.t_prev) / ts))
         if n <= 1:
-            return obs.update(x, self.input_at(self.t_prev), model)
+            return obs.update(x, self.acting(self.t_prev), model)
         self.gaps += 1
         if n > self.max_gap_periods:
             self.resyncs += 1
             obs.resync(x)
             return None if obs.name == "none" else obs.estimate
         t0 = self.t_prev
-        gap = [self.input_at(t0 + j * ts) for j in range(n - 1)]
-        return obs.update(x, self.input_at(t0 + (n - 1) * ts), model, gap)
+        gap = [self.acting(t0 + j * ts) for j in range(n - 1)]
+        return obs.update(x, self.acting(t0 + (n - 1) * ts), model, gap)
 
     @property
     def path(self) -> Path:
@@ -259,7 +287,7 @@ class Controller:
         j = int(round((t - self.t_prev) / ts))
         if not 1 <= j < self.M:
             return None
-        nd = int(round(delay_s / ts)) if delay_s > 0 else 0
+        nd = self._split_delay(delay_s)
         u = self.plan[j * NU:(j + 1) * NU]
         if self.inputs and self.inputs[-1][0] >= t + nd * ts - 0.5 * ts:
             return None  # that period has its input already
@@ -276,21 +304,32 @@ class Controller:
         if self.x0 is None:
             self.x0 = x.copy()
         ts = self.ts
-        nd = int(round(delay_s / ts)) if delay_s > 0 else 0
-        W = self.reference(t + nd * ts if nd else t, x.item(11))
+        # the observer pairs the period just measured with the split of the delay its inputs
+        # were given with; this step's split applies from here on
+        frac_before = self.delay_frac
+        nd = self._split_delay(delay_s)
+        frac = self.delay_frac
+        lead = nd + frac
+        W = self.reference(t + lead * ts if lead else t, x.item(11))
         prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
+        self.delay_frac = frac_before
         d_hat = self._observe(t, x, self._obs_model or prob.model)
+        self.delay_frac = frac
         self._obs_model = prob.model
         self.t_prev = t
         xs = x
-        if nd:
+        if lead:
             # the state when this step's input takes effect: x propagated with the inputs
-            # that act until then (already sent) and the disturbance estimate
+            # that act until then (already sent) and the disturbance estimate; the last
+            # fraction of a period by linear interpolation, with the input then acting
             m = prob.model
             Ed = m.E @ d_hat if d_hat is not None else 0.0
             xs = x.copy()
             for j in range(nd):
-                xs = m.A @ xs + m.B @ self.input_at(t + j * ts) + Ed
+                xs = m.A @ xs + m.B @ self.acting(t + j * ts) + Ed
+            if frac:
+                u_old = self.input_at(t + (nd - 1) * ts)
+                xs = xs + frac * (m.A @ xs + m.B @ u_old + Ed - xs)
             if not all_finite(xs):
                 raise ValueError(f"the state predicted across the delay is not finite: {xs!r}")
         warm, source, t_inf = self._warm(prob, xs, W, d_hat)
@@ -303,4 +342,4 @@ class Controller:
         self.k += 1
         # d_hat as the observer returned it: a new array each step, which it does not change
         return ControlOutput(sol.u + self.trim, sol.u, d_hat, sol, source, W, t_inf, self.ref_now,
-                             xs, nd)
+                             xs, lead)

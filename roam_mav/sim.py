@@ -31,10 +31,13 @@ class SimLink:
     """An imperfect link between the controller and the plant, in-process: each state is
     lost with ``state_loss``, each input with ``input_loss`` (the plant holds the last one
     received), and an input takes effect ``delay_steps`` control periods after the state it
-    was computed from. ``compensate``: the controller is told that delay (it predicts
-    across it); otherwise it believes the link is perfect. The default is a perfect link."""
+    was computed from; a fraction of a period switches the input at the RK4 sub-step where it
+    arrives, as on a real link. ``compensate``: the controller is told that delay (or
+    ``told_steps``, when set: a delay measured wrong); otherwise it believes the link is
+    perfect. The default is a perfect link."""
 
-    delay_steps: int = 0
+    delay_steps: float = 0
+    told_steps: float | None = None
     state_loss: float = 0.0
     input_loss: float = 0.0
     seed: int = 0
@@ -134,7 +137,8 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
         rng = np.random.default_rng([link.seed, 7])
         pending: list = []                 # (period it takes effect, input)
         u_cmd = ctrl.trim.copy()           # what the plant holds: hover until the first input
-        delay_s = link.delay_steps * ts if link.compensate else 0.0
+        told = link.delay_steps if link.told_steps is None else link.told_steps
+        delay_s = told * ts if link.compensate else 0.0
     wall0 = time.perf_counter()
     for k in range(n):
         t = k * ts
@@ -162,7 +166,7 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
         if link is None:
             u_now = out.u
         else:
-            while pending and pending[0][0] <= k:
+            while pending and pending[0][0] <= k + 1e-9:
                 u_cmd = pending.pop(0)[1]
             u_now = u_cmd
         if loop is None:
@@ -173,6 +177,11 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
             u = np.empty(4)
             u[0] = min(max(u_now[0], u_lo[0]), u_hi[0])
         for i in range(sub):
+            if link is not None and pending and pending[0][0] <= k + i / sub + 1e-9:
+                while pending and pending[0][0] <= k + i / sub + 1e-9:  # arrives mid-period
+                    u_now = u_cmd = pending.pop(0)[1]
+                u = np.clip(u_now, u_lo, u_hi) if loop is None else u
+                u[0] = min(max(u_now[0], u_lo[0]), u_hi[0])
             if loop is not None:
                 u[1:] = np.clip(attitude_loop_torques(x, u_now, params, loop), u_lo[1:], u_hi[1:])
             x = rk4_step(x, u, params, dist(t + i * h), h)

@@ -160,7 +160,9 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
     elif mid == ATTITUDE_TARGET:
         q = v.att_sp_q
         r = v.inner.rate_sp
-        mav.attitude_target_send(tb, 0, list(q), r[0], r[1], r[2], v.att_sp_thrust)
+        # stamped when that setpoint was set, as PX4 does (not when it is reported)
+        mav.attitude_target_send(round(v.att_sp_t * 1e6) // 1000, 0, list(q), r[0], r[1], r[2],
+                                 v.att_sp_thrust)
     elif mid == HOME_POSITION:
         h = v.home_ned
         mav.home_position_send(int(round(ap.home_lat_deg * 1e7)), int(round(ap.home_lon_deg * 1e7)),

@@ -167,6 +167,10 @@ class Vehicle:
         self.landed_since: float | None = 0.0
         self.att_sp_q = self.plant.q
         self.att_sp_thrust = 0.0
+        # when the attitude setpoint flown was set, as PX4 stamps ATTITUDE_TARGET (the
+        # vehicle_attitude_setpoint's timestamp): an offboard setpoint's arrival, else the
+        # inner loop's last step (the position loop publishes one at each)
+        self.att_sp_t = 0.0
         self.rotor_cmd = [0.0] * 4
         self.home_ned = tuple(self.plant.p)
         self._meas = None
@@ -333,12 +337,12 @@ class Vehicle:
         p = self.plant
         if not self.armed:
             self.inner.reset()
-            self.att_sp_q, self.att_sp_thrust = p.q, 0.0
+            self.att_sp_q, self.att_sp_thrust, self.att_sp_t = p.q, 0.0, self.t
             return [0.0, 0.0, 0.0, 0.0]
         landed = p.on_ground
         if self.mode is OFFBOARD and self.sp is not None:
             sp = self.sp
-            self.att_sp_thrust = sp.thrust
+            self.att_sp_thrust, self.att_sp_t = sp.thrust, sp.t
             if sp.q is not None:
                 self.att_sp_q = sp.q
                 return self.inner.update(dt, p.q, p.w, sp.thrust, q_sp=sp.q, landed=landed)
@@ -350,7 +354,7 @@ class Vehicle:
         q_sp, thr = self.pos.update(dt, p.p, p.v, self.pos_sp, self.yaw_sp, vz_sp=vz, landed=landed)
         if landed and self.mode is LAND:
             thr = 0.0
-        self.att_sp_q, self.att_sp_thrust = q_sp, thr
+        self.att_sp_q, self.att_sp_thrust, self.att_sp_t = q_sp, thr, self.t
         return self.inner.update(dt, p.q, p.w, thr, q_sp=q_sp, landed=landed)
 
     def _housekeeping(self) -> None:

@@ -45,6 +45,17 @@ def test_delay_is_compensated(cfg, clean):
     assert blind > 10.0 * comp
 
 
+def test_a_fraction_of_a_period_of_delay_is_compensated_as_such(cfg):
+    """5.4 periods of delay (the input arrives mid-period): compensated as 5.4 it flies about
+    as well as a whole 5, and far better than rounded up to 6 (which the service did)."""
+    frac = npe_settled(cfg, "roam", SimLink(delay_steps=5.4))
+    ceil = npe_settled(cfg, "roam", SimLink(delay_steps=5.4, told_steps=6))
+    whole = npe_settled(cfg, "roam", SimLink(delay_steps=5))
+    print(f"5 periods {whole:.4f} m; 5.4 compensated as 5.4 {frac:.4f} m, as 6 {ceil:.4f} m")
+    assert frac < 0.6 * ceil
+    assert frac < 1.25 * whole
+
+
 def test_lost_states_are_predicted_across_and_coasted(cfg, clean):
     # 40 % loss of each of the two state messages and of the setpoints
     lossy = SimLink(state_loss=0.64, input_loss=0.4, seed=3)

@@ -25,7 +25,7 @@ def test_the_smallest_echo_is_the_loop_delay(d):
     est = DelayEstimator(TS)
     feed(est, d)
     assert est.loop_s == pytest.approx(d * TS)
-    assert est.periods == d and est.delay_s == pytest.approx(d * TS)
+    assert est.periods == pytest.approx(d) and est.delay_s == pytest.approx(d * TS)
 
 
 def test_held_setpoints_only_lengthen_samples():
@@ -35,7 +35,7 @@ def test_held_setpoints_only_lengthen_samples():
     for k, j in feed_late:  # two setpoints lost: the autopilot holds an older one
         est.on_sent(k * TS, 0.5 + 1e-4 * k)
         est.on_echo(k * TS, as_float32(0.5 + 1e-4 * j))
-    assert est.periods == 3
+    assert est.periods == pytest.approx(3)
 
 
 def test_ambiguous_and_unknown_echoes_are_not_samples():
@@ -44,7 +44,7 @@ def test_ambiguous_and_unknown_echoes_are_not_samples():
     est.on_sent(0.02, 0.5)    # the same thrust twice (e.g. at a clamp)
     est.on_echo(0.1, as_float32(0.5))
     est.on_echo(0.1, as_float32(0.7))  # not ours (the autopilot's own setpoint)
-    assert est.loop_s is None and est.periods == 0 and est.ambiguous == 1
+    assert est.loop_s is None and est.periods == 0 and est.delay_s == 0 and est.ambiguous == 1
 
 
 def test_the_window_forgets_old_samples():
@@ -54,4 +54,20 @@ def test_the_window_forgets_old_samples():
         est.on_sent(k * TS, 0.6 + 1e-4 * k)
         if k % 5 == 0:
             est.on_echo(k * TS, as_float32(0.6 + 1e-4 * (k - 6)))
-    assert est.periods == 6  # the link got slower: the old, shorter samples are gone
+    assert est.periods == pytest.approx(6)  # the link got slower: the old samples are gone
+
+
+def test_a_fraction_of_a_period_is_kept_not_rounded():
+    """104 ms on a 20 ms period is 5.2 periods: compensated as such (the controller splits
+    the fraction), not as 6, and the figure outlives the reset at a stop."""
+    est = DelayEstimator(TS)
+    for k in range(100):
+        est.on_sent(k * TS, 0.5 + 1e-4 * k)
+        if k % 5 == 0 and k >= 6:  # the echo stamped when the setpoint took effect
+            j = k - 6
+            est.on_echo(j * TS + 0.104, as_float32(0.5 + 1e-4 * j))
+    assert est.delay_s == pytest.approx(0.104)
+    assert est.periods == pytest.approx(5.2)
+    est.reset()
+    assert est.loop_s is None and est.delay_s == 0.0
+    assert est.last_loop_s == pytest.approx(0.104)

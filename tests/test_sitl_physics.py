@@ -12,7 +12,7 @@ from roam_mav.frames import euler_from_quat, quat_from_euler, rot_from_quat
 from sitl.config import SitlConfig, load_sitl_config
 from sitl.env import QuadrotorEnv
 from sitl.plant import Airframe, Plant
-from sitl.vehicle import SetpointError, Vehicle, validate_attitude_target
+from sitl.vehicle import HOLD, SetpointError, Vehicle, validate_attitude_target
 
 PAPER_DIST = {"amplitude": [0.75, 0.75, 0.75, 0.5, 0.5, 0.5],
               "frequency_hz": [0.3, 0.3, 0.3, 0.5, 0.5, 0.5],
@@ -476,3 +476,38 @@ def test_rotor_drag_opposes_airspeed_in_the_body_plane():
     assert speed_after(0.0) == pytest.approx(2.0, abs=1e-9)
     # F = -c T v / m per unit: dv/dt = -c (m g) v / m = -c g v, so v = 2 exp(-c g t)
     assert speed_after(0.02) == pytest.approx(2.0 * math.exp(-0.02 * 9.81 * 1.0), rel=1e-3)
+
+
+def test_attitude_target_is_stamped_when_the_setpoint_was_set_as_px4_does():
+    """PX4's ATTITUDE_TARGET carries the vehicle_attitude_setpoint's timestamp (an offboard
+    setpoint's arrival), not the report's time: the service's loop delay is measured from it."""
+    from pymavlink.dialects.v20 import common as mavlink
+
+    from sitl.telemetry import ATTITUDE_TARGET, send_message
+
+    class Capture:
+        def __init__(self):
+            self.sent = []
+
+        def attitude_target_send(self, *args):
+            self.sent.append(args)
+
+    env = QuadrotorEnv(calm())
+    env.reset(seed=0)
+    v = env.vehicle
+    v.advance(0.1)
+    t_set = v.t
+    assert v.set_attitude_target(7, quat_from_euler(0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0.55)
+    v.advance(0.037)   # reported 37 ms later
+    cap = Capture()
+    assert send_message(cap, ATTITUDE_TARGET, v)
+    (tb, _mask, _q, *_rates, thrust), = cap.sent
+    assert thrust == pytest.approx(0.55)
+    assert tb == round(t_set * 1e6) // 1000 and v.t_us // 1000 - tb >= 36
+    assert mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET == ATTITUDE_TARGET
+    # outside OFFBOARD the position loop sets one at each physics step: stamped at the last
+    v.set_mode(HOLD)
+    v.advance(0.05)
+    cap.sent.clear()
+    assert send_message(cap, ATTITUDE_TARGET, v)
+    assert 0 <= v.t_us // 1000 - cap.sent[0][0] <= 1000 // v.cfg.timing.physics_rate_hz + 1

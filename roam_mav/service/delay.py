@@ -1,24 +1,27 @@
 """The loop delay, measured in the autopilot's time: from the sample time of the state a
 setpoint was computed from to the moment the autopilot flies that setpoint.
 
-PX4 and the SITL report the setpoint they fly in ATTITUDE_TARGET (10 Hz by default), stamped
-with their own ``time_boot_ms``. The estimator remembers the thrust of each control setpoint
-sent (a float32 on the wire, so the echo is exact) with its state's time; an echo whose thrust
-matches exactly one of them is a sample ``t_echo - t_state``. The smallest sample in the last
-``window_s`` of autopilot time is the loop delay (an echo can only see a setpoint after it took
-effect; a lost or held setpoint only makes samples longer). No clock synchronisation is needed,
-and it works the same in lockstep and in real time.
+PX4 and the SITL report the setpoint they fly in ATTITUDE_TARGET, stamped with their own
+``time_boot_ms``: PX4 stamps it with the time the setpoint was set (the
+vehicle_attitude_setpoint's timestamp, which in offboard is the SET_ATTITUDE_TARGET's arrival),
+not with the time of the report, and the SITL does the same. The estimator remembers the
+thrust of each control setpoint sent (a float32 on the wire, so the echo is exact) with its
+state's time; an echo whose thrust matches exactly one of them is a sample
+``t_echo - t_state``. The smallest sample in the last ``window_s`` of autopilot time is the
+loop delay: a lost or held setpoint only makes samples longer, and an autopilot that stamps
+the report time instead (ArduPilot) gives samples up to one report interval longer, whose
+smallest comes close as the phase between reports and setpoints drifts. No clock
+synchronisation is needed, and it works the same in lockstep and in real time.
 
-The delay compensated is that minimum in whole control periods, rounded up (the autopilot
-flies the setpoint no later than it is seen flying it): measured in the SITL, this beat one
-period less by 3x at 50 ms of one-way delay (real time: 0.038 against 0.111 m; lockstep 0.057
-against 0.083 m), and on a clean link it is one period, the echo of a setpoint that acts at once
-(0.0081 against 0.0089 m in real time, 0.0065 against 0.0054 m in lockstep).
+The delay compensated is that figure itself, not rounded to whole periods (the controller
+splits a fraction of a period between two inputs): at 50 ms of one-way delay each way the SITL
+measured 104 ms, 5.2 periods; compensated as 6 periods (the ceiling, what this did before) the
+same flight tracked several times worse (``roam_mav.controller``'s timing notes give the in-
+process figures).
 """
 
 from __future__ import annotations
 
-import math
 import struct
 from collections import deque
 
@@ -39,8 +42,11 @@ class DelayEstimator:
         self.samples: deque = deque(maxlen=256)      # (echo time s, delay s)
         self.matched = 0
         self.ambiguous = 0
+        self.last_loop_s: float | None = None  # the last figure measured, kept across resets
 
     def reset(self) -> None:
+        if self.samples:
+            self.last_loop_s = self.loop_s
         self.sent.clear()
         self.samples.clear()
 
@@ -67,12 +73,11 @@ class DelayEstimator:
 
     @property
     def delay_s(self) -> float:
-        """The delay to compensate, in seconds (whole periods; 0 without a measurement)."""
-        return self.periods * self.ts
+        """The delay to compensate, in seconds (0 without a measurement)."""
+        m = self.loop_s
+        return 0.0 if m is None else max(0.0, m)
 
     @property
-    def periods(self) -> int:
-        m = self.loop_s
-        if m is None:
-            return 0
-        return max(0, math.ceil(m / self.ts - 0.1))
+    def periods(self) -> float:
+        """The delay to compensate in control periods (a fraction of one included)."""
+        return self.delay_s / self.ts

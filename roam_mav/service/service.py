@@ -158,8 +158,7 @@ class Service:
         self.ctrl = Controller(cfg, self.which, self.mission,
                                max_gap_s=scfg.state.stale_periods * self.ts)
         self.attitude_input = cfg.mpc.input_model == "attitude"
-        self.inv_yaw_p = 1.0 / cfg.mpc.attitude_loop.attitude_p[2]
-        self.inv_ts = 1.0 / self.ts
+        self.yaw_p = cfg.mpc.attitude_loop.attitude_p[2]
         if self.attitude_input and (scfg.setpoint.attitude_state != "measured"
                                     or scfg.setpoint.lead_steps != 1):
             raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
@@ -186,6 +185,7 @@ class Service:
                 pass
             self._warm = None
         self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
+        self.delay_compensated_s = 0.0  # the loop delay the last control step compensated
         self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
         key = load_signing_key(scfg.signing, scfg.source or None,
                                Path(scfg.source).parent if scfg.source else None)
@@ -489,6 +489,7 @@ class Service:
         plan_before = ctrl.plan
         u_prev_before = ctrl.u_prev.copy()
         delay_s = self.delay_s()
+        self.delay_compensated_s = delay_s
         out = ctrl.step(t, x, delay_s)
         sol = out.solution
         source = sol.source
@@ -530,17 +531,10 @@ class Service:
         """The SET_ATTITUDE_TARGET for the plan U from the state xs (the state when it takes
         effect). A torque preset needs the step's output ``out`` (its model prediction); None
         without one."""
-        thrust_n = float(U[0] + self.ctrl.trim[0])
         if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
-            # feed-forward: the rate at which the planned attitude setpoint moves (what
-            # ArduPilot takes the rates for; PX4 ignores them beside an attitude)
-            phi, theta, r_sp = float(U[1]), float(U[2]), float(U[3])
-            if len(U) >= 8:
-                p_ff, q_ff = (float(U[5]) - phi) * self.inv_ts, (float(U[6]) - theta) * self.inv_ts
-            else:
-                p_ff = q_ff = 0.0
-            return self.builder.build_from(phi, theta, float(xs[11]) + r_sp * self.inv_yaw_p,
-                                           p_ff, q_ff, r_sp, thrust_n)
+            return self.builder.from_attitude_plan(U, self.ctrl.trim[0], xs[11], self.ts,
+                                                   self.yaw_p)
+        thrust_n = float(U[0] + self.ctrl.trim[0])
         if out is None:
             return None
         prob = out.solution.problem
@@ -797,7 +791,7 @@ class Service:
     def summary(self) -> dict:
         wall = time.perf_counter() - getattr(self, "t_wall0", self.t_start)
         cpu = time.process_time() - getattr(self, "t_cpu0", 0.0)
-        loop = self.delay.loop_s
+        loop = self.delay.loop_s if self.delay.loop_s is not None else self.delay.last_loop_s
         return {
             "controller": self.which,
             "phase": self.phase,
@@ -808,7 +802,8 @@ class Service:
             "loop_latency_us": self.latency.summary(),
             "loop_latency_cpu_us": self.latency_cpu.summary(),
             "loop_delay_ms": None if loop is None else loop * 1000.0,
-            "delay_compensated_periods": self.delay.periods,
+            # what the last control step compensated (the figure lives past the stop's reset)
+            "delay_compensated_periods": round(self.delay_compensated_s / self.ts, 3),
             "cpu_s": cpu, "wall_s": wall, "cpu_fraction": cpu / wall if wall > 0 else None,
             "counters": dict(self.counters), "link": dict(self.link.counters),
             "state": dict(self.state.counters),

@@ -1,0 +1,108 @@
+"""The controller flying the SITL's vehicle in process: the same plant, rotors, inner loop and
+setpoint validation as ``roam-sitl``, and the service's setpoint conversion
+(``SetpointBuilder.from_attitude_plan``), without sockets, processes or real time.
+
+    r = fly(load_config("attitude"), "roam", state_delay=2, command_delay=3)
+    r.npe_avg_m
+
+One step is one control period, as in lockstep: the state measured at period k reaches the
+controller ``state_delay`` periods later, and the setpoint computed from it reaches the vehicle
+``command_delay`` periods after that (the controller is told the sum, or ``told_periods``).
+It is what ``roam_mav.sim.simulate`` is for the controller's own model, on the SITL's plant:
+the place to find what the model leaves out (rotor lag, the rate loop's D term, drag) and what
+that costs on a link, seconds per flight instead of a real-time flight per figure.
+
+Measured with it (attitude preset, the paper's path and disturbance, 30 s): 0.0038 m clean;
+with 2 + 3 periods of delay compensated, 0.058 m, and 0.012 m when the SITL's 20 ms rotor lag is
+made instant (``vehicle.motor_tau_s``), which is what ``simulate`` gives for the same delay on
+the model's plant. The attitude-input model's rate loop is first order and has no rotor lag;
+across a delay the MPC, the observer and the prediction all meet the missing lag.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+
+from roam_mav import frames
+from roam_mav.config import RoamConfig
+from roam_mav.controller import Controller
+from roam_mav.metrics import PathDistance
+from roam_mav.paths import make_path
+from roam_mav.service.config import SetpointConfig
+from roam_mav.service.setpoint import SetpointBuilder
+
+from .config import SitlConfig, load_sitl_config
+from .env import QuadrotorEnv
+
+SETTLE_S = 2.0  # the NPE average leaves out the move onto the path
+
+
+@dataclass
+class Flight:
+    t: np.ndarray            # (N,) s
+    x: np.ndarray            # (N, 12) measured state, ENU/FLU, relative to the start
+    sent: np.ndarray         # (N,) setpoints that reached the vehicle in each period
+    clamped: int             # setpoints at a clamp of the setpoint builder
+    npe_avg_m: float         # nearest-point error after SETTLE_S
+
+
+def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None,
+        duration_s: float = 30.0, state_delay: int = 0, command_delay: int = 0,
+        told_periods: float | None = None, seed: int = 0,
+        setpoint: SetpointConfig | None = None) -> Flight:
+    if cfg.mpc.input_model != "attitude":
+        raise ValueError("fly() sends attitude setpoints: it needs an attitude-input preset "
+                         f"(mpc.input_model = \"attitude\"), not {cfg.mpc.input_model!r}")
+    if state_delay < 0 or command_delay < 0:
+        raise ValueError(f"delays are whole periods >= 0, got {state_delay}, {command_delay}")
+    scfg = sitl_cfg or load_sitl_config()
+    ts = cfg.mpc.ts_s
+    if abs(scfg.timing.lockstep_period_s - ts) > 1e-12:
+        raise ValueError(f"the SITL's period timing.lockstep_period_s = "
+                         f"{scfg.timing.lockstep_period_s} s is not the MPC's ts_s = {ts} s")
+    env = QuadrotorEnv(scfg, start_ned=(0.0, 0.0, -2.5), max_steps=10**9)
+    obs, _ = env.reset(seed=seed)
+    v = env.vehicle
+    path = make_path(cfg.reference)
+    ctrl = Controller(cfg, which, path)
+    builder = SetpointBuilder(setpoint or SetpointConfig(), cfg.vehicle.thrust_max_n,
+                              cfg.vehicle.hover_thrust_n)
+    yaw_p = cfg.mpc.attitude_loop.attitude_p[2]
+    told = (state_delay + command_delay) if told_periods is None else told_periods
+    n = int(round(duration_s / ts))
+
+    def state(o):
+        return frames.state_from_ned(o[0:3], o[3:6], o[6:9], o[9], o[10], o[11])
+
+    anchor = state(obs)[:3].copy()
+    states: deque = deque()    # (period it reaches the controller, period sampled, state)
+    commands: deque = deque()  # (period it reaches the vehicle, setpoint)
+    X = np.zeros((n, 12))
+    sent = np.zeros(n, dtype=int)
+    clamped = 0
+    for k in range(n):
+        x = state(obs)
+        x[:3] -= anchor
+        X[k] = x
+        states.append((k + state_delay, k, x))
+        while states and states[0][0] <= k:
+            _, ks, xk = states.popleft()
+            out = ctrl.step(ks * ts, xk, told * ts)
+            sp = builder.from_attitude_plan(out.solution.U, ctrl.trim[0], out.x_start[11], ts,
+                                            yaw_p)
+            clamped += sp.clamped
+            commands.append((ks + state_delay + command_delay, sp))
+        while commands and commands[0][0] <= k:
+            sp = commands.popleft()[1]
+            v.set_attitude_target(sp.type_mask, sp.q, sp.rates_frd, sp.thrust)
+            sent[k] += 1
+        v.advance(ts)
+        obs = env._obs()
+    t = np.arange(n) * ts
+    verts = path.sample(duration_s + 5.0, cfg.metrics.path_resolution_s)
+    k0 = int(round(SETTLE_S / ts))
+    npe = float(np.mean(PathDistance(verts)(X[k0:, :3])))
+    return Flight(t, X, sent, clamped, npe)
