@@ -162,6 +162,12 @@ class ControllerConfig:
     observer: str = field(doc="disturbance observer", choices=("none", "ast_smo", "kf"))
     warm_start: str = field("shift", doc="QP warm start source",
                             choices=("none", "shift", "policy", "policy_then_shift"))
+    disturbance_feed: str = field(
+        "all", doc="the estimated channels that enter the MPC's prediction: all six, or the "
+        "three linear (with an attitude-input model: the autopilot's rate loop, with its "
+        "integrator, rejects angular disturbances that the model's P + first-order rate loop "
+        "would carry into the plan; the observer still estimates all six)",
+        choices=("all", "linear"))
     policy_checkpoint: str = field("", doc="policy checkpoint path ('' = the shipped default)")
     policy_on_mismatch: str = field(
         "auto", doc="a checkpoint that does not fit this config: error, or shift (a warning and "

@@ -61,6 +61,8 @@ class ControlOutput:
     x_start: np.ndarray | None = None        # the state the MPC planned from (x, or x
     #                                          predicted across the loop delay)
     delay_periods: float = 0                 # the loop delay compensated, in control periods
+    d_fed: np.ndarray | None = None          # the part of d_hat in the MPC's prediction
+    #                                          (controllers.<which>.disturbance_feed)
 
     @property
     def qp(self):
@@ -73,8 +75,8 @@ class ControlOutput:
         r = slice((steps - 1) * NX, steps * NX)
         xn = prob.F[r] @ x + prob.G[r] @ (self.solution.U if U is None else U)
         # (x: pass ``x_start`` when a loop delay was compensated)
-        if self.d_hat is not None:
-            xn += prob.Hd[r] @ self.d_hat
+        if self.d_fed is not None:
+            xn += prob.Hd[r] @ self.d_fed
         return xn
 
 
@@ -112,6 +114,7 @@ class Controller:
         self.offsets = self.ts * np.arange(1, self.P + 1)
         self._offsets0 = self.ts * np.arange(0, self.P + 1)
         self.ref_now = np.zeros(12)
+        self.feed_linear_only = ccfg.disturbance_feed == "linear"
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
@@ -315,6 +318,10 @@ class Controller:
         self.delay_frac = frac_before
         d_hat = self._observe(t, x, self._obs_model or prob.model)
         self.delay_frac = frac
+        d_fed = d_hat
+        if d_hat is not None and self.feed_linear_only:
+            d_fed = d_hat.copy()
+            d_fed[3:] = 0.0
         self._obs_model = prob.model
         self.t_prev = t
         xs = x
@@ -323,7 +330,7 @@ class Controller:
             # that act until then (already sent) and the disturbance estimate; the last
             # fraction of a period by linear interpolation, with the input then acting
             m = prob.model
-            Ed = m.E @ d_hat if d_hat is not None else 0.0
+            Ed = m.E @ d_fed if d_fed is not None else 0.0
             xs = x.copy()
             for j in range(nd):
                 xs = m.A @ xs + m.B @ self.acting(t + j * ts) + Ed
@@ -332,8 +339,8 @@ class Controller:
                 xs = xs + frac * (m.A @ xs + m.B @ u_old + Ed - xs)
             if not all_finite(xs):
                 raise ValueError(f"the state predicted across the delay is not finite: {xs!r}")
-        warm, source, t_inf = self._warm(prob, xs, W, d_hat)
-        sol = self.mpc.solve(prob, xs, W, d_hat, self.u_prev, warm, self.plan,
+        warm, source, t_inf = self._warm(prob, xs, W, d_fed)
+        sol = self.mpc.solve(prob, xs, W, d_fed, self.u_prev, warm, self.plan,
                              self.dual if self._uses_duals else None)
         self.u_prev = sol.u
         self.plan = sol.U
@@ -342,4 +349,4 @@ class Controller:
         self.k += 1
         # d_hat as the observer returned it: a new array each step, which it does not change
         return ControlOutput(sol.u + self.trim, sol.u, d_hat, sol, source, W, t_inf, self.ref_now,
-                             xs, lead)
+                             xs, lead, d_fed)

@@ -99,3 +99,18 @@ def test_coast_follows_the_plan_and_stops_at_the_horizon(cfg):
     assert ctrl.coast(ts) is None  # that period has its input
     assert ctrl.coast(ctrl.M * ts) is None  # beyond the plan
     np.testing.assert_array_equal(ctrl.input_at(ts), ctrl.plan[4:8])
+
+
+def test_the_linear_feed_keeps_the_estimate_but_plans_without_its_angular_part():
+    cfg = load_config("attitude")
+    assert cfg.controller("roam").disturbance_feed == "linear"
+    ctrl = Controller(cfg, "roam", make_path(cfg.reference))
+    x = np.zeros(12)
+    out = None
+    for k in range(20):  # a body-rate residual the observer explains as angular disturbance
+        x = x.copy()
+        x[6] += 0.01
+        out = ctrl.step(k * ctrl.ts, x)
+    assert np.any(out.d_hat[3:] != 0.0)
+    np.testing.assert_array_equal(out.d_fed[:3], out.d_hat[:3])
+    assert np.all(out.d_fed[3:] == 0.0)

@@ -56,3 +56,18 @@ def test_an_uncompensated_delay_is_worse_than_a_compensated_one(cfg):
 def test_a_torque_preset_is_refused_naming_the_key():
     with pytest.raises(ValueError, match="mpc.input_model"):
         fly(load_config("tuned"), duration_s=0.1)
+
+
+def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(cfg):
+    """The attitude preset feeds the MPC only the linear channels of the estimate (the
+    autopilot's rate loop rejects angular disturbances): on a 2-period loop delay that is
+    several times better than all six, and clean it is no worse."""
+    assert cfg.controller("roam").disturbance_feed == "linear"
+    six = load_config("attitude", {"controllers": {"roam": {"disturbance_feed": "all"}}})
+    lin_d = fly(cfg, duration_s=DUR, state_delay=1, command_delay=1).npe_avg_m
+    six_d = fly(six, duration_s=DUR, state_delay=1, command_delay=1).npe_avg_m
+    lin_c = fly(cfg, duration_s=DUR).npe_avg_m
+    six_c = fly(six, duration_s=DUR).npe_avg_m
+    print(f"2 periods: linear {lin_d:.4f} m, all six {six_d:.4f} m; clean {lin_c:.4f} / {six_c:.4f} m")
+    assert lin_d < 0.5 * six_d
+    assert lin_c < 1.1 * six_c
