@@ -88,6 +88,11 @@ class AttitudeLoopConfig:
                                           "the yaw of the attitude setpoint", length=3, positive=True)
     rate_tau_s: tuple[float, ...] = field((0.07, 0.07, 0.1), doc="response time of the closed "
                                           "rate loop roll, pitch, yaw", length=3, positive=True)
+    rotor_lag_s: float = field(0.0, doc="first-order lag of the rotors' thrust (ESC and motor), "
+                               "which the 12-state model leaves out: the controller compensates "
+                               "it as that much more loop delay (a first-order lag delays a slow "
+                               "signal by its time constant), and the in-process simulation "
+                               "flies it", min=0.0, max=0.2)
 
 
 @dataclass(frozen=True, kw_only=True)

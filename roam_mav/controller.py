@@ -115,6 +115,9 @@ class Controller:
         self._offsets0 = self.ts * np.arange(0, self.P + 1)
         self.ref_now = np.zeros(12)
         self.feed_linear_only = ccfg.disturbance_feed == "linear"
+        # the rotors' lag, compensated with the loop delay (attitude input: mpc.attitude_loop)
+        self.rotor_lag_s = (cfg.mpc.attitude_loop.rotor_lag_s
+                            if cfg.mpc.input_model == "attitude" else 0.0)
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
@@ -174,7 +177,9 @@ class Controller:
         return (1.0 - f) * self.input_at(t0) + f * self.input_at(t0 - self.ts)
 
     def _split_delay(self, delay_s: float) -> int:
-        """Whole periods of ``delay_s`` (returned) and the fraction (kept in delay_frac)."""
+        """Whole periods of ``delay_s`` plus the rotors' lag (returned) and the fraction (kept
+        in delay_frac)."""
+        delay_s = (delay_s if delay_s > 0 else 0.0) + self.rotor_lag_s
         if not delay_s > 0:
             self.delay_frac = 0.0
             return 0
@@ -277,6 +282,20 @@ class Controller:
                                     self.u_prev)
         U0, y0 = ws if isinstance(ws, tuple) else (ws, None)  # the policy may give duals too
         return (U0, y0), "policy", time.perf_counter() - t0
+
+    def retract(self) -> None:
+        """The last step's input was not sent (the caller failed after the step returned):
+        forget it and its plan, so that neither the observer nor the prediction across the
+        loop delay takes it for an input that acted."""
+        if self.inputs:
+            self.inputs.pop()
+        self.plan = None
+        self.dual = None
+        u = self.inputs[-1][1] if self.inputs else ZERO_U
+        self.u_prev = np.array(u, dtype=float)
+        if not all_finite(self.u_prev):
+            self.inputs.clear()
+            self.u_prev = np.zeros(NU)
 
     def coast(self, t: float, delay_s: float = 0.0) -> np.ndarray | None:
         """The input for a period whose state did not come (``t``: when it was due): the last

@@ -13,6 +13,7 @@ plant (``sitl/``) is the realistic counterpart.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
@@ -131,6 +132,10 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     sources, warm_sources = [], []
     x = np.array(cfg.sim.initial_state, float)
     loop = cfg.mpc.attitude_loop if cfg.mpc.input_model == "attitude" else None
+    # the rotors' lag (attitude input: mpc.attitude_loop.rotor_lag_s; 0: they follow at once)
+    lag = loop.rotor_lag_s if loop is not None else 0.0
+    lag_a = 1.0 - math.exp(-h / lag) if lag > 0 else 0.0
+    act = np.array([params.hover_thrust, 0.0, 0.0, 0.0])
     ctrl.reset(x)
     stepped = np.ones(n, dtype=bool)
     if link is not None:
@@ -184,7 +189,11 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
                 u[0] = min(max(u_now[0], u_lo[0]), u_hi[0])
             if loop is not None:
                 u[1:] = np.clip(attitude_loop_torques(x, u_now, params, loop), u_lo[1:], u_hi[1:])
-            x = rk4_step(x, u, params, dist(t + i * h), h)
+            if lag_a:  # the rotors follow the thrust and torques asked of them to first order
+                act += lag_a * (u - act)
+                x = rk4_step(x, act, params, dist(t + i * h), h)
+            else:
+                x = rk4_step(x, u, params, dist(t + i * h), h)
             if not (abs(x[9]) < DIVERGED_ANGLE_RAD and abs(x[10]) < DIVERGED_ANGLE_RAD):
                 raise SimulationDiverged(f"{which}: the vehicle flipped (roll {x[9]:.2f}, pitch "
                                          f"{x[10]:.2f} rad) at t = {t + i * h:.2f} s")

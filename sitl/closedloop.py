@@ -12,11 +12,13 @@ It is what ``roam_mav.sim.simulate`` is for the controller's own model, on the S
 the place to find what the model leaves out (rotor lag, the rate loop's D term, drag) and what
 that costs on a link, seconds per flight instead of a real-time flight per figure.
 
-Measured with it (attitude preset, the paper's path and disturbance, 30 s): 0.0038 m clean;
-with 2 + 3 periods of delay compensated, 0.058 m, and 0.012 m when the SITL's 20 ms rotor lag is
-made instant (``vehicle.motor_tau_s``), which is what ``simulate`` gives for the same delay on
-the model's plant. The attitude-input model's rate loop is first order and has no rotor lag;
-across a delay the MPC, the observer and the prediction all meet the missing lag.
+Measured with it (attitude preset, the paper's path and disturbance, 12 s): 0.0049 m clean;
+with 2 + 3 periods of loop delay compensated, 0.026 m, and 0.012 m when the SITL's 20 ms rotor
+lag is made instant (``vehicle.motor_tau_s``) and the preset's ``rotor_lag_s`` set to 0: the loop
+is then the model's own. The 12-state model has no state for the rotors; it compensates their
+lag as that much more delay (``mpc.attitude_loop.rotor_lag_s``), which leaves most of a long
+delay's cost. Before that compensation, and with the angular disturbance estimate in the plan,
+the same 5-period flight gave 0.058 m.
 """
 
 from __future__ import annotations

@@ -18,7 +18,9 @@ SETTLE = 100  # samples after the first 2 s: the move onto the path is the same 
 
 @pytest.fixture(scope="module")
 def cfg():
-    return load_config("attitude")
+    # the mechanisms on the model's own plant: rotors without lag, so that the plant is what
+    # the controller models (the lag's cost is pinned in tests/test_sitl_closedloop.py)
+    return load_config("attitude", {"mpc": {"attitude_loop": {"rotor_lag_s": 0.0}}})
 
 
 def npe_settled(cfg, which, link=None, duration=12.0):
@@ -101,8 +103,7 @@ def test_coast_follows_the_plan_and_stops_at_the_horizon(cfg):
     np.testing.assert_array_equal(ctrl.input_at(ts), ctrl.plan[4:8])
 
 
-def test_the_linear_feed_keeps_the_estimate_but_plans_without_its_angular_part():
-    cfg = load_config("attitude")
+def test_the_linear_feed_keeps_the_estimate_but_plans_without_its_angular_part(cfg):
     assert cfg.controller("roam").disturbance_feed == "linear"
     ctrl = Controller(cfg, "roam", make_path(cfg.reference))
     x = np.zeros(12)
@@ -114,3 +115,18 @@ def test_the_linear_feed_keeps_the_estimate_but_plans_without_its_angular_part()
     assert np.any(out.d_hat[3:] != 0.0)
     np.testing.assert_array_equal(out.d_fed[:3], out.d_hat[:3])
     assert np.all(out.d_fed[3:] == 0.0)
+
+
+def test_a_step_whose_input_was_never_sent_is_retracted(cfg):
+    ctrl = Controller(cfg, "roam", make_path(cfg.reference))
+    x = np.zeros(12)
+    ctrl.step(0.0, x)
+    u0 = ctrl.input_at(0.0).copy()
+    ctrl.step(ctrl.ts, x)
+    ctrl.plan[:] = np.nan  # e.g. the caller's setpoint from it failed: nothing was sent
+    ctrl.inputs[-1][1][:] = np.nan
+    ctrl.retract()
+    assert ctrl.plan is None and len(ctrl.inputs) == 1
+    np.testing.assert_array_equal(ctrl.u_prev, u0)
+    out = ctrl.step(2 * ctrl.ts, x, 0.05)  # predicts across a delay with what really acted
+    assert np.all(np.isfinite(out.x_start)) and np.all(np.isfinite(out.u))

@@ -32,18 +32,24 @@ def test_clean_flight_tracks_as_the_service_does(cfg):
     assert f.sent.sum() == len(f.t)  # one setpoint per period reached the vehicle
 
 
-def test_with_instant_rotors_a_delay_costs_what_it_costs_on_the_model(cfg):
-    """The SITL's plant without its rotor lag is the attitude-input model's plant: a
-    compensated 5-period delay then tracks as ``simulate`` does. With the rotor lag it does
-    not (printed; README and issue 10's note): the missing lag is what the delay compensation
-    meets."""
-    instant = load_sitl_config(overrides={"vehicle": {"motor_tau_s": 0.0005}})
-    on_model = sim_npe(cfg, SimLink(delay_steps=5))
-    no_lag = fly(cfg, sitl_cfg=instant, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
-    lag = fly(cfg, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
-    print(f"5 periods: model plant {on_model:.4f} m, SITL plant instant rotors {no_lag:.4f} m, "
-          f"20 ms rotor lag {lag:.4f} m")
-    assert no_lag < 1.5 * on_model
+def test_the_two_plants_agree_with_and_without_the_rotor_lag(cfg):
+    """``simulate``'s plant (the attitude loop and, with mpc.attitude_loop.rotor_lag_s, the
+    rotors' lag) and the SITL's (rate PID, rotors, mixer): a compensated 5-period delay costs
+    about the same on both, with the preset's 20 ms lag and with none. Without a lag the loop
+    is the model's own and tracks several times better: the lag, which the 12-state model has
+    no state for and compensates as delay only, is what is left of the delay's cost."""
+    instant_sitl = load_sitl_config(overrides={"vehicle": {"motor_tau_s": 0.0005}})
+    no_lag_cfg = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_lag_s": 0.0}}})
+    sim_lag = sim_npe(cfg, SimLink(delay_steps=5))
+    sim_none = sim_npe(no_lag_cfg, SimLink(delay_steps=5))
+    sitl_lag = fly(cfg, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
+    sitl_none = fly(no_lag_cfg, sitl_cfg=instant_sitl, duration_s=DUR, state_delay=2,
+                    command_delay=3).npe_avg_m
+    print(f"5 periods, 20 ms rotor lag: simulate {sim_lag:.4f} m, SITL plant {sitl_lag:.4f} m; "
+          f"no lag: {sim_none:.4f} m, {sitl_none:.4f} m")
+    assert 0.5 < sitl_lag / sim_lag < 2.0
+    assert 0.67 < sitl_none / sim_none < 1.5
+    assert sim_none < 0.6 * sim_lag
 
 
 def test_an_uncompensated_delay_is_worse_than_a_compensated_one(cfg):
@@ -60,8 +66,9 @@ def test_a_torque_preset_is_refused_naming_the_key():
 
 def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(cfg):
     """The attitude preset feeds the MPC only the linear channels of the estimate (the
-    autopilot's rate loop rejects angular disturbances): on a 2-period loop delay that is
-    several times better than all six, and clean it is no worse."""
+    autopilot's rate loop rejects angular disturbances): better than all six, clean and on a
+    2-period loop delay (0.0049 against 0.0053 m, 0.0079 against 0.0088 m; without the rotor
+    lag compensated it was 0.0063 against 0.0275 m at 2 periods)."""
     assert cfg.controller("roam").disturbance_feed == "linear"
     six = load_config("attitude", {"controllers": {"roam": {"disturbance_feed": "all"}}})
     lin_d = fly(cfg, duration_s=DUR, state_delay=1, command_delay=1).npe_avg_m
@@ -69,5 +76,5 @@ def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(c
     lin_c = fly(cfg, duration_s=DUR).npe_avg_m
     six_c = fly(six, duration_s=DUR).npe_avg_m
     print(f"2 periods: linear {lin_d:.4f} m, all six {six_d:.4f} m; clean {lin_c:.4f} / {six_c:.4f} m")
-    assert lin_d < 0.5 * six_d
-    assert lin_c < 1.1 * six_c
+    assert lin_d < six_d
+    assert lin_c < six_c

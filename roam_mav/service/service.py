@@ -453,10 +453,13 @@ class Service:
             return
         if act != CONTROL:
             return
+        k_before = self.ctrl.k
         try:
             self.control_step(x, t_s, t_rx)
             self.consecutive_errors = 0
         except Exception as e:  # the link must not die silently
+            if self.ctrl.k != k_before:  # the step returned, but its input was never sent
+                self.ctrl.retract()
             self.consecutive_errors += 1
             bad = isinstance(e, NonFiniteSetpoint)
             kind = "non-finite setpoint" if bad else type(e).__name__
