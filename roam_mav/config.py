@@ -120,6 +120,10 @@ class MPCConfig:
                              "(attitude_loop), what an attitude + thrust setpoint commands",
                              choices=("torque", "attitude"))
     attitude_loop: AttitudeLoopConfig = field(AttitudeLoopConfig)
+    bounds_within_vehicle: bool = field(True, doc="the input bounds must lie within the "
+                                        "vehicle's limits ([vehicle] thrust_min_n, thrust_max_n, "
+                                        "torque_max_n_m), checked at load; false only for bounds "
+                                        "that never bind (the paper's literal |u| <= 400)")
     osqp: OsqpConfig = field(OsqpConfig)
     daqp: DaqpConfig = field(DaqpConfig)
 
@@ -250,6 +254,41 @@ class RoamConfig:
     name: str = field("", doc="preset name")
     source: str = field("", doc="the file this was loaded from")
 
+    def __post_init__(self):
+        if self.mpc.bounds_within_vehicle:
+            self._check_bounds()
+
+    def _check_bounds(self) -> None:
+        """The MPC's input bounds against the vehicle's limits: a bound the vehicle cannot give
+        plans inputs that are clamped where the model does not expect it."""
+        m, v = self.mpc, self.vehicle
+        trim = [v.hover_thrust_n, 0.0, 0.0, 0.0] if m.bounds_on == "deviation" else [0.0] * 4
+        lo = [m.u_min[i] + trim[i] for i in range(4)]
+        hi = [m.u_max[i] + trim[i] for i in range(4)]
+        tol = 1e-9
+        what = " (deviation from hover trim)" if m.bounds_on == "deviation" else ""
+        if hi[0] > v.thrust_max_n + tol:
+            raise ConfigError("mpc.u_max[0]", f"a thrust bound of {hi[0]:g} N{what} exceeds "
+                              f"vehicle.thrust_max_n = {v.thrust_max_n:g} N", self.source or None)
+        if lo[0] < v.thrust_min_n - tol:
+            raise ConfigError("mpc.u_min[0]", f"a thrust bound of {lo[0]:g} N{what} is below "
+                              f"vehicle.thrust_min_n = {v.thrust_min_n:g} N", self.source or None)
+        if m.input_model == "torque":
+            for i in range(1, 4):
+                lim = v.torque_max_n_m[i - 1]
+                for key, b in ((f"mpc.u_min[{i}]", lo[i]), (f"mpc.u_max[{i}]", hi[i])):
+                    if abs(b) > lim + tol:
+                        raise ConfigError(key, f"a torque bound of {b:g} N m exceeds "
+                                          f"vehicle.torque_max_n_m[{i - 1}] = {lim:g} N m",
+                                          self.source or None)
+        else:
+            for i, name in ((1, "roll"), (2, "pitch")):
+                for key, b in ((f"mpc.u_min[{i}]", lo[i]), (f"mpc.u_max[{i}]", hi[i])):
+                    if abs(b) >= 1.5:
+                        raise ConfigError(key, f"a {name} setpoint bound of {b:g} rad is beyond "
+                                          "what the linear model holds (1.5 rad)",
+                                          self.source or None)
+
     def controller(self, name: str) -> ControllerConfig:
         if name not in ("baseline", "roam"):
             raise ConfigError("controllers", f"unknown controller {name!r} (baseline or roam)")
@@ -258,7 +297,7 @@ class RoamConfig:
     def model_hash(self) -> str:
         """Hash of what a warm-start policy depends on: the vehicle and the QP (model, horizons,
         weights, bounds), not the choice or settings of the solver, which leave its answer be."""
-        skip = ("backend", "osqp", "daqp")
+        skip = ("backend", "osqp", "daqp", "bounds_within_vehicle")  # the last: a load check
         if self.mpc.input_model == "torque":  # the attitude loop's keys leave this QP be
             skip += ("input_model", "attitude_loop")
         mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in skip}

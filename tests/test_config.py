@@ -70,3 +70,22 @@ def test_solver_settings_leave_the_model_hash():
     b = load_config("tuned", {"mpc": {"backend": "osqp", "osqp": {"eps_abs": 1e-5},
                                       "daqp": {"active_set_warm_start": True}}})
     assert a.model_hash() == b.model_hash()
+
+
+@pytest.mark.parametrize("preset, over, key, words", [
+    ("attitude", {"vehicle": {"thrust_max_n": 8.0}}, "mpc.u_max[0]", "vehicle.thrust_max_n"),
+    ("tuned", {"vehicle": {"thrust_min_n": 1.0}}, "mpc.u_min[0]", "vehicle.thrust_min_n"),
+    ("tuned", {"mpc": {"u_max": [12.75, 0.5, 0.27, 0.05]}}, "mpc.u_max[1]", "torque_max_n_m[0]"),
+    ("attitude", {"mpc": {"u_min": [0.64, -1.6, -0.43, -0.5]}}, "mpc.u_min[1]", "1.5 rad"),
+])
+def test_mpc_bounds_beyond_the_vehicle_are_refused_naming_both_keys(preset, over, key, words):
+    """Defect 5 of issue 11: a 12 N MPC bound on an 8 N vehicle loaded silently."""
+    with pytest.raises(ConfigError) as e:
+        load_config(preset, over)
+    assert e.value.key == key and words in str(e.value)
+
+
+def test_the_paper_preset_keeps_its_literal_bounds_that_never_bind():
+    cfg = load_config("paper")
+    assert not cfg.mpc.bounds_within_vehicle and cfg.mpc.u_min[0] == -400.0
+    assert load_config("tuned").mpc.bounds_within_vehicle

@@ -262,3 +262,22 @@ def test_analyze_file_of_zero_bytes_is_not_called_text(tmp_path):
     r = cli("analyze", str(p), tmp_path=tmp_path)
     line = one_line_error(r, str(p), "not a tlog", "all zero")
     assert "text" not in line
+
+
+# -- the MPC's bounds against the setpoint clamps (issue 11, defect 5) ------------------------
+@pytest.mark.parametrize("section, key", [("tilt_max_deg = 25.0", "setpoint.tilt_max_deg"),
+                                          ("thrust_max = 0.8", "setpoint.thrust_max")])
+def test_a_setpoint_clamp_that_cuts_the_mpc_bounds_is_refused(tmp_path, section, key):
+    p = tmp_path / "svc.toml"
+    p.write_text(f'base = "service"\n[setpoint]\n{section}\n')
+    r = run("--config", str(p), tmp_path=tmp_path)
+    one_line_error(r, key, "mpc.u_min/u_max", str(p))
+
+
+def test_a_vehicle_the_mpc_bounds_exceed_is_refused(tmp_path):
+    pre = tmp_path / "light.toml"
+    pre.write_text('base = "attitude"\n[vehicle]\nthrust_max_n = 8.0\n')
+    p = tmp_path / "svc.toml"
+    p.write_text(f'base = "service"\ncontroller_preset = "{pre}"\n')
+    r = run("--config", str(p), tmp_path=tmp_path)
+    one_line_error(r, "mpc.u_max[0]", "vehicle.thrust_max_n", str(pre))

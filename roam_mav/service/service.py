@@ -27,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import frames
 from .. import telemetry as tm
 from ..config import RoamConfig
 from ..configio import ConfigError
@@ -73,6 +74,29 @@ def polyline_distance(p: np.ndarray, v: np.ndarray) -> float:
     d = p - (a + s[:, None] * ab)
     return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
 
+
+
+def check_bounds_against_clamps(cfg, spc, thrust_max_n: float, src: str | None) -> None:
+    """An attitude preset's MPC bounds against the service's setpoint clamps: a plan the clamp
+    cuts is flown otherwise than the model (and the observer) assume, so the clamps must hold
+    every input the MPC may plan."""
+    m = cfg.mpc
+    trim_t = cfg.vehicle.hover_thrust_n if m.bounds_on == "deviation" else 0.0
+    roll = max(abs(m.u_min[1]), abs(m.u_max[1]))
+    pitch = max(abs(m.u_min[2]), abs(m.u_max[2]))
+    tilt = math.degrees(frames.tilt_of(roll, pitch))
+    if tilt > spc.tilt_max_deg + 1e-6:
+        raise ConfigError("setpoint.tilt_max_deg", f"{spc.tilt_max_deg:g} deg is under the tilt "
+                          f"the MPC may plan ({tilt:.1f} deg: mpc.u_min/u_max roll +-{roll:g}, "
+                          f"pitch +-{pitch:g} rad); raise the clamp or lower the MPC's bounds", src)
+    lo_n, hi_n = m.u_min[0] + trim_t, m.u_max[0] + trim_t
+    lo, hi = lo_n / thrust_max_n, hi_n / thrust_max_n
+    if hi > spc.thrust_max + 1e-6 or lo < spc.thrust_min - 1e-6:
+        raise ConfigError("setpoint.thrust_max" if hi > spc.thrust_max + 1e-6 else
+                          "setpoint.thrust_min",
+                          f"the normalized thrust clamp {spc.thrust_min:g}..{spc.thrust_max:g} "
+                          f"cuts the thrust the MPC may plan (mpc.u_min/u_max[0] {lo_n:g}..{hi_n:g} "
+                          f"N = {lo:.3f}..{hi:.3f} of {thrust_max_n:g} N)", src)
 
 class CommandQueue:
     """COMMAND_LONGs sent one at a time (COMMAND_ACK names only the command), each resent
@@ -172,6 +196,8 @@ class Service:
         self._warm = None  # the QP warm-up generator, created once the state input exists
         thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
+        if self.attitude_input:
+            check_bounds_against_clamps(cfg, scfg.setpoint, thrust_max, src)
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
         self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
