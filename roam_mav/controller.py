@@ -317,9 +317,17 @@ class Controller:
         self.u_prev = u
         return u + self.trim
 
-    def step(self, t: float, x: np.ndarray, delay_s: float = 0.0) -> ControlOutput:
+    # what the step needs after the QP (acceptance, the fallback, the caller's setpoint): the
+    # QP's budget is what is left of the deadline less this
+    RESERVE_S = 0.0005
+
+    def step(self, t: float, x: np.ndarray, delay_s: float = 0.0,
+             deadline: float | None = None) -> ControlOutput:
         """One step from the state ``x`` sampled at ``t``; the input returned takes effect
-        ``delay_s`` later (rounded to whole control periods; 0: at once, as the model says)."""
+        ``delay_s`` later (and the rotors' lag, ``rotor_lag_s``, after that; 0: at once, as the
+        model says). ``deadline``: the ``time.perf_counter()`` by which the answer must be
+        ready; the QP gets what is left of it less RESERVE_S, and a QP that runs out (or no
+        time left) gives the MPC's explicit fallback, flown and counted like any other."""
         x = np.ascontiguousarray(x, dtype=float)
         if x.shape != (NX,) or not all_finite(x):
             raise ValueError(f"state must be 12 finite values, got {x!r}")
@@ -359,8 +367,9 @@ class Controller:
             if not all_finite(xs):
                 raise ValueError(f"the state predicted across the delay is not finite: {xs!r}")
         warm, source, t_inf = self._warm(prob, xs, W, d_fed)
+        tl = None if deadline is None else deadline - time.perf_counter() - self.RESERVE_S
         sol = self.mpc.solve(prob, xs, W, d_fed, self.u_prev, warm, self.plan,
-                             self.dual if self._uses_duals else None)
+                             self.dual if self._uses_duals else None, tl)
         self.u_prev = sol.u
         self.plan = sol.U
         self.dual = sol.qp.y if sol.source == "qp" else None

@@ -94,6 +94,7 @@ class MPCProblem:
     du_tiled: np.ndarray  # du repeated over the M inputs
 
     def __post_init__(self):
+        self.time_limit_s = 0.0  # the backend's time limit as last set (0: none)
         self._lc0 = -self.du_tiled.copy()
         self._uc0 = self.du_tiled.copy()
         dtr = self.DtR_first if self.penalize == "du" else np.zeros_like(self.DtR_first)
@@ -236,6 +237,7 @@ class MPC:
         self._problems: dict[int, MPCProblem] = {}
         self.stats = MPCStats()
         self.max_iter: int | None = None
+        self.time_limit_s = 0.0  # the QP's wall-clock budget per solve (0: none)
 
     def yaw_bin(self, yaw: float) -> int:
         w = math.radians(self.cfg.yaw_bin_deg)
@@ -253,6 +255,9 @@ class MPC:
                                  self.penalize, self.backend_name)
             if self.max_iter is not None:
                 prob.backend.set_max_iter(self.max_iter)
+            if self.time_limit_s > 0:
+                prob.backend.set_time_limit(self.time_limit_s)
+                prob.time_limit_s = self.time_limit_s
             self._problems[k] = prob
         return prob
 
@@ -262,16 +267,35 @@ class MPC:
         for p in self._problems.values():
             p.backend.set_max_iter(n)
 
+    def set_time_limit(self, seconds: float) -> None:
+        """Wall-clock budget of every model's QP (0: none): a solve that runs out is not
+        flown; the explicit fallback is (the previous plan shifted, else the unconstrained
+        solution projected onto the bounds), counted in ``stats`` like any failed solve."""
+        self.time_limit_s = max(0.0, float(seconds))
+        for p in self._problems.values():
+            p.backend.set_time_limit(self.time_limit_s)
+            p.time_limit_s = self.time_limit_s
+
     def solve(self, prob: MPCProblem, x, W, d_hat, u_prev, warm=None,
-              prev_plan: np.ndarray | None = None, prev_dual: np.ndarray | None = None
-              ) -> MPCSolution:
+              prev_plan: np.ndarray | None = None, prev_dual: np.ndarray | None = None,
+              time_limit_s: float | None = None) -> MPCSolution:
         """x, W (12P,) or (P, 12), d_hat and u_prev float64 arrays, W C-contiguous. ``warm``:
         None (a cold start), (x0, y0), or SHIFT: prev_plan and prev_dual shifted by one input
         (:func:`shift_plan`, ``controller.shift_duals``; no duals or duals of another size:
-        zeros). ``prev_plan`` is also the first fallback's plan."""
+        zeros). ``prev_plan`` is also the first fallback's plan. ``time_limit_s``: the time
+        this solve may take (None: ``time_limit_s`` of :meth:`set_time_limit`); none left
+        skips the QP for the fallback (status ``time_limit``)."""
         be = prob.backend
         f = prob._f
         d = _NO_DHAT if d_hat is None else d_hat
+        if time_limit_s is not None:
+            if time_limit_s <= 0.0:
+                mpc_prepare(prob._gidx, prob._data, x, d, u_prev, W, be.lohi)  # the fallback's f
+                return self._fallback(prob, QPResult(None, None, "time_limit", False, 0, 0.0, 0.0),
+                                      f, u_prev, prev_plan)
+            if abs(time_limit_s - prob.time_limit_s) > 2e-5:  # a settings update costs us
+                be.set_time_limit(time_limit_s)
+                prob.time_limit_s = time_limit_s
         # the gradient into f, the bounds with u(k-1) straight into the backend's vectors (and
         # the shifted warm start into self._warm_buf)
         if warm is None:
@@ -315,6 +339,16 @@ class MPC:
             U = project_feasible(res.x, u_prev, prob.lb, prob.ub, prob.du, M)
             st.inexact += 1
             return MPCSolution(U[:NU].copy(), U, "qp_inexact", res, prob)
+        return self._fallback(prob, res, f, u_prev, prev_plan, counted=True)
+
+    def _fallback(self, prob: MPCProblem, res: QPResult, f, u_prev, prev_plan,
+                  counted: bool = False) -> MPCSolution:
+        """The explicit fallback for a solve that gave no acceptable answer, counted."""
+        st = self.stats
+        if not counted:
+            st.steps += 1
+            st.status_counts[res.status] = st.status_counts.get(res.status, 0) + 1
+        M = prob.M
         U = shifted_plan_if_feasible(prob, prev_plan, u_prev)
         if U is not None:
             st.fallback_shift += 1

@@ -65,6 +65,11 @@ class QPBackend:
     def set_max_iter(self, n: int) -> None:
         raise NotImplementedError
 
+    def set_time_limit(self, seconds: float) -> None:
+        """A wall-clock budget for each solve (0: none); a solve that runs out returns status
+        ``time_limit``, not ``ok`` (the MPC then takes its explicit fallback)."""
+        raise NotImplementedError
+
 
 class OsqpBackend(QPBackend):
     """OSQP (ADMM, the paper's kind of first-order solver), with explicit warm start.
@@ -96,6 +101,9 @@ class OsqpBackend(QPBackend):
 
     def set_max_iter(self, n: int) -> None:
         self.solver.update_settings(max_iter=int(n))
+
+    def set_time_limit(self, seconds: float) -> None:
+        self.solver.update_settings(time_limit=float(seconds) if seconds > 0 else 1e10)
 
     def solve_assembled(self, f, x0=None, y0=None, check_finite: bool = True) -> QPResult:
         t0 = time.perf_counter()
@@ -149,6 +157,9 @@ class DaqpBackend(QPBackend):
     def set_max_iter(self, n: int) -> None:
         self.model.settings = {"iter_limit": int(n)}
 
+    def set_time_limit(self, seconds: float) -> None:
+        self.model.settings = {"time_limit": max(0.0, float(seconds))}  # 0: none
+
     def _active_guess(self, x0, tol=1e-7):
         n = self.n
         s = self._sense
@@ -181,7 +192,7 @@ class DaqpBackend(QPBackend):
 
 
 _DAQP_STATUS = {1: "solved", 2: "solved", -1: "infeasible", -2: "cycling", -3: "unbounded",
-                -4: "max_iter", -5: "nonconvex", -6: "overdetermined"}
+                -4: "max_iter", -5: "nonconvex", -6: "overdetermined", -7: "time_limit"}
 
 
 def make_backend(name: str, H: np.ndarray, C: np.ndarray, mpc_cfg=None) -> QPBackend:

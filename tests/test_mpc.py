@@ -165,3 +165,30 @@ def test_a_backend_without_warm_starts_loads_no_policy(tuned):
     assert c.policy is not None
     c.reset(x)
     assert c.step(0.0, x).warm_source == "policy"
+
+
+@pytest.mark.parametrize("backend", ["daqp", "osqp"])
+def test_a_time_budget_bounds_the_qp_and_gives_the_counted_fallback(tuned, backend):
+    """Issue 11, defect 4: the deadline is a budget given to the solver before it runs, not
+    a check after the step returned."""
+    ctrl = Controller(tuned, "roam", make_path(tuned.reference), backend=backend)
+    x = np.zeros(12)
+    for k in range(3):
+        out = ctrl.step(k * ctrl.ts, x)
+        assert out.solution.source == "qp"
+    plan = ctrl.plan.copy()
+    import time as _t
+
+    out = ctrl.step(3 * ctrl.ts, x, deadline=_t.perf_counter() - 1.0)  # no time left
+    st = ctrl.mpc.stats
+    assert out.solution.source == "fallback_shift" and out.qp.status == "time_limit"
+    np.testing.assert_array_equal(out.solution.U[:-4], plan[4:])  # the previous plan shifted
+    assert st.status_counts["time_limit"] == 1 and st.fallback_shift == 1 and st.steps == 4
+    out = ctrl.step(4 * ctrl.ts, x, deadline=_t.perf_counter() + 1.0)  # plenty: a real solve
+    assert out.solution.source == "qp" and st.steps == 5
+    # a budget the solver cannot meet: it stops on its own limit
+    ctrl.mpc.set_time_limit(1e-7)
+    ctrl.plan = None
+    out = ctrl.step(5 * ctrl.ts, np.r_[1.0, -1.0, 0.5, np.zeros(9)])
+    assert out.qp.status == "time_limit" and out.solution.source == "fallback_unconstrained"
+    assert np.all(np.isfinite(out.u))

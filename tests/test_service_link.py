@@ -441,7 +441,7 @@ def test_signing_required_drops_unsigned(running, tmp_path):
             p.close()
 
 
-def test_deadline_miss_sends_the_fallback_plan(running):
+def test_the_deadline_is_the_qps_budget_and_its_fallback_is_counted_once(running):
     r = running(overrides={"setpoint": {"deadline_s": 1e-6}})
     peer = r.new_peer()
     bring_to_engaged(peer, r.svc)
@@ -450,6 +450,11 @@ def test_deadline_miss_sends_the_fallback_plan(running):
         assert sp is not None and np.all(np.isfinite(sp.q))
     c = r.svc.counters
     assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9, dict(c)
+    # one ledger: the QP was never run (no time left), and the controller's own count of
+    # what was flown is the service's
+    st = r.svc.ctrl.mpc.stats
+    assert st.status_counts.get("time_limit", 0) >= 10
+    assert st.fallback_shift == c["fallback_shift"], (st, dict(c))
     codes = [m.value for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.QP_STATUS]
     assert tm.QP_STATUS_CODES["fallback_shift"] in codes
 

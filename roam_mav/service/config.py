@@ -130,8 +130,10 @@ class SetpointConfig:
                                 max=89.0)
     rate_max_rad_s: tuple[float, ...] = field((3.0, 3.0, 1.5), doc="body rate clamp roll, pitch, "
                                               "yaw", length=3, positive=True)
-    deadline_s: float = field(0.012, doc="state-received to setpoint-ready budget; a step over it "
-                              "sends the fallback plan (previous plan shifted), counted", positive=True)
+    deadline_s: float = field(0.012, doc="state-received to setpoint-ready budget, given to the "
+                              "step: the QP gets what is left of it (less 0.5 ms), and a QP that "
+                              "runs out gives the MPC's explicit fallback (the previous plan "
+                              "shifted), counted", positive=True)
 
     def __post_init__(self):
         if self.thrust_min >= self.thrust_max:

@@ -33,7 +33,6 @@ from ..config import RoamConfig
 from ..configio import ConfigError
 from ..controller import Controller
 from ..frames import enu_to_ned
-from ..mpc import shifted_plan_if_feasible
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .config import ServiceConfig
@@ -515,24 +514,16 @@ class Service:
                     x[6:12] = xm[6:12]
                 else:
                     self.counters["attitude_resync"] += 1
-        plan_before = ctrl.plan
-        u_prev_before = ctrl.u_prev.copy()
         delay_s = self.delay_s()
         self.delay_compensated_s = delay_s
-        out = ctrl.step(t, x, delay_s)
+        # the deadline is the step's budget: the QP gets what is left of it, and one that runs
+        # out gives the MPC's fallback (counted by its source, the same as the controller's)
+        out = ctrl.step(t, x, delay_s, t_rx + spc.deadline_s)
         sol = out.solution
         source = sol.source
         U = sol.U
         if time.perf_counter() - t_rx > spc.deadline_s:
-            # late: the explicit fallback is the previous plan shifted (when it is feasible)
-            self.counters["deadline_miss"] += 1
-            Ufb = shifted_plan_if_feasible(sol.problem, plan_before, u_prev_before)
-            if Ufb is not None:
-                U = Ufb
-                source = "fallback_shift"
-                ctrl.u_prev = U[:4].copy()
-                ctrl.plan = U
-                ctrl.dual = None
+            self.counters["deadline_miss"] += 1  # over even so (sent all the same: the freshest)
         sp = self.setpoint_from(U, out.x_start, out)
         self.send_setpoint(sp, t_rx, t_s)
         self.delay.on_sent(t_s, sp.thrust)
