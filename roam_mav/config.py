@@ -259,35 +259,9 @@ class RoamConfig:
             self._check_bounds()
 
     def _check_bounds(self) -> None:
-        """The MPC's input bounds against the vehicle's limits: a bound the vehicle cannot give
-        plans inputs that are clamped where the model does not expect it."""
-        m, v = self.mpc, self.vehicle
-        trim = [v.hover_thrust_n, 0.0, 0.0, 0.0] if m.bounds_on == "deviation" else [0.0] * 4
-        lo = [m.u_min[i] + trim[i] for i in range(4)]
-        hi = [m.u_max[i] + trim[i] for i in range(4)]
-        tol = 1e-9
-        what = " (deviation from hover trim)" if m.bounds_on == "deviation" else ""
-        if hi[0] > v.thrust_max_n + tol:
-            raise ConfigError("mpc.u_max[0]", f"a thrust bound of {hi[0]:g} N{what} exceeds "
-                              f"vehicle.thrust_max_n = {v.thrust_max_n:g} N", self.source or None)
-        if lo[0] < v.thrust_min_n - tol:
-            raise ConfigError("mpc.u_min[0]", f"a thrust bound of {lo[0]:g} N{what} is below "
-                              f"vehicle.thrust_min_n = {v.thrust_min_n:g} N", self.source or None)
-        if m.input_model == "torque":
-            for i in range(1, 4):
-                lim = v.torque_max_n_m[i - 1]
-                for key, b in ((f"mpc.u_min[{i}]", lo[i]), (f"mpc.u_max[{i}]", hi[i])):
-                    if abs(b) > lim + tol:
-                        raise ConfigError(key, f"a torque bound of {b:g} N m exceeds "
-                                          f"vehicle.torque_max_n_m[{i - 1}] = {lim:g} N m",
-                                          self.source or None)
-        else:
-            for i, name in ((1, "roll"), (2, "pitch")):
-                for key, b in ((f"mpc.u_min[{i}]", lo[i]), (f"mpc.u_max[{i}]", hi[i])):
-                    if abs(b) >= 1.5:
-                        raise ConfigError(key, f"a {name} setpoint bound of {b:g} rad is beyond "
-                                          "what the linear model holds (1.5 rad)",
-                                          self.source or None)
+        from .inputs import input_model  # (inputs needs the model, which needs this module)
+
+        input_model(self.mpc).check_bounds(self.vehicle, self.mpc.bounds_on, self.source or None)
 
     def controller(self, name: str) -> ControllerConfig:
         if name not in ("baseline", "roam"):
@@ -301,6 +275,9 @@ class RoamConfig:
         if self.mpc.input_model == "torque":  # the attitude loop's keys leave this QP be
             skip += ("input_model", "attitude_loop")
         mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in skip}
+        if "attitude_loop" in mpc:  # the rotors' lag is compensated as delay, not in the QP
+            mpc["attitude_loop"] = {k: v for k, v in mpc["attitude_loop"].items()
+                                    if k != "rotor_lag_s"}
         blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": mpc}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

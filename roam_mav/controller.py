@@ -1,9 +1,12 @@
 """One control step: reference -> observer -> warm start -> MPC -> checked input.
 
 ``Controller.step(t, x)`` takes the measured 12-state (ENU/FLU) at time t (seconds since the
-reference started) and returns the absolute input [T, tau_phi, tau_theta, tau_psi] (or, with
-an attitude-input preset, [T, phi_sp, theta_sp, r_sp]) with the step's diagnostics. The same
-object runs in the in-process simulation, in the benchmark and in the MAVLink service.
+reference started) and returns the absolute input with the step's diagnostics: what the input
+is depends on the preset's input model (``roam_mav.inputs``, ``Controller.input_model``): the
+paper's [T, tau_phi, tau_theta, tau_psi] (N, N m), or with ``mpc.input_model = "attitude"``
+[T, phi_sp, theta_sp, r_sp] (N, rad, rad, rad/s), which ``Controller.setpoint(out)`` turns into
+the attitude + thrust setpoint to send. The same object runs in the in-process simulation, in
+the benchmark and in the MAVLink service.
 
 Timing: t is the state's measured sample time, not a step count. The controller keeps the
 inputs it has given with the time each takes effect, so that on a real link
@@ -115,9 +118,9 @@ class Controller:
         self._offsets0 = self.ts * np.arange(0, self.P + 1)
         self.ref_now = np.zeros(12)
         self.feed_linear_only = ccfg.disturbance_feed == "linear"
+        self.input_model = self.mpc.input_model  # roam_mav.inputs: what the inputs are
         # the rotors' lag, compensated with the loop delay (attitude input: mpc.attitude_loop)
-        self.rotor_lag_s = (cfg.mpc.attitude_loop.rotor_lag_s
-                            if cfg.mpc.input_model == "attitude" else 0.0)
+        self.rotor_lag_s = self.input_model.rotor_lag_s
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
@@ -282,6 +285,16 @@ class Controller:
                                     self.u_prev)
         U0, y0 = ws if isinstance(ws, tuple) else (ws, None)  # the policy may give duals too
         return (U0, y0), "policy", time.perf_counter() - t0
+
+    def setpoint(self, out: ControlOutput):
+        """The autopilot setpoint for a step's output (``roam_mav.inputs.AttitudeTarget``,
+        ENU/FLU): an attitude-input preset's plan, the yaw taken from the state the plan starts
+        from. A torque preset's inputs are torques, which no autopilot takes as a setpoint."""
+        im = self.input_model
+        if im.kind != "attitude":
+            raise TypeError(f"a {im.kind} preset's inputs ({', '.join(im.names)}) are no "
+                            "autopilot setpoint; mpc.input_model = \"attitude\" plans one")
+        return im.setpoint(out.solution.U, self.trim[0], out.x_start[11])
 
     def retract(self) -> None:
         """The last step's input was not sent (the caller failed after the step returned):

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .config import MPCConfig
+from .inputs import input_model
 from .kernels import (
     EMPTY,
     accept_clip,
@@ -35,7 +36,7 @@ from .kernels import (
     mpc_prepare_shifted,
     shift_warm,
 )
-from .model import NU, NX, LinearModel, Params, linearize
+from .model import NU, NX, LinearModel, Params
 from .qp import QPBackend, QPResult, make_backend
 
 _NO_DHAT = np.zeros(6)
@@ -235,6 +236,7 @@ class MPC:
         self.backend_name = backend or cfg.backend
         self.accept_inexact = accept_inexact
         self._problems: dict[int, MPCProblem] = {}
+        self.input_model = input_model(cfg)  # what the inputs are, and the model they drive
         self.stats = MPCStats()
         self.max_iter: int | None = None
         self.time_limit_s = 0.0  # the QP's wall-clock budget per solve (0: none)
@@ -250,8 +252,7 @@ class MPC:
         prob = self._problems.get(k)
         if prob is None:
             lin_yaw = k * math.radians(self.cfg.yaw_bin_deg)
-            loop = self.cfg.attitude_loop if self.cfg.input_model == "attitude" else None
-            prob = build_problem(linearize(self.params, lin_yaw, self.cfg.ts_s, loop), self.cfg,
+            prob = build_problem(self.input_model.linearize(self.params, lin_yaw), self.cfg,
                                  self.penalize, self.backend_name)
             if self.max_iter is not None:
                 prob.backend.set_max_iter(self.max_iter)

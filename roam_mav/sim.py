@@ -23,7 +23,7 @@ from .config import RoamConfig
 from .controller import Controller
 from .disturbance import Disturbance
 from .metrics import PathDistance, percentile_summary, rmse, time_to_converge
-from .model import Params, attitude_loop_torques, rk4_step
+from .model import Params, rk4_step
 from .paths import make_path
 
 
@@ -131,7 +131,9 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     iters = np.zeros(n, dtype=int)
     sources, warm_sources = [], []
     x = np.array(cfg.sim.initial_state, float)
-    loop = cfg.mpc.attitude_loop if cfg.mpc.input_model == "attitude" else None
+    im = ctrl.input_model  # roam_mav.inputs: what the rotors are asked for an input
+    loop = cfg.mpc.attitude_loop if im.kind == "attitude" else None
+    u_asked = None
     # the rotors' lag (attitude input: mpc.attitude_loop.rotor_lag_s; 0: they follow at once)
     lag = loop.rotor_lag_s if loop is not None else 0.0
     lag_a = 1.0 - math.exp(-h / lag) if lag > 0 else 0.0
@@ -174,21 +176,16 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
             while pending and pending[0][0] <= k + 1e-9:
                 u_cmd = pending.pop(0)[1]
             u_now = u_cmd
-        if loop is None:
-            u = np.clip(u_now, u_lo, u_hi)
-            U[k] = u
-        else:
-            U[k] = u_now
-            u = np.empty(4)
-            u[0] = min(max(u_now[0], u_lo[0]), u_hi[0])
+        U[k] = np.clip(u_now, u_lo, u_hi) if loop is None else u_now
         for i in range(sub):
             if link is not None and pending and pending[0][0] <= k + i / sub + 1e-9:
                 while pending and pending[0][0] <= k + i / sub + 1e-9:  # arrives mid-period
                     u_now = u_cmd = pending.pop(0)[1]
-                u = np.clip(u_now, u_lo, u_hi) if loop is None else u
-                u[0] = min(max(u_now[0], u_lo[0]), u_hi[0])
-            if loop is not None:
-                u[1:] = np.clip(attitude_loop_torques(x, u_now, params, loop), u_lo[1:], u_hi[1:])
+            # what the rotors are asked for (the attitude loop's torques are state feedback:
+            # each sub-step); the torque model's input is only clipped, once per input
+            if loop is not None or i == 0 or u_now is not u_asked:
+                u = im.plant_wrench(x, u_now, params, u_lo, u_hi)
+                u_asked = u_now
             if lag_a:  # the rotors follow the thrust and torques asked of them to first order
                 act += lag_a * (u - act)
                 x = rk4_step(x, act, params, dist(t + i * h), h)

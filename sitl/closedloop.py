@@ -1,6 +1,6 @@
 """The controller flying the SITL's vehicle in process: the same plant, rotors, inner loop and
 setpoint validation as ``roam-sitl``, and the service's setpoint conversion
-(``SetpointBuilder.from_attitude_plan``), without sockets, processes or real time.
+(``Controller.setpoint``, ``SetpointBuilder.build_target``), without sockets, processes or real time.
 
     r = fly(load_config("attitude"), "roam", state_delay=2, command_delay=3)
     r.npe_avg_m
@@ -72,7 +72,6 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
     ctrl = Controller(cfg, which, path)
     builder = SetpointBuilder(setpoint or SetpointConfig(), cfg.vehicle.thrust_max_n,
                               cfg.vehicle.hover_thrust_n)
-    yaw_p = cfg.mpc.attitude_loop.attitude_p[2]
     told = (state_delay + command_delay) if told_periods is None else told_periods
     n = int(round(duration_s / ts))
 
@@ -93,8 +92,7 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
         while states and states[0][0] <= k:
             _, ks, xk = states.popleft()
             out = ctrl.step(ks * ts, xk, told * ts)
-            sp = builder.from_attitude_plan(out.solution.U, ctrl.trim[0], out.x_start[11], ts,
-                                            yaw_p)
+            sp = builder.build_target(ctrl.setpoint(out))
             clamped += sp.clamped
             commands.append((ks + state_delay + command_delay, sp))
         while commands and commands[0][0] <= k:

@@ -213,10 +213,11 @@ def test_closed_loop_kernels_match_numpy(tuned, backend):
     solve0 = MPC.solve
     checked = {"steps": 0, "shift": 0}
 
-    def solve(self, prob, x, W, d_hat, u_prev, warm=None, prev_plan=None, prev_dual=None):
+    def solve(self, prob, x, W, d_hat, u_prev, warm=None, prev_plan=None, prev_dual=None,
+              time_limit_s=None):
         f_ref = numpy_gradient(prob, x, W, d_hat, u_prev)
         plan, dual = ctrl.plan, ctrl.dual
-        sol = solve0(self, prob, x, W, d_hat, u_prev, warm, prev_plan, prev_dual)
+        sol = solve0(self, prob, x, W, d_hat, u_prev, warm, prev_plan, prev_dual, time_limit_s)
         if warm == "shift":
             assert prev_plan is plan
             n = len(plan)

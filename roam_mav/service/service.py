@@ -181,7 +181,6 @@ class Service:
         self.ctrl = Controller(cfg, self.which, self.mission,
                                max_gap_s=scfg.state.stale_periods * self.ts)
         self.attitude_input = cfg.mpc.input_model == "attitude"
-        self.yaw_p = cfg.mpc.attitude_loop.attitude_p[2]
         if self.attitude_input and (scfg.setpoint.attitude_state != "measured"
                                     or scfg.setpoint.lead_steps != 1):
             raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
@@ -552,8 +551,8 @@ class Service:
         effect). A torque preset needs the step's output ``out`` (its model prediction); None
         without one."""
         if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
-            return self.builder.from_attitude_plan(U, self.ctrl.trim[0], xs[11], self.ts,
-                                                   self.yaw_p)
+            return self.builder.build_target(
+                self.ctrl.input_model.setpoint(U, self.ctrl.trim[0], xs[11]))
         thrust_n = float(U[0] + self.ctrl.trim[0])
         if out is None:
             return None

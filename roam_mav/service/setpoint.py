@@ -82,21 +82,11 @@ class SetpointBuilder:
                 lo = s
         return roll * lo, pitch * lo, True
 
-    def from_attitude_plan(self, U: np.ndarray, thrust_trim_n: float, yaw_now: float,
-                           ts: float, yaw_p: float) -> Setpoint:
-        """The setpoint for an attitude-input plan ``U`` = [T, phi_sp, theta_sp, r_sp, ...]
-        (deviations from trim, the first period's input first; ENU/FLU): the thrust plus its
-        trim, the attitude, the yaw that the autopilot's yaw P (``yaw_p``) turns into r_sp
-        from ``yaw_now`` (the yaw when it takes effect), and as feed-forward the rate at which
-        the planned attitude moves (what ArduPilot takes the rates for; PX4 ignores them
-        beside an attitude)."""
-        phi, theta, r_sp = float(U[1]), float(U[2]), float(U[3])
-        if len(U) >= 8:
-            p_ff, q_ff = (float(U[5]) - phi) / ts, (float(U[6]) - theta) / ts
-        else:
-            p_ff = q_ff = 0.0
-        return self.build_from(phi, theta, float(yaw_now) + r_sp / yaw_p, p_ff, q_ff, r_sp,
-                               float(U[0]) + float(thrust_trim_n))
+    def build_target(self, target) -> Setpoint:
+        """The SET_ATTITUDE_TARGET fields for a ``roam_mav.inputs.AttitudeTarget`` (ENU/FLU),
+        within the clamps."""
+        return self.build_from(target.roll, target.pitch, target.yaw, target.p, target.q,
+                               target.r, target.thrust_n)
 
     def build(self, x_pred: np.ndarray, thrust_n: float) -> Setpoint:
         """x_pred: predicted 12-state (ENU/FLU); thrust_n: total thrust (N)."""
