@@ -6,7 +6,11 @@ A checkpoint is a ``torch.save`` of plain data (tensors, numbers, strings, lists
 ``format``/``format_version``   ``"roam-mav-warmstart"`` / 1
 ``actor``/``critic``            state dicts; ``hidden`` the hidden layer widths
 ``obs_mean``/``obs_std``        input normalization (29,); ``act_mean``/``act_std`` (4,)
-``obs_layout``/``act_layout``   names of the observation and action entries (features.py)
+``input_model``                 ``mpc.input_model`` the policy was trained on (inputs.py):
+                                ``torque`` or ``attitude``; absent in checkpoints made before
+                                it was recorded, which were all trained on ``torque``
+``obs_layout``/``act_layout``   names of the observation and action entries (features.py, per
+                                input model); ``act_units`` the actions' units
 ``dual_layout``/``dual_std``    the dual head's entries and scale (the actor has 4 + 8 outputs)
 ``action_bounds``               ``lb``, ``ub`` (4,) deviation from trim, ``du`` (4,), ``frame``
 ``model_hash``                  ``RoamConfig.model_hash()`` of the vehicle/MPC it was trained for
@@ -14,8 +18,10 @@ A checkpoint is a ``torch.save`` of plain data (tensors, numbers, strings, lists
 ``penalize``/``P``/``M``        the MPC cost and horizons the expert used
 ``trained``                     command, seed, package version, steps, wall time, final report
 
-Loading against a running config checks the hash, the input penalty and the horizon; any
-mismatch is a :class:`CheckpointMismatch` naming the checkpoint and the differing keys.
+Loading against a running config checks the input model first (a policy's actions are the
+MPC's inputs: torques cannot warm-start an attitude setpoint's QP, nor the other way round;
+:class:`InputModelMismatch`), then the hash and the input penalty; any mismatch is a
+:class:`CheckpointMismatch` naming the checkpoint and the differing keys.
 """
 
 from __future__ import annotations
@@ -26,7 +32,8 @@ from pathlib import Path
 import numpy as np
 
 from ..configio import ConfigError, to_dict
-from .features import ACT_NAMES, DUAL_NAMES, OBS_NAMES
+from .features import act_names, dual_names, obs_names
+from .inputs import INPUT_NAMES, LEGACY_INPUT_MODEL, describe, input_model
 
 FORMAT = "roam-mav-warmstart"
 FORMAT_VERSION = 1
@@ -51,6 +58,25 @@ class CheckpointMismatch(CheckpointError):
                + " (retrain with `roam-mav train --config ...`, or set "
                "ROAM_MAV_POLICY_ON_MISMATCH=shift to fall back to the shift warm start)")
         super().__init__(path, msg)
+
+
+class InputModelMismatch(CheckpointMismatch):
+    """The checkpoint was trained for another ``mpc.input_model`` than the running config's."""
+
+    def __init__(self, path, trained: str, running: str, source: str = "", legacy: bool = False):
+        self.differences = [f"mpc.input_model: checkpoint {trained!r} vs running {running!r}"]
+        self.trained_input_model, self.running_input_model = trained, running
+        how = (" (the checkpoint records no input model: made before it was recorded, when "
+               "training always linearized the torque model, whatever its config said)"
+               if legacy else "")
+        src = f" ({source})" if source else ""
+        CheckpointError.__init__(
+            self, path, f"trained for mpc.input_model = {trained!r}{how}, actions "
+            f"{describe(trained)}; the running config{src} has mpc.input_model = {running!r}, "
+            f"inputs {describe(running)}: a policy trained for one input model cannot "
+            "warm-start the other (retrain with `roam-mav train --config <this config> --out "
+            "<path>`, or set ROAM_MAV_POLICY_ON_MISMATCH=shift to fall back to the shift warm "
+            "start)")
 
 
 # MPC keys that choose or tune the QP solver but do not change the QP (its solution) - the
@@ -116,19 +142,36 @@ def read_checkpoint(path) -> dict:
     if ck.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(path, f"checkpoint format version {ck.get('format_version')} "
                               f"(this package reads {FORMAT_VERSION})")
-    if (list(ck["obs_layout"]) != OBS_NAMES or list(ck["act_layout"]) != ACT_NAMES
-            or list(ck.get("dual_layout", [])) not in ([], DUAL_NAMES)):
+    im = checkpoint_input_model(ck)
+    if im not in INPUT_NAMES:
+        raise CheckpointError(path, f"checkpoint input_model {im!r} is not one this package "
+                              f"knows ({', '.join(INPUT_NAMES)})")
+    if (list(ck["obs_layout"]) != obs_names(im) or list(ck["act_layout"]) != act_names(im)
+            or list(ck.get("dual_layout", [])) not in ([], dual_names(im))):
         raise CheckpointError(path, "observation/action layout differs from this package's "
-                              f"(checkpoint obs {list(ck['obs_layout'])})")
+                              f"for input model {im!r} (checkpoint obs {list(ck['obs_layout'])}, "
+                              f"actions {list(ck['act_layout'])})")
     return ck
+
+
+def checkpoint_input_model(ck: dict) -> str:
+    """The input model a checkpoint was trained on (a checkpoint without the key: torque)."""
+    return str(ck.get("input_model", LEGACY_INPUT_MODEL))
 
 
 def check_compatible(ck: dict, path, cfg, penalize: str) -> None:
     """Raise CheckpointMismatch unless ``ck`` was trained for ``cfg`` and this input penalty.
 
-    Same ``model_hash``: compatible. A different hash is compatible only when every differing
-    key is a solver setting (``mpc.backend``, ``mpc.osqp.*``, ``mpc.daqp.*``: they change how
-    the QP is solved, not its solution, which is what the policy learnt)."""
+    The input model first: another one is an :class:`InputModelMismatch` (also for a
+    checkpoint stamped with this config's hash but trained before the input model was
+    recorded, i.e. on the torque model). Same ``model_hash``: compatible. A different hash is
+    compatible only when every differing key is a solver setting (``mpc.backend``,
+    ``mpc.osqp.*``, ``mpc.daqp.*``: they change how the QP is solved, not its solution, which
+    is what the policy learnt)."""
+    trained_im, running_im = checkpoint_input_model(ck), input_model(cfg)
+    if trained_im != running_im:
+        raise InputModelMismatch(path, trained_im, running_im, getattr(cfg, "source", ""),
+                                 legacy="input_model" not in ck)
     diffs = []
     running = cfg.model_hash()
     if ck["model_hash"] != running:

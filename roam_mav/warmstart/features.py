@@ -26,7 +26,8 @@ idx   name                meaning
 11    e_psi               yaw minus reference yaw, wrapped to (-pi, pi] [rad]
 12-14 ref_vel_{x,y,z}     W_i velocity, heading frame (drag acts on the absolute velocity)
 15-17 v_{x,y,z}           direction v (Eq. 16), heading frame; held over the rollout
-18-21 u_prev_{T,p,q,r}    u_{i-1}, deviation from hover trim [N, N m]
+18-21 u_prev_<input>     u_{i-1}, deviation from hover trim, in the input model's names and
+                          units (inputs.py: torque [N, N m], attitude [N, rad, rad, rad/s])
 22-27 d_hat_{u..r}        disturbance estimate (first three heading frame; 0 without observer)
 28    tau                 i / (M - 1): position in the control horizon (0 at the current step)
 ====  ==================  ====================================================================
@@ -37,8 +38,12 @@ direction from x0 to the reference point W_0 instead (the direction of the task)
 that is also shorter than V_MIN_M. Training uses the same rule, with x0 the episode start and
 the task direction v_i giving the goal x_g = x0 + alpha v_i.
 
-Action (ACT_DIM = 4): u = [T, tau_phi, tau_theta, tau_psi] as a deviation from hover trim
-[m g, 0, 0, 0] (the MPC's decision variable), clipped to the MPC's box and du bounds.
+Action (ACT_DIM = 4): the MPC's decision variable as a deviation from hover trim
+[m g, 0, 0, 0], clipped to the MPC's box and du bounds: u = [T, tau_phi, tau_theta, tau_psi]
+[N, N m] with ``mpc.input_model = "torque"``, [T, phi_sp, theta_sp, r_sp] [N, rad, rad, rad/s]
+with ``"attitude"`` (inputs.py). The layouts are named per input model (:func:`obs_names`,
+:func:`act_names`, :func:`dual_names`); OBS_NAMES, ACT_NAMES and DUAL_NAMES are the torque
+model's.
 Dual head (DUAL_DIM = 8): the expert QP's multipliers of the box and du rows of the same plan
 step, so that the rollout gives OSQP a dual warm start too (its iterations hardly drop from a
 primal guess with zero duals).
@@ -50,16 +55,31 @@ import math
 
 import numpy as np
 
-OBS_NAMES = (
-    [f"e_pos_{c}" for c in "xyz"] + [f"e_vel_{c}" for c in "xyz"] + [f"e_rate_{c}" for c in "pqr"]
-    + ["e_phi", "e_theta", "e_psi"] + [f"ref_vel_{c}" for c in "xyz"] + [f"v_{c}" for c in "xyz"]
-    + [f"u_prev_{c}" for c in ("T", "tau_phi", "tau_theta", "tau_psi")]
-    + [f"d_hat_{c}" for c in "uvwpqr"] + ["tau"]
-)
-ACT_NAMES = ["T", "tau_phi", "tau_theta", "tau_psi"]
-# the policy's second head: the QP multipliers of the plan step's constraints, OSQP's sign
-# convention (H U + f + y_box + D' y_du = 0; positive at an upper bound)
-DUAL_NAMES = [f"y_box_{c}" for c in ACT_NAMES] + [f"y_du_{c}" for c in ACT_NAMES]
+from .inputs import INPUT_NAMES
+
+
+def act_names(input_model: str = "torque") -> list[str]:
+    return list(INPUT_NAMES[input_model])
+
+
+def obs_names(input_model: str = "torque") -> list[str]:
+    return ([f"e_pos_{c}" for c in "xyz"] + [f"e_vel_{c}" for c in "xyz"]
+            + [f"e_rate_{c}" for c in "pqr"] + ["e_phi", "e_theta", "e_psi"]
+            + [f"ref_vel_{c}" for c in "xyz"] + [f"v_{c}" for c in "xyz"]
+            + [f"u_prev_{c}" for c in act_names(input_model)]
+            + [f"d_hat_{c}" for c in "uvwpqr"] + ["tau"])
+
+
+def dual_names(input_model: str = "torque") -> list[str]:
+    """The policy's second head: the QP multipliers of the plan step's constraints, OSQP's sign
+    convention (H U + f + y_box + D' y_du = 0; positive at an upper bound)."""
+    a = act_names(input_model)
+    return [f"y_box_{c}" for c in a] + [f"y_du_{c}" for c in a]
+
+
+OBS_NAMES = obs_names("torque")
+ACT_NAMES = act_names("torque")
+DUAL_NAMES = dual_names("torque")
 DUAL_DIM = 8
 OBS_DIM = len(OBS_NAMES)
 ACT_DIM = 4

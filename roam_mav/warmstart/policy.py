@@ -139,7 +139,8 @@ class WarmStartPolicy:
 
     # ----------------------------------------------------------------- the network
     def act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (deviation from trim, unclipped) for raw observations (N, 29)."""
+        """Actions (deviation from trim, unclipped; the input model's, ``ck["act_layout"]``)
+        for raw observations (N, 29)."""
         return self.act_full(obs)[:, :NU]
 
     def act_full(self, obs: np.ndarray) -> np.ndarray:
@@ -394,12 +395,10 @@ class WarmStartPolicy:
         representative rollout of this config's problem); no-op unless ``engine="auto"``."""
         if not self._auto:
             return self.engine_timing_us
-        from ..model import Params, linearize
-        from ..mpc import build_problem
+        from .inputs import nominal_problem
 
-        params = Params.from_config(cfg.vehicle)
-        prob = build_problem(linearize(params, 0.0, cfg.mpc.ts_s), cfg.mpc,
-                             penalize or cfg.controllers.roam.penalize, backend)
+        # the controller's QP (the config's input model), as the policy will meet it
+        prob = nominal_problem(cfg, penalize or cfg.controllers.roam.penalize, backend)
         W = np.zeros((prob.P, 12))
         W[:, 1] = 1.0
         self.plan(np.zeros(12), np.zeros(12), prob, W, None, np.zeros(NU))

@@ -7,8 +7,12 @@ x_g and moves at a constant velocity c (zero for a share of the tasks), with a r
 a constant disturbance estimate d_hat drawn per episode. The state x0 is near rest.
 
 Episodes run on the nominal dynamics the MPC predicts with, x(k+1) = A x(k) + B u(k) + E d_hat
-(the linear, ZOH-discretized hover model at yaw 0: features.py explains the heading frame).
-The expert is the configured MPC itself (the ROAM controller's cost, solved exactly by DAQP).
+(the linear, ZOH-discretized hover model at yaw 0, with the config's input model:
+``mpc.input_model = "attitude"`` linearizes through ``mpc.attitude_loop`` and the actions are
+[T, phi_sp, theta_sp, r_sp], inputs.py; features.py explains the heading frame). The expert is
+the configured MPC itself (the ROAM controller's cost, solved exactly by DAQP). The disturbance
+estimate of a task enters as the controller feeds it (``controllers.roam.disturbance_feed =
+"linear"``: the angular channels are zero).
 Behaviour: the first round follows the expert, later rounds the actor (DAgger), both with
 Gaussian exploration noise and clipped to the bounds. Every visited state is labelled with the
 expert's whole plan: the M pairs (predicted state x_i, its reference, u_{i-1}, tau = i) ->
@@ -37,10 +41,10 @@ import numpy as np
 
 from .. import __version__
 from ..config import load_config
-from ..model import NU, Params, linearize
-from ..mpc import build_problem
+from ..model import NU, Params
 from .checkpoint import DATA_DIR, FORMAT, FORMAT_VERSION, SHIPPED, config_blob, save_checkpoint
-from .features import ACT_NAMES, DUAL_DIM, DUAL_NAMES, OBS_DIM, OBS_NAMES, check_isotropic, observations
+from .features import DUAL_DIM, OBS_DIM, act_names, check_isotropic, dual_names, obs_names, observations
+from .inputs import action_units, input_model, nominal_problem
 
 DEFAULTS = dict(steps=12000, directions=32, episodes=2, episode_steps=75, rounds=4,
                 hidden=(128, 128), batch=512, lr=1e-3, gamma=0.9, eta=0.05, lam_r=0.1,
@@ -74,6 +78,8 @@ class Task:
         amp = np.abs(np.asarray(cfg.disturbance.amplitude)) + 3 * np.asarray(cfg.disturbance.noise_std)
         amp = np.where(amp > 0, amp, 0.5)
         self.d = np.zeros(6) if rng.random() < 0.3 else rng.uniform(-1, 1, 6) * amp
+        if cfg.controllers.roam.disturbance_feed == "linear":
+            self.d[3:] = 0.0  # what the controller feeds the MPC (and the policy)
         x0 = np.zeros(12)
         x0[3:6] = rng.normal(0, 0.05, 3)
         x0[6:9] = rng.normal(0, 0.05, 3)
@@ -99,8 +105,11 @@ class Trainer:
         self.params = Params.from_config(cfg.vehicle)
         self.ts = cfg.mpc.ts_s
         self.penalize = cfg.controllers.roam.penalize
-        self.model = linearize(self.params, 0.0, self.ts)
-        self.prob = build_problem(self.model, cfg.mpc, self.penalize, "daqp")
+        # the controller's QP: the config's input model, linearized as the MPC does
+        self.input_model = input_model(cfg)
+        self.act_names = act_names(self.input_model)
+        self.prob = nominal_problem(cfg, self.penalize, "daqp")
+        self.model = self.prob.model
         self.P, self.M = self.prob.P, self.prob.M
         self.rng = np.random.default_rng(seed)
         self.dirs = fibonacci_sphere(opts["directions"])
@@ -381,9 +390,10 @@ class Trainer:
             "heldout_tasks": self.o["heldout_tasks"], "heldout_pairs": int(len(err)),
             "imitation_rmse_normalized_first": float(np.sqrt(np.mean(nerr[first] ** 2))),
             "imitation_rmse_normalized_plan": float(np.sqrt(np.mean(nerr ** 2))),
-            "imitation_rmse_first": dict(zip(ACT_NAMES, np.sqrt(np.mean(err[first] ** 2, 0)).tolist(),
+            "imitation_rmse_first": dict(zip(self.act_names,
+                                             np.sqrt(np.mean(err[first] ** 2, 0)).tolist(),
                                              strict=True)),
-            "expert_action_std": dict(zip(ACT_NAMES, as_.tolist(), strict=True)),
+            "expert_action_std": dict(zip(self.act_names, as_.tolist(), strict=True)),
         }
         if dual_rmse_t is not None:
             rep["dual_rmse_normalized_plan"] = dual_rmse_t
@@ -403,13 +413,15 @@ class Trainer:
             "obs_mean": t(om), "obs_std": t(os_), "act_mean": t(am), "act_std": t(as_),
             "dual_transform": "signed_log1p", "dual_scale": t(ds[0][:DUAL_DIM]),
             "dual_mean": t(np.zeros(DUAL_DIM)), "dual_std": t(ds[1][:DUAL_DIM]),
-            "obs_layout": list(OBS_NAMES), "act_layout": list(ACT_NAMES),
-            "dual_layout": list(DUAL_NAMES) if self.o["dual_head"] else [],
+            "input_model": self.input_model, "obs_layout": obs_names(self.input_model),
+            "act_layout": list(self.act_names), "act_units": action_units(self.input_model),
+            "dual_layout": dual_names(self.input_model) if self.o["dual_head"] else [],
             "outputs": NU + (DUAL_DIM if self.o["dual_head"] else 0),
             "action_bounds": {"lb": self.prob.lb[:NU].tolist(), "ub": self.prob.ub[:NU].tolist(),
                               "du": self.prob.du.tolist(), "frame": "deviation from hover trim"},
             "model_hash": self.cfg.model_hash(), "config": config_blob(self.cfg),
             "config_name": self.cfg.name, "penalize": self.penalize, "P": self.P, "M": self.M,
+            "disturbance_feed": self.cfg.controllers.roam.disturbance_feed,
             "trained": {"command": command, "seed": self.seed, "version": __version__,
                         "options": {k: (list(v) if isinstance(v, tuple) else v)
                                     for k, v in self.o.items()},
@@ -458,6 +470,6 @@ def main(argv: list[str] | None = None) -> int:
                             steps=args.steps, rounds=args.rounds, directions=args.directions,
                             episodes=args.episodes, hidden=tuple(args.hidden))
     save_checkpoint(out, payload)
-    print(json.dumps({"checkpoint": str(out), "config": cfg.name, "model_hash": cfg.model_hash(),
-                      "seed": args.seed, **report}, indent=2))
+    print(json.dumps({"checkpoint": str(out), "config": cfg.name, "input_model": payload["input_model"],
+                      "model_hash": cfg.model_hash(), "seed": args.seed, **report}, indent=2))
     return 0
