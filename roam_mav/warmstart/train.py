@@ -26,6 +26,9 @@ TD(0) with target networks; the actor minimizes lambda ||(pi - u_exp)/sigma_u||^
 
 Output: a checkpoint (checkpoint.py) and a final report: imitation error against the expert on
 held-out tasks (first action and the rolled-out plan), critic TD loss, wall time.
+
+Where: ``--out PATH``, else ``out/train/policy_<config name>.pt`` under the current directory.
+The shipped checkpoints (roam_mav/data/) are written only when ``--out`` names one of them.
 """
 
 from __future__ import annotations
@@ -441,17 +444,35 @@ def train(cfg, seed: int = 0, progress: bool = True, command: str = "", **overri
     return tr.payload(report, command), report
 
 
+DEFAULT_OUT_DIR = Path("out") / "train"
+
+
 def default_out(cfg) -> Path:
-    if cfg.name in SHIPPED:
-        return DATA_DIR / SHIPPED[cfg.name]
-    return Path(f"policy_{cfg.name or 'custom'}.pt")
+    """Where a run without ``--out`` writes: ``out/train/policy_<config name>.pt`` under the
+    current directory - never a shipped checkpoint, whatever the config is called."""
+    return DEFAULT_OUT_DIR / f"policy_{cfg.name or 'custom'}.pt"
+
+
+def shipped_paths() -> list[Path]:
+    return [(DATA_DIR / f).resolve() for f in SHIPPED.values()]
+
+
+def is_shipped(path: Path) -> bool:
+    """``path`` is (or resolves to) one of the checkpoints shipped in roam_mav/data/."""
+    return Path(path).resolve() in shipped_paths()
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="roam-mav train", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(
+        prog="roam-mav train", description=__doc__.split("\n")[0],
+        epilog="Without --out the checkpoint goes to ./out/train/policy_<config name>.pt (the "
+        "config's file stem or preset name). A shipped checkpoint (roam_mav/data/policy_*.pt) is "
+        "replaced only when --out names it, e.g. --config tuned --out "
+        "roam_mav/data/policy_tuned.pt. The path written is printed on stderr and in the JSON "
+        "report (key checkpoint).")
     ap.add_argument("--config", default="tuned", help="preset name or TOML path (default tuned)")
-    ap.add_argument("--out", help="checkpoint path (default: the shipped checkpoint of a preset, "
-                    "roam_mav/data/policy_<preset>.pt; else ./policy_<name>.pt)")
+    ap.add_argument("--out", help="checkpoint path (default: ./out/train/policy_<name>.pt; a "
+                    "shipped checkpoint only when named here)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--steps", type=int, default=DEFAULTS["steps"], help="gradient steps")
     ap.add_argument("--rounds", type=int, default=DEFAULTS["rounds"], help="data rounds (DAgger)")
@@ -469,7 +490,12 @@ def main(argv: list[str] | None = None) -> int:
     payload, report = train(cfg, seed=args.seed, progress=not args.quiet, command=command.strip(),
                             steps=args.steps, rounds=args.rounds, directions=args.directions,
                             episodes=args.episodes, hidden=tuple(args.hidden))
+    replaced = is_shipped(out) and out.exists()
     save_checkpoint(out, payload)
-    print(json.dumps({"checkpoint": str(out), "config": cfg.name, "input_model": payload["input_model"],
-                      "model_hash": cfg.model_hash(), "seed": args.seed, **report}, indent=2))
+    print(f"roam-mav train: wrote {out.resolve()}"
+          + (" (replaced a shipped checkpoint, as --out asked)" if replaced else ""),
+          file=sys.stderr)
+    print(json.dumps({"checkpoint": str(out.resolve()), "config": cfg.name,
+                      "input_model": payload["input_model"], "model_hash": cfg.model_hash(),
+                      "seed": args.seed, **report}, indent=2))
     return 0
