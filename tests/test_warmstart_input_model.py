@@ -181,3 +181,13 @@ def test_attitude_policy_warm_starts_the_controller(att_ckpt, cfg_files):
     r = simulate(cfg, "roam", controller=ctrl, duration_s=0.3)
     assert len(r.iters) == 15 and set(r.warm_sources) == {"policy"}
     assert set(r.sources) == {"qp"}  # every warm-started QP solved
+
+
+def test_bench_measures_a_checkpoint_that_is_not_shipped(att_ckpt, cfg_files):
+    """What decides whether a checkpoint is worth shipping: the warm-start bench on its config."""
+    from roam_mav.warmstart.bench import preset_bench
+
+    r = preset_bench(str(cfg_files["attitude"]), backends=("daqp",), duration=0.2,
+                     checkpoint=str(att_ckpt))
+    assert r["checkpoint"] == str(att_ckpt)
+    assert r["daqp"]["early"]["policy"]["steps"] == 10

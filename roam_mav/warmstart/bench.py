@@ -18,6 +18,10 @@
     the two attribution ablations; ``anytime_info`` says which preset, backend and duration.
 ``checks``  the issue's must-hold figures computed from the above, with ``ok`` flags.
 ``host``  load average and CPU count when measured (timings are wall clock on a shared host).
+
+``python -m roam_mav.warmstart.bench --preset PRESET_OR_FILE [--checkpoint PATH] [--duration S]``
+measures one config alone (its ``preset_bench`` and ``anytime_bench``, OSQP for the latter)
+with a checkpoint that is not shipped, e.g. a freshly trained one, before deciding to ship it.
 """
 
 from __future__ import annotations
@@ -69,7 +73,9 @@ def _run(cfg, backend, mode, policy, duration, max_iter=None):
     return simulate(cfg, "roam", controller=ctrl, duration_s=duration)
 
 
-def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None = None) -> dict:
+def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None = None,
+                 checkpoint: str | None = None) -> dict:
+    """``checkpoint``: the policy to measure (None: the preset's shipped one)."""
     from ..config import load_config
     from . import load_policy
 
@@ -77,7 +83,7 @@ def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None 
     cfg = load_config(preset, {"mpc": {"daqp": {"active_set_warm_start": True}}})
     duration = cfg.sim.duration_s if duration is None else duration
     n_early = int(round(1.0 / cfg.mpc.ts_s))
-    base = load_policy(cfg)
+    base = load_policy(cfg, checkpoint)
     base.calibrate(cfg)
     out = {}
     for be in backends:
@@ -86,7 +92,7 @@ def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None 
         for src, (mode, kw) in {**SOURCES, **ABLATIONS}.items():
             pol = None
             if mode == "policy":
-                pol = base if not kw else load_policy(cfg, **kw)
+                pol = base if not kw else load_policy(cfg, checkpoint, **kw)
                 pol.calibrate(cfg)
             runs[src] = _run(cfg, be, mode, pol, duration)
         runs["unconstrained_eq13"] = _run(cfg, be, "policy", _Eq13(), duration)
@@ -107,18 +113,19 @@ def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None 
     return out
 
 
-def anytime_bench(preset="tuned", backend="osqp", budgets=BUDGETS_OSQP, duration=None) -> tuple:
+def anytime_bench(preset="tuned", backend="osqp", budgets=BUDGETS_OSQP, duration=None,
+                  checkpoint: str | None = None) -> tuple:
     from ..config import load_config
     from . import load_policy
 
     cfg = load_config(preset)
     duration = cfg.sim.duration_s if duration is None else duration
-    pol = load_policy(cfg)
+    pol = load_policy(cfg, checkpoint)
     pol.calibrate(cfg)
     out = {}
     for b in budgets:
         row = {}
-        extra = {"policy_primal_only": ("policy", load_policy(cfg, duals="none")),
+        extra = {"policy_primal_only": ("policy", load_policy(cfg, checkpoint, duals="none")),
                  "unconstrained_eq13": ("policy", _Eq13())}
         for src, (mode, p) in {**{k: (m, pol if m == "policy" else None)
                                   for k, (m, _) in SOURCES.items()}, **extra}.items():
@@ -175,8 +182,19 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m roam_mav.warmstart.bench")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", help="also write the JSON here")
+    ap.add_argument("--preset", help="measure this preset alone (preset_bench and anytime_bench)")
+    ap.add_argument("--checkpoint", help="with --preset: the policy to measure (default: the "
+                    "preset's shipped one)")
+    ap.add_argument("--duration", type=float, help="with --preset: seconds per run")
     a = ap.parse_args(argv)
-    ws = run_warmstart_bench(a.quick)
+    if a.preset:
+        ws = {a.preset: preset_bench(a.preset, duration=a.duration, checkpoint=a.checkpoint)}
+        ws["anytime"], ws["anytime_info"] = anytime_bench(a.preset, duration=a.duration,
+                                                          checkpoint=a.checkpoint)
+        ws["anytime_info"]["checkpoint"] = a.checkpoint or "shipped"
+        ws["host"] = {"loadavg": list(os.getloadavg()), "cpus": os.cpu_count()}
+    else:
+        ws = run_warmstart_bench(a.quick)
     txt = json.dumps({"warmstart": ws}, indent=2)
     print(txt)
     if a.out:
