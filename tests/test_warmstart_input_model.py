@@ -191,3 +191,12 @@ def test_bench_measures_a_checkpoint_that_is_not_shipped(att_ckpt, cfg_files):
                      checkpoint=str(att_ckpt))
     assert r["checkpoint"] == str(att_ckpt)
     assert r["daqp"]["early"]["policy"]["steps"] == 10
+
+
+def test_mismatch_names_only_keys_of_the_qp():
+    """A checkpoint made before mpc.bounds_within_vehicle existed (the shipped ones): a real
+    mismatch names the differing QP keys, not that load check (outside the model hash too)."""
+    cfg = load_config("tuned", overrides={"vehicle": {"mass_kg": 0.7}})
+    with pytest.raises(CheckpointMismatch) as e:
+        WarmStartPolicy.load(DATA_DIR / SHIPPED["tuned"], cfg)
+    assert "vehicle.mass_kg" in str(e.value) and "bounds_within_vehicle" not in str(e.value)

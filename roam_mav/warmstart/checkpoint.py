@@ -82,6 +82,8 @@ class InputModelMismatch(CheckpointMismatch):
 # MPC keys that choose or tune the QP solver but do not change the QP (its solution) - the
 # policy imitates the solution, so a checkpoint stays valid across these
 SOLVER_ONLY = ("backend", "osqp", "daqp")
+# MPC keys that only check the config at load time (RoamConfig.model_hash leaves them out too)
+LOAD_CHECKS = ("bounds_within_vehicle",)
 
 
 class NoShippedCheckpoint(CheckpointMismatch):
@@ -103,7 +105,8 @@ def config_blob(cfg) -> dict:
 def policy_blob(blob: dict) -> dict:
     """The part of a config blob the policy depends on (the vehicle, the QP)."""
     return {"vehicle": blob.get("vehicle"),
-            "mpc": {k: v for k, v in (blob.get("mpc") or {}).items() if k not in SOLVER_ONLY}}
+            "mpc": {k: v for k, v in (blob.get("mpc") or {}).items()
+                    if k not in SOLVER_ONLY + LOAD_CHECKS}}
 
 
 def _diff(a, b, prefix="") -> list[str]:
