@@ -1,5 +1,6 @@
 """The RL warm-start policy of the paper (Section III-A, Algorithm 1, Section IV-A).
 
+* :mod:`.inputs`     the config's input model (torque or attitude) as training sees it
 * :mod:`.features`   observation / action layout (what the policy is conditioned on)
 * :mod:`.train`      ``roam-mav train``: Algorithm 1 on the nominal model with the MPC expert
 * :mod:`.checkpoint` the checkpoint format, validation against the running config
@@ -16,7 +17,8 @@ answer, and the policy no longer adds anything: the paper's "the MPC progressive
 
 Which checkpoint: ``controllers.<name>.policy_checkpoint``, or '' for the shipped default of
 the preset whose ``model_hash()`` the running config has (``roam_mav/data/policy_<preset>.pt``).
-A checkpoint trained for another vehicle/MPC config is refused with
+A checkpoint trained for another vehicle/MPC config, or another ``mpc.input_model``
+(:class:`~.checkpoint.InputModelMismatch`), is refused with
 :class:`~.checkpoint.CheckpointMismatch`; with ``ROAM_MAV_POLICY_ON_MISMATCH=shift`` (or a
 ``policy_on_mismatch = "shift"`` in the controller's config) it is a warning
 and the controller falls back to the shift warm start. A config for which no checkpoint is
