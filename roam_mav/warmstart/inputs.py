@@ -6,21 +6,20 @@
 * ``attitude``: [T, phi_sp, theta_sp, r_sp] [N, rad, rad, rad/s] through the autopilot's
   attitude loop (``mpc.attitude_loop``), what an attitude + thrust setpoint commands.
 
-The MPC builds its problems from the config (roam_mav/mpc.py, ``MPC.problem_for_yaw``); the
-trainer's expert, the calibration rollout and the checkpoint's action layout come from here,
-with the same linearization, so that a policy learns the QP the controller will solve. (Issue
-11 asks for input-model objects in the flight core; until they exist, this is the one place the
-warm-start package asks which input model a config has.)
+The MPC builds its problems from the config's input model (``roam_mav.inputs``, the one place
+that says what the inputs are); the trainer's expert, the calibration rollout and the
+checkpoint's action layout ask it here, with the same linearization, so that a policy learns the
+QP the controller will solve.
 """
 
 from __future__ import annotations
 
 from ..configio import ConfigError
+from ..inputs import AttitudeInput, TorqueInput
+from ..inputs import input_model as _input_model
 
-INPUT_NAMES = {"torque": ("T", "tau_phi", "tau_theta", "tau_psi"),
-               "attitude": ("T", "phi_sp", "theta_sp", "r_sp")}
-INPUT_UNITS = {"torque": ("N", "N m", "N m", "N m"),
-               "attitude": ("N", "rad", "rad", "rad/s")}
+INPUT_NAMES = {c.kind: c.names for c in (TorqueInput, AttitudeInput)}
+INPUT_UNITS = {c.kind: c.units for c in (TorqueInput, AttitudeInput)}
 # what a checkpoint without an ``input_model`` key was trained on: every trainer before the key
 # existed linearized without the attitude loop, whatever its config said
 LEGACY_INPUT_MODEL = "torque"
@@ -53,10 +52,10 @@ def describe(im: str) -> str:
 
 def nominal_model(cfg, yaw: float = 0.0):
     """The hover linearization at ``yaw`` with the config's input model, as the MPC builds it."""
-    from ..model import Params, linearize
+    from ..model import Params
 
-    loop = cfg.mpc.attitude_loop if input_model(cfg) == "attitude" else None
-    return linearize(Params.from_config(cfg.vehicle), yaw, cfg.mpc.ts_s, loop)
+    input_model(cfg)
+    return _input_model(cfg.mpc).linearize(Params.from_config(cfg.vehicle), yaw)
 
 
 def nominal_problem(cfg, penalize: str, backend: str | None = None, yaw: float = 0.0):
