@@ -34,9 +34,6 @@ def frd_to_flu(v) -> np.ndarray:
     return np.array([v[0], -v[1], -v[2]])
 
 
-flu_to_frd = frd_to_flu
-
-
 def euler_ned_to_enu(roll: float, pitch: float, yaw: float) -> tuple[float, float, float]:
     return roll, -pitch, wrap_pi(math.pi / 2 - yaw)
 

@@ -41,10 +41,6 @@ class PathDistance:
         return best
 
 
-def nearest_point_errors(positions: np.ndarray, path_vertices: np.ndarray) -> np.ndarray:
-    return PathDistance(path_vertices)(positions)
-
-
 def time_to_converge(t: np.ndarray, err: np.ndarray, threshold: float) -> float | None:
     """First time after which the error stays within ``threshold``; None if it never does."""
     above = np.nonzero(np.asarray(err) > threshold)[0]

@@ -22,7 +22,6 @@ from scipy.linalg import expm
 from .config import VehicleConfig
 
 NX, NU, ND = 12, 4, 6
-POS, VEL, RATES, ANG = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
 E_CONT = np.zeros((NX, ND))
 E_CONT[3:9, :] = np.eye(6)
 

@@ -93,14 +93,13 @@ def make_path(cfg: ReferenceConfig) -> Path:
 class OffsetPath(Path):
     """A path translated so that it starts at ``anchor`` (the service engages anywhere)."""
 
-    def __init__(self, inner: Path, anchor, t0: float = 0.0):
+    def __init__(self, inner: Path, anchor):
         self.inner = inner
-        self.t0 = t0
         self.yaw = inner.yaw
         self.offset = np.asarray(anchor, float) - inner.eval(np.array([0.0]))[0][0]
 
     def eval(self, t):
-        pos, vel, acc, yaw = self.inner.eval(np.asarray(t, float) - self.t0)
+        pos, vel, acc, yaw = self.inner.eval(np.asarray(t, float))
         return pos + self.offset, vel, acc, yaw
 
 

@@ -76,13 +76,14 @@ class OsqpBackend(QPBackend):
 
     OSQP's own automatic warm start is turned off: every solve starts from exactly the given
     (x0, y0), or from zeros for a cold start, so warm-start sources can be compared.
-    Accurate defaults (eps 1e-6 and polishing): at eps 1e-4 the answer was off by up to
-    0.05 N on this QP.
+    Accurate defaults (eps 1e-6): at eps 1e-4 the answer was off by up to 0.05 N on this QP.
+    No polishing (``OsqpConfig.polish``: OSQP 1.x prints on every solve without active
+    constraints, and a polished answer can be far off while reported solved).
     """
 
     name = "osqp"
 
-    def __init__(self, H, C, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, polish=True, rho=0.1,
+    def __init__(self, H, C, eps_abs=1e-6, eps_rel=1e-6, max_iter=4000, polish=False, rho=0.1,
                  adaptive_rho=True, check_termination=5, scaling=10):
         super().__init__(H, C)
         import osqp

@@ -167,31 +167,3 @@ class TlogWriter:
             self.close()
         except Exception:  # interpreter shutdown
             pass
-
-
-def attach(mav_connection, writer: TlogWriter):
-    """Log every message sent on ``mav_connection`` (a mavutil connection or its ``.mav``).
-
-    Hooks ``set_send_callback`` (keeping any callback already installed); received messages
-    are logged by the receive loop with ``writer.write(msg.get_msgbuf())``. Returns a function
-    that restores the previous send callback.
-    """
-    mav = getattr(mav_connection, "mav", mav_connection)
-    prev_cb = getattr(mav, "send_callback", None)
-    prev_args = getattr(mav, "send_callback_args", None) or ()
-    prev_kwargs = getattr(mav, "send_callback_kwargs", None) or {}
-
-    def _on_send(msg, *args, **kwargs):
-        writer.write(msg.get_msgbuf())
-        if prev_cb is not None:
-            prev_cb(msg, *prev_args, **prev_kwargs)
-
-    mav.set_send_callback(_on_send)
-
-    def detach() -> None:
-        if prev_cb is None:
-            mav.send_callback = None
-        else:
-            mav.set_send_callback(prev_cb, *prev_args, **prev_kwargs)
-
-    return detach

@@ -1,9 +1,8 @@
 """systemd notifications (READY, WATCHDOG, STATUS, STOPPING) without a dependency.
 
 Writes datagrams to ``$NOTIFY_SOCKET`` (a leading '@' is the abstract namespace). A no-op
-when the service does not run under systemd. ``watchdog_due()`` says when the control loop
-should send WATCHDOG=1 again: every half of ``$WATCHDOG_USEC`` at the latest (we send every
-quarter).
+when the service does not run under systemd. ``watchdog(now)`` sends WATCHDOG=1 when it is
+due: every quarter of ``$WATCHDOG_USEC`` (systemd wants one every half at the latest).
 """
 
 from __future__ import annotations
