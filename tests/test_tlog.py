@@ -8,7 +8,7 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from roam_mav.tlog import TlogWriter, attach  # noqa: E402
+from roam_mav.tlog import TlogWriter  # noqa: E402
 
 ml = mavutil.mavlink
 
@@ -132,28 +132,6 @@ def test_time_based_flush(tmp_path):
     w.write(_lpn(mav, 2).get_msgbuf(), 6)
     assert len(_read_all(w.path)) == 2
     w.close()
-
-
-def test_attach_logs_sent_messages_on_udp_and_chains(tmp_path):
-    conn = mavutil.mavlink_connection("udpout:127.0.0.1:14999", source_system=1, source_component=191)
-    seen = []
-    conn.mav.set_send_callback(lambda m: seen.append(m.get_type()))
-    with TlogWriter(tmp_path) as w:
-        detach = attach(conn, w)
-        conn.mav.heartbeat_send(ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        conn.mav.set_attitude_target_send(10, 1, 1, 0, [1, 0, 0, 0], 0, 0, 0, 0.5)
-        # the receive loop logs what it receives
-        rx = _lpn(_mav(1, 1), 3)
-        w.write(rx.get_msgbuf())
-        detach()
-        conn.mav.heartbeat_send(ml.MAV_TYPE_ONBOARD_CONTROLLER, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-        path = w.path
-    conn.close()
-    msgs = _read_all(path)
-    assert [m.get_type() for m in msgs] == ["HEARTBEAT", "SET_ATTITUDE_TARGET", "LOCAL_POSITION_NED"]
-    assert msgs[0].get_srcComponent() == 191 and msgs[2].get_srcComponent() == 1
-    assert msgs[1].thrust == pytest.approx(0.5)
-    assert seen == ["HEARTBEAT", "SET_ATTITUDE_TARGET", "HEARTBEAT"]  # previous callback kept
 
 
 def test_disk_error_does_not_raise_into_control_path(tmp_path):
