@@ -11,4 +11,13 @@ Disturbance d (6): accelerations added to the rows u, v, w (m/s^2, world) and p,
 (rad/s^2, body).
 """
 
+import os
+
+# pymavlink loads its MAVLink 2 module only when MAVLINK20 is in the environment as
+# pymavlink.mavutil is first imported (else MAVLink 1, whose messages lack the extension
+# fields). Every module of roam_mav, and of sitl (whose package imports this one), is imported
+# after this line: this is the one place it is set. Whoever imports pymavlink.mavutil before
+# roam_mav gets the error of roam_mav.mavwire.require_mavlink2.
+os.environ.setdefault("MAVLINK20", "1")
+
 __version__ = "0.1.0"

@@ -3,6 +3,14 @@ the SITL's receive paths, which skip decoding frames they do not act on."""
 
 from __future__ import annotations
 
+from pymavlink import mavutil
+
+if mavutil.mavlink.WIRE_PROTOCOL_VERSION != "2.0":
+    # roam_mav's package entry sets MAVLINK20 before any of its modules imports pymavlink
+    raise ImportError("pymavlink.mavutil was imported before roam_mav, without MAVLINK20 in the "
+                      "environment: its MAVLink 1 module lacks the extension fields; import "
+                      "roam_mav first or set MAVLINK20=1")
+
 
 def split_frames(data: bytes):
     """(offset, size, msgid, sysid, compid) of each MAVLink frame in ``data`` when it is a

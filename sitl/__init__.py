@@ -8,7 +8,6 @@ loops), ``main`` (the ``roam-sitl`` CLI), ``env`` (Gymnasium-style in-process in
 ``bench`` (speed benchmark), ``testing`` (process and client helpers for tests).
 """
 
-import os
-
-# pymavlink picks MAVLink 1 or 2 when mavutil is first imported: make it 2 for every sitl module.
-os.environ.setdefault("MAVLINK20", "1")
+# roam_mav's package entry sets MAVLINK20 (pymavlink's MAVLink 2) before any sitl module
+# imports pymavlink
+import roam_mav  # noqa: F401

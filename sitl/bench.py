@@ -20,11 +20,9 @@ import subprocess
 import sys
 import time
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from .config import load_sitl_config  # noqa: E402
+from .config import load_sitl_config
 
 
 def _fmt(name: str, per_step_s: np.ndarray, period: float, wall: float, sim: float) -> str:

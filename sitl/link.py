@@ -11,17 +11,14 @@ parsing, so faults never corrupt the byte stream. ``faults.links`` limits them t
 from __future__ import annotations
 
 import heapq
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+from pymavlink import mavutil
 
-import numpy as np  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
+from roam_mav import mavsign
+from roam_mav.mavwire import split_frames
 
-from roam_mav import mavsign  # noqa: E402
-from roam_mav.mavwire import split_frames  # noqa: E402
-
-from .config import LinkFaultConfig  # noqa: E402
+from .config import LinkFaultConfig
 
 # what the autopilot acts on (sitl.server.Server.dispatch): HEARTBEAT, PARAM_REQUEST_READ,
 # PARAM_REQUEST_LIST, PARAM_SET, COMMAND_INT, COMMAND_LONG, SET_ATTITUDE_TARGET; any other

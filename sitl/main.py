@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import argparse
-import os
 import signal
 import sys
 import tomllib
 
-os.environ.setdefault("MAVLINK20", "1")
+from roam_mav.configio import ConfigError
 
-from roam_mav.configio import ConfigError  # noqa: E402
-
-from .config import load_sitl_config  # noqa: E402
+from .config import load_sitl_config
 
 
 def _parse_set(items: list[str]) -> dict:

@@ -18,19 +18,16 @@ foreign and ignored (no ACK, as PX4).
 from __future__ import annotations
 
 import math
-import os
 import select
 import time
 
-os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
-
-from . import params  # noqa: E402
-from . import telemetry as tm  # noqa: E402
-from .config import SitlConfig, check_fault_links  # noqa: E402
-from .link import Link  # noqa: E402
-from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Vehicle  # noqa: E402
+from . import params
+from . import telemetry as tm
+from .config import SitlConfig, check_fault_links
+from .link import Link
+from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Vehicle
 
 M = mavlink
 SEVERITY_NAMES = {0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WARNING", 5: "NOTICE",

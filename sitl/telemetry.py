@@ -15,15 +15,12 @@ is not applied), at ``telemetry.ground_truth_hz``; names from :mod:`roam_mav.tel
 from __future__ import annotations
 
 import math
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
+from pymavlink.dialects.v20 import common as mavlink
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from roam_mav import telemetry as names
 
-from roam_mav import telemetry as names  # noqa: E402
-
-from .config import TelemetryConfig  # noqa: E402
+from .config import TelemetryConfig
 
 M = mavlink
 HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE = 0, 1, 245

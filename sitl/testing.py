@@ -16,9 +16,7 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -96,7 +94,7 @@ class SitlProcess:
                "--link", f"udpout:127.0.0.1:{client.port}", *args]
         if lockstep:
             cmd.append("--lockstep")
-        env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=subprocess.PIPE,
                                      stderr=subprocess.STDOUT, text=True)
         self.output = ""

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+import roam_mav  # noqa: F401  (sets MAVLINK20 before any test imports pymavlink)
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 

@@ -2,18 +2,15 @@
 
 import json
 import math
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+import pytest
+from pymavlink import mavutil
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav import telemetry as tm  # noqa: E402
-from roam_mav.analyze import analyze_tlog, main, npe_from_samples  # noqa: E402
-from roam_mav.analyze.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL, FlightLog, circle_flight  # noqa: E402
-from roam_mav.metrics import PathDistance  # noqa: E402
+from roam_mav import telemetry as tm
+from roam_mav.analyze import analyze_tlog, main, npe_from_samples
+from roam_mav.analyze.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL, FlightLog, circle_flight
+from roam_mav.metrics import PathDistance
 
 FS = tm.FAILSAFE_CODES
 WARNING = mavutil.mavlink.MAV_SEVERITY_WARNING

@@ -1,17 +1,14 @@
 """Damaged and foreign input: truncation at every byte, byte flips, garbage, not-a-tlog."""
 
 import json
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+import pytest
+from pymavlink import mavutil
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav.analyze import TlogError, analyze_tlog, main  # noqa: E402
-from roam_mav.analyze.reader import scan  # noqa: E402
-from roam_mav.analyze.synth import circle_flight  # noqa: E402
+from roam_mav.analyze import TlogError, analyze_tlog, main
+from roam_mav.analyze.reader import scan
+from roam_mav.analyze.synth import circle_flight
 
 OFFSET = 0.15
 

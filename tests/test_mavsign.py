@@ -3,14 +3,12 @@
 from __future__ import annotations
 
 import json
-import os
 import stat
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from roam_mav import mavsign  # noqa: E402
-from roam_mav.service.link import FastPacker, decode_state_frame  # noqa: E402
+from roam_mav import mavsign
+from roam_mav.service.link import FastPacker, decode_state_frame
 
 ML = mavutil.mavlink
 KEY = bytes(range(32))

@@ -7,18 +7,15 @@ from __future__ import annotations
 import io
 import json
 import math
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
+import numpy as np
+import pytest
+from pymavlink import mavutil
 
-import numpy as np  # noqa: E402
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav import bench, frames  # noqa: E402
-from roam_mav.service import faultbench as fb  # noqa: E402
-from roam_mav.service.config import load_service_config  # noqa: E402
-from roam_mav.tlog import TlogWriter  # noqa: E402
+from roam_mav import bench, frames
+from roam_mav.service import faultbench as fb
+from roam_mav.service.config import load_service_config
+from roam_mav.tlog import TlogWriter
 
 ml = mavutil.mavlink
 LIM = fb.Limits(tilt_max_rad=math.radians(35.0), roll_rad=(-0.43, 0.43), pitch_rad=(-0.43, 0.43),

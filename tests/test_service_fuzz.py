@@ -26,11 +26,9 @@ import time
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav.service.demo import Flight  # noqa: E402
+from roam_mav.service.demo import Flight
 
 ML = mavutil.mavlink
 N_DATAGRAMS = 10_000

@@ -9,21 +9,18 @@ few tests inject faults into the controller library underneath it.
 from __future__ import annotations
 
 import math
-import os
 import socket
 import threading
 import time
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav import telemetry as tm  # noqa: E402
-from roam_mav.service.config import load_service_config  # noqa: E402
-from roam_mav.service.demo import free_udp_port  # noqa: E402
-from roam_mav.service.service import Service  # noqa: E402
+from roam_mav import telemetry as tm
+from roam_mav.service.config import load_service_config
+from roam_mav.service.demo import free_udp_port
+from roam_mav.service.service import Service
 
 ML = mavutil.mavlink
 POSCTL = 3 << 16

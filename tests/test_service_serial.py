@@ -21,11 +21,9 @@ import tty
 from pathlib import Path
 
 import pytest
+from pymavlink import mavutil
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav.service.endpoint import check_connect  # noqa: E402
+from roam_mav.service.endpoint import check_connect
 
 ML = mavutil.mavlink
 ROOT = Path(__file__).resolve().parent.parent
@@ -55,7 +53,7 @@ def test_service_flies_over_a_serial_pty(pty_pair, tmp_path):
     ep = check_connect(url)
     assert (ep.kind, ep.device, ep.baud) == ("serial", path, 115200)
 
-    env = dict(os.environ, MAVLINK20="1", PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("NOTIFY_SOCKET", None)
     p = subprocess.Popen([sys.executable, "-m", "roam_mav.cli", "run", "--connect", url,
                           "--log-dir", str(tmp_path / "tlogs"), "--max-wall-s", "60"],

@@ -51,7 +51,7 @@ def unprivileged():
 
 
 def cli(*args, tmp_path, timeout=60, preexec_fn=None):
-    env = dict(os.environ, MAVLINK20="1", PYTHONPATH=str(ROOT))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
     for v in ("NOTIFY_SOCKET", "LOGS_DIRECTORY", "STATE_DIRECTORY"):
         env.pop(v, None)
     return subprocess.run([sys.executable, "-m", "roam_mav.cli", *args], env=env, cwd=tmp_path,
@@ -202,7 +202,6 @@ def test_log_dir_not_writable(tmp_path, unprivileged):
 # -- roam-mav analyze --------------------------------------------------------------------------
 @pytest.fixture
 def tiny_tlog(tmp_path):
-    os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
     from roam_mav.tlog import TlogWriter

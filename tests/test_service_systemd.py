@@ -71,7 +71,7 @@ def test_notify_watchdog_and_sigterm(tmp_path):
     s.bind(("127.0.0.1", 0))
     port = s.getsockname()[1]
     s.close()
-    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="400000", MAVLINK20="1")
+    env = dict(os.environ, NOTIFY_SOCKET=sock_path, WATCHDOG_USEC="400000")
     env.pop("WATCHDOG_PID", None)
     p = subprocess.Popen([sys.executable, "-m", "roam_mav.cli", "run", "--connect", f"udpin:127.0.0.1:{port}",
                           "--log-dir", str(tmp_path / "tlogs")], env=env, stdout=subprocess.PIPE,

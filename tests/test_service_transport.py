@@ -18,16 +18,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-os.environ["MAVLINK20"] = "1"
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pymavlink import mavutil  # noqa: E402
-from test_service_link import KEY, ML, Peer, Running, bring_to_engaged, connect  # noqa: E402
+from pymavlink import mavutil
+from test_service_link import KEY, ML, Peer, Running, bring_to_engaged, connect
 
-from roam_mav import mavsign  # noqa: E402
-from roam_mav import telemetry as tm  # noqa: E402
-from roam_mav.service.config import LinkConfig, SigningConfig  # noqa: E402
-from roam_mav.service.demo import free_udp_port  # noqa: E402
-from roam_mav.service.link import Link  # noqa: E402
+from roam_mav import mavsign
+from roam_mav import telemetry as tm
+from roam_mav.service.config import LinkConfig, SigningConfig
+from roam_mav.service.demo import free_udp_port
+from roam_mav.service.link import Link
 
 HOME = (0.0, 0.0, -2.0)
 

@@ -166,9 +166,6 @@ def test_sdnotify_datagrams(tmp_path):
 
 
 def test_fast_packer_is_byte_identical_to_pymavlink():
-    import os
-
-    os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
     from roam_mav.service.link import FastPacker
@@ -203,9 +200,6 @@ def test_fast_packer_is_byte_identical_to_pymavlink():
 
 
 def test_state_frames_decode_as_pymavlink_decodes_them():
-    import os
-
-    os.environ["MAVLINK20"] = "1"
     from pymavlink import mavutil
 
     from roam_mav.service.link import decode_state_frame

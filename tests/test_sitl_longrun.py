@@ -3,22 +3,18 @@ as one large draw; nothing the SITL keeps grows with the number of lockstep step
 
 from __future__ import annotations
 
-import os
 import re
 import time
 
 import numpy as np
+from pymavlink import mavutil
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav.config import DisturbanceConfig  # noqa: E402
-from roam_mav.configio import from_dict  # noqa: E402
-from roam_mav.disturbance import NOISE_CHUNK_ROWS, NOISE_WINDOW_CHUNKS, Disturbance  # noqa: E402
-from sitl.config import load_sitl_config  # noqa: E402
-from sitl.server import SitlServer  # noqa: E402
-from sitl.vehicle import Vehicle  # noqa: E402
+from roam_mav.config import DisturbanceConfig
+from roam_mav.configio import from_dict
+from roam_mav.disturbance import NOISE_CHUNK_ROWS, NOISE_WINDOW_CHUNKS, Disturbance
+from sitl.config import load_sitl_config
+from sitl.server import SitlServer
+from sitl.vehicle import Vehicle
 
 SIGMA = (0.02, 0.02, 0.02, 0.015, 0.015, 0.015)
 HOLD = 0.02

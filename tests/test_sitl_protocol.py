@@ -3,22 +3,18 @@
 from __future__ import annotations
 
 import math
-import os
 import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav.frames import quat_from_euler  # noqa: E402
-from sitl.config import LinkFaultConfig  # noqa: E402
-from sitl.link import Link  # noqa: E402
-from sitl.testing import ROOT, Client, SitlProcess  # noqa: E402
+from roam_mav.frames import quat_from_euler
+from sitl.config import LinkFaultConfig
+from sitl.link import Link
+from sitl.testing import ROOT, Client, SitlProcess
 
 HOVER = 0.65 * 9.81 / 12.75
 POSCTL, OFFBOARD, HOLD, LAND = 3 << 16, 6 << 16, (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)

@@ -6,16 +6,12 @@ pymavlink's mavutil and MAVSDK-Python (``mavsdk`` >= 4, in the dev extra).
 from __future__ import annotations
 
 import asyncio
-import os
 import time
 
 import pytest
+from pymavlink import mavutil
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink import mavutil  # noqa: E402
-
-from sitl.testing import Client, SitlProcess  # noqa: E402
+from sitl.testing import Client, SitlProcess
 
 HOVER = 0.65 * 9.81 / 12.75
 

@@ -3,12 +3,10 @@ import os
 import struct
 import time
 
-os.environ.setdefault("MAVLINK20", "1")
+import pytest
+from pymavlink import mavutil
 
-import pytest  # noqa: E402
-from pymavlink import mavutil  # noqa: E402
-
-from roam_mav.tlog import TlogWriter  # noqa: E402
+from roam_mav.tlog import TlogWriter
 
 ml = mavutil.mavlink
 

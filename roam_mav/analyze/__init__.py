@@ -18,12 +18,8 @@ Benchmark: ``python -m roam_mav.analyze.bench`` (one hour at 50 Hz; ``--tlog PAT
 
 from __future__ import annotations
 
-import os
-
-os.environ.setdefault("MAVLINK20", "1")
-
-from .core import FlightAnalysis, FlightSeries, NpeResult, analyze_tlog, npe_from_samples  # noqa: E402
-from .reader import ScanReport, Skip, TlogError  # noqa: E402
+from .core import FlightAnalysis, FlightSeries, NpeResult, analyze_tlog, npe_from_samples
+from .reader import ScanReport, Skip, TlogError
 
 
 def main(argv=None) -> int:

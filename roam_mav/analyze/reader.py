@@ -29,9 +29,8 @@ import struct
 from array import array
 from dataclasses import dataclass, field
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
-from pymavlink.generator.mavcrc import mcrf4xx as _fast_crc  # noqa: E402
+from pymavlink import mavutil
+from pymavlink.generator.mavcrc import mcrf4xx as _fast_crc
 
 _ml = mavutil.mavlink
 

@@ -10,13 +10,11 @@ autopilot's component like the SITL's other telemetry.
 from __future__ import annotations
 
 import math
-import os
 
-os.environ.setdefault("MAVLINK20", "1")
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from roam_mav import telemetry as tm  # noqa: E402
-from roam_mav.tlog import TlogWriter  # noqa: E402
+from roam_mav import telemetry as tm
+from roam_mav.tlog import TlogWriter
 
 ml = mavutil.mavlink
 T0_US = 1_765_600_000_000_000  # 2025-12-13, any epoch time works

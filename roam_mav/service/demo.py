@@ -25,10 +25,9 @@ import sys
 import time
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from sitl.testing import Client  # noqa: E402
+from sitl.testing import Client
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 mavlink = mavutil.mavlink
@@ -48,7 +47,7 @@ class Proc:
     def __init__(self, cmd: list[str], log_path: Path, nice: int = 0):
         self.log_path = log_path
         self.fh = open(log_path, "w")  # noqa: SIM115
-        env = dict(os.environ, MAVLINK20="1", PYTHONUNBUFFERED="1")
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
         pre = (lambda: os.nice(nice)) if nice else None  # like the unit's Nice= (needs privilege < 0)
         self.p = subprocess.Popen(cmd, cwd=ROOT, env=env, stdout=self.fh, stderr=subprocess.STDOUT,
                                   preexec_fn=pre)

@@ -1,6 +1,7 @@
 """The MAVLink link of the service: transport, ids, signing, tlog, one receive path, filtering.
 
-* ``MAVLINK20=1`` is set before pymavlink is imported (else the MAVLink 1 module loads).
+* pymavlink's MAVLink 2 module (MAVLINK20 is set by the roam_mav package; :mod:`roam_mav.mavwire`
+  refuses MAVLink 1).
 * UDP (``udpin:``, ``udp:``, ``udpout:``) is this module's own socket, which answers only its
   autopilot (:class:`UdpTransport`): the peer is ``link.peer`` when set, the ``udpout:``
   address, or else the source address of the first valid HEARTBEAT from
@@ -40,20 +41,16 @@ import time
 from collections import Counter
 from pathlib import Path
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from .. import mavsign  # noqa: E402
-from ..mavwire import split_frames  # noqa: E402
-from .config import LinkConfig, SigningConfig  # noqa: E402
-from .endpoint import parse_connect  # noqa: E402
-from .keys import load_signing_key  # noqa: E402,F401 (its home is .keys; importable here)
+from .. import mavsign
+from ..mavwire import split_frames
+from .config import LinkConfig, SigningConfig
+from .endpoint import parse_connect
+from .keys import load_signing_key  # noqa: F401 (its home is .keys; importable here)
 
 mavlink = mavutil.mavlink
 log = logging.getLogger("roam_mav.service")
-if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pymavlink was imported before MAVLINK20=1 was set
-    raise ImportError("pymavlink.mavutil was imported without MAVLINK20=1: its MAVLink 1 module "
-                      "lacks the extension fields; set MAVLINK20=1 before importing pymavlink")
 
 # MAVLink 2 signing epoch: 2015-01-01T00:00:00Z, in 10 us units
 SIGNING_EPOCH_S = mavsign.EPOCH_S

@@ -77,7 +77,6 @@ def check_log_dir(d) -> Path:
 
 
 def main(argv=None) -> int:
-    os.environ["MAVLINK20"] = "1"  # before anything imports pymavlink.mavutil
     args = parse_args(sys.argv[1:] if argv is None else argv)
     from .config import load_service_config
 
