@@ -3,7 +3,8 @@
 This module is transport-free: :class:`Vehicle` takes decoded setpoints and commands and
 returns results; :mod:`sitl.server` moves them over MAVLink. All times are sim time.
 
-PX4 modes (custom_mode = main << 16 | sub << 24, as in PX4's px4_custom_mode.h):
+PX4 modes (custom_mode = main << 16 | sub << 24, as in PX4's px4_custom_mode.h; names and ids
+from the one table, :mod:`roam_mav.modes`):
   POSCTL 3, ALTCTL 2 (flown like POSCTL), OFFBOARD 6, AUTO 4 with sub-modes TAKEOFF 2,
   LOITER 3 ("Hold"), LAND 6. Other PX4 modes are refused (DENIED): there is no RC to fly them.
 
@@ -22,34 +23,24 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from roam_mav import modes
 from roam_mav.frames import euler_from_quat
+from roam_mav.modes import FlightMode
 
 from .config import SitlConfig
 from .control import InnerLoop, PositionLoop
 from .plant import Plant
 
-MAIN_MANUAL, MAIN_ALTCTL, MAIN_POSCTL, MAIN_AUTO, MAIN_ACRO, MAIN_OFFBOARD, MAIN_STAB = 1, 2, 3, 4, 5, 6, 7
-SUB_TAKEOFF, SUB_LOITER, SUB_MISSION, SUB_RTL, SUB_LAND = 2, 3, 4, 5, 6
-
-
-@dataclass(frozen=True)
-class Mode:
-    name: str
-    main: int
-    sub: int = 0
-
-    @property
-    def custom_mode(self) -> int:
-        return (self.main << 16) | (self.sub << 24)
-
-
-POSCTL = Mode("POSCTL", MAIN_POSCTL)
-ALTCTL = Mode("ALTCTL", MAIN_ALTCTL)
-OFFBOARD = Mode("OFFBOARD", MAIN_OFFBOARD)
-TAKEOFF = Mode("AUTO.TAKEOFF", MAIN_AUTO, SUB_TAKEOFF)
-HOLD = Mode("AUTO.LOITER", MAIN_AUTO, SUB_LOITER)
-LAND = Mode("AUTO.LAND", MAIN_AUTO, SUB_LAND)
+# the modes flown here, from the one table of PX4's modes (roam_mav.modes)
+Mode = FlightMode
+POSCTL = modes.by_name(modes.PX4, "POSCTL")
+ALTCTL = modes.by_name(modes.PX4, "ALTCTL")
+OFFBOARD = modes.by_name(modes.PX4, "OFFBOARD")
+TAKEOFF = modes.by_name(modes.PX4, "AUTO.TAKEOFF")
+HOLD = modes.by_name(modes.PX4, "AUTO.LOITER")
+LAND = modes.by_name(modes.PX4, "AUTO.LAND")
 MODES = {(m.main, m.sub): m for m in (POSCTL, ALTCTL, OFFBOARD, TAKEOFF, HOLD, LAND)}
+MAIN_WITHOUT_SUB = (POSCTL.main, ALTCTL.main, OFFBOARD.main)  # a sub-mode given is ignored
 POSITION_MODES = (POSCTL, ALTCTL, HOLD)
 
 R = mavlink  # constants
@@ -71,7 +62,7 @@ def mode_from_params(main: float, sub: float) -> Mode | None:
         key = (int(main), int(sub))
     except (ValueError, OverflowError):
         return None
-    if key[0] in (MAIN_POSCTL, MAIN_ALTCTL, MAIN_OFFBOARD):
+    if key[0] in MAIN_WITHOUT_SUB:
         key = (key[0], 0)
     return MODES.get(key)
 

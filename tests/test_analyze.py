@@ -248,6 +248,26 @@ def test_ardupilot_guided_counts_as_engaged(tmp_path):
     assert fa.npe_avg_m == pytest.approx(0.2, abs=1e-6)
 
 
+def test_ardupilot_guided_nogps_counts_as_engaged(tmp_path):
+    """Defect 2: an ArduPilot tlog without our internals (no RM_FS) flown in GUIDED_NOGPS, the
+    mode the service asks ArduPilot for, had no engaged samples."""
+    ml = mavutil.mavlink
+    fl = FlightLog(tmp_path, prefix="nogps")
+    for k in range(30):
+        t = 0.1 * k
+        mode = 20 if 10 <= k < 20 else 5  # copter GUIDED_NOGPS / LOITER
+        if k % 5 == 0:
+            fl._put(t, ml.MAVLink_heartbeat_message(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                                    ARMED, mode, ml.MAV_STATE_ACTIVE, 3), fl.ap)
+        fl.lpn(t + 0.001, (0.0, 0.2 if mode == 20 else 3.0, -1.0))
+        fl.debug_vect(t + 0.002, tm.REF_NED, (0.1 * k, 0.0, -1.0))
+    fa = analyze_tlog(fl.close())
+    assert [e["text"] for e in fa.events if e["type"] == "mode"] == [
+        "LOITER", "LOITER -> GUIDED_NOGPS", "GUIDED_NOGPS -> LOITER"]
+    assert fa.engaged_samples == 10
+    assert fa.npe_avg_m == pytest.approx(0.2, abs=1e-6)
+
+
 def test_global_position_only_still_gives_a_trajectory(tmp_path):
     ml = mavutil.mavlink
     fl = FlightLog(tmp_path, prefix="gpi")

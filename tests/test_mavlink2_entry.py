@@ -58,7 +58,7 @@ def test_python_dash_m_gets_mavlink2(module):
 
 
 @pytest.mark.parametrize("module", ["roam_mav", "sitl", "roam_mav.service.link", "sitl.server",
-                                    "roam_mav.analyze.reader"])
+                                    "roam_mav.analyze.reader", "roam_mav.modes"])
 def test_importing_any_package_module_first_gets_mavlink2(module):
     r = _run(f"import {module}\n" + REPORT)
     assert r.returncode == 0, r.stderr

@@ -106,7 +106,7 @@ def test_outage_stops_the_stream_and_never_streams_neutral_in_the_mode():
     assert "hold" in e.requests                # the autopilot's hold, asked for at once
     assert c.states(200) == [NOTHING] * 200    # 4 s of fresh states, still in the mode
     assert e.phase == Phase.STALE
-    c.hb(in_mode=False, mode="AUTO_LOITER")  # the autopilot's failsafe acted
+    c.hb(in_mode=False, mode="AUTO.LOITER")  # the autopilot's failsafe acted
     out = c.states(20)
     assert e.phase == Phase.PRIMING and out[-1] == NEUTRAL
 
@@ -117,7 +117,7 @@ def test_reengage_after_an_outage_continues_or_restarts(after, kind):
     c.states(50)
     t_flown = e.mission_t
     c.silence(2 * STALE)
-    c.hb(in_mode=False, mode="AUTO_LOITER")
+    c.hb(in_mode=False, mode="AUTO.LOITER")
     c.states(20)
     c.hb(in_mode=True, mode="OFFBOARD")       # the pilot engages again
     assert c.states(1) == [CONTROL]
@@ -129,7 +129,7 @@ def test_reengage_after_an_outage_continues_or_restarts(after, kind):
 def test_auto_reengage_waits_for_the_holdoff():
     e, c = engaged(auto_engage=True, reengage_holdoff_s=1.0, prime_s=0.1)
     c.silence(2 * STALE)
-    c.hb(in_mode=False, mode="AUTO_LOITER")
+    c.hb(in_mode=False, mode="AUTO.LOITER")
     e.requests.clear()
     c.states(20)                              # 0.4 s: primed, but inside the hold-off
     assert e.phase == Phase.PRIMING and "set_mode" not in e.requests

@@ -6,8 +6,9 @@ Definitions (the service's live figure uses the same ones, through :func:`npe_fr
   1 unless the log says otherwise) taken while the controller was engaged - the last RM_FS
   value of the step the sample triggered (the first RM_FS logged after the sample and before
   the next sample; else the last RM_FS before it) equals ``FAILSAFE_CODES["engaged"]``; when the log has
-  no RM_FS, while the autopilot's heartbeat reports OFFBOARD (PX4 main mode 6; GUIDED on
-  ArduPilot); when it has neither, all samples (and the report says so).
+  no RM_FS, while the autopilot's heartbeat reports OFFBOARD (PX4 main mode 6; GUIDED or
+  GUIDED_NOGPS on ArduPilot Copter: ``roam_mav.modes``); when it has neither, all samples
+  (and the report says so).
 * **Nearest-point error (NPE)**: for each engaged sample, the distance to the reference
   polyline, whose vertices are the REF_NED points recorded over the whole flight, in log order
   (``roam_mav.metrics.PathDistance``). ``npe_avg_m`` is the mean over the engaged samples,
@@ -50,6 +51,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from roam_mav import metrics as rm_metrics
+from roam_mav import modes
 from roam_mav import telemetry as tm
 
 from .extract import Streams, extract
@@ -61,30 +63,6 @@ WS_NAMES = {v: k for k, v in tm.WARM_START_CODES.items()}
 QP_NAMES = {v: k for k, v in tm.QP_STATUS_CODES.items()}
 FS_FAILSAFE = {tm.FAILSAFE_CODES["stale_state"], tm.FAILSAFE_CODES["pilot_override"]}
 
-PX4_MAIN = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-    9: "SIMPLE",
-    10: "TERMINATION",
-}
-PX4_AUTO = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-    10: "VTOL_TAKEOFF",
-}
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_INVALID = 8
 NON_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}  # GCS, onboard controller, gimbal, ADSB, camera...
 STATE_NAMES = {
@@ -305,24 +283,22 @@ def _src_str(src) -> str:
 
 
 def mode_name(custom_mode: int, autopilot: int, vtype: int = 2) -> str:
-    cm = int(custom_mode)
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    """The mode's name (:mod:`roam_mav.modes`); an ArduPilot vehicle other than a copter by
+    pymavlink's table for its type."""
+    kind = modes.kind_of(autopilot)
+    if kind == modes.ARDUPILOT and int(vtype) not in modes.ARDUCOPTER_TYPES:
         from pymavlink import mavutil
 
-        mapping = mavutil.mode_mapping_bynumber(vtype) or {}
-        return mapping.get(cm, f"MODE_{cm}")
-    main = (cm >> 16) & 0xFF
-    sub = (cm >> 24) & 0xFF
-    name = PX4_MAIN.get(main, f"MODE_{main}")
-    if main == 4 and sub:
-        name += "." + PX4_AUTO.get(sub, str(sub))
-    return name
+        cm = int(custom_mode)
+        return (mavutil.mode_mapping_bynumber(int(vtype)) or {}).get(cm, f"MODE{cm}")
+    return modes.mode_name(kind, custom_mode)
 
 
 def _is_engaged_mode(custom_mode: int, autopilot: int, vtype: int) -> bool:
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    kind = modes.kind_of(autopilot)
+    if kind == modes.ARDUPILOT and int(vtype) not in modes.ARDUCOPTER_TYPES:
         return mode_name(custom_mode, autopilot, vtype) == "GUIDED"
-    return ((int(custom_mode) >> 16) & 0xFF) == 6
+    return modes.is_engaged(kind, custom_mode)
 
 
 def _step_lookup(t_knots, values, tq, default=np.nan):
@@ -517,7 +493,7 @@ def analyze_streams(
     elif len(ap_hb):
         em = np.array([_is_engaged_mode(cm, ap, ty) for cm, ap, ty in ap_hb[:, [2, 4, 3]]], bool)
         engaged = _step_lookup(ap_hb[:, 0], em.astype(float), t_pos_us, 0.0) > 0.5
-        engaged_source = "autopilot mode OFFBOARD/GUIDED (no RM_FS in the log)"
+        engaged_source = "autopilot mode OFFBOARD/GUIDED/GUIDED_NOGPS (no RM_FS in the log)"
     else:
         engaged = np.ones(len(t_pos_us), bool)
         engaged_source = "all samples (no RM_FS and no autopilot heartbeat in the log)"

@@ -20,61 +20,39 @@ q / rates          rates used when attitude is ignored          q must be unit w
 
 from __future__ import annotations
 
-import os
+from pymavlink.dialects.v20 import common as mavlink
 
-os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
-
-mavlink = mavutil.mavlink
-
-PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
-                  7: "STABILIZED", 8: "RATTITUDE"}
-PX4_AUTO_SUB = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND",
-                8: "FOLLOW", 9: "PRECLAND"}
-PX4_OFFBOARD = 6
-ARDUCOPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
-                    6: "RTL", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
-ARDU_GUIDED = 4
-ARDU_GUIDED_NOGPS = 20
-ARDU_BRAKE = 17
+from .. import modes
 
 
 class Autopilot:
-    """Mode decoding and the engage request for one autopilot kind."""
+    """Mode decoding and the engage and hold requests for one autopilot kind (the modes:
+    :mod:`roam_mav.modes`)."""
 
     def __init__(self, kind: str):
-        if kind not in ("px4", "ardupilot"):
+        if kind not in modes.KINDS:
             raise ValueError(f"autopilot kind must be px4 or ardupilot, got {kind!r}")
         self.kind = kind
-        self.engage_mode = PX4_OFFBOARD if kind == "px4" else ARDU_GUIDED_NOGPS
-        self.engage_mode_name = "OFFBOARD" if kind == "px4" else "GUIDED_NOGPS"
+        self.engage = modes.ENGAGE[kind]
+        self.hold = modes.HOLD[kind]
+        self.engage_mode = self.engage.main
+        self.engage_mode_name = self.engage.name
 
     def is_engaged_mode(self, custom_mode: int) -> bool:
-        if self.kind == "px4":
-            return ((custom_mode >> 16) & 0xFF) == PX4_OFFBOARD
-        return custom_mode in (ARDU_GUIDED_NOGPS, ARDU_GUIDED)
+        return modes.is_engaged(self.kind, custom_mode)
 
     def mode_name(self, custom_mode: int) -> str:
-        if self.kind == "px4":
-            main = (custom_mode >> 16) & 0xFF
-            sub = (custom_mode >> 24) & 0xFF
-            name = PX4_MAIN_MODES.get(main, f"MAIN{main}")
-            if main == 4:
-                name += "_" + PX4_AUTO_SUB.get(sub, f"SUB{sub}")
-            return name
-        return ARDUCOPTER_MODES.get(custom_mode, f"MODE{custom_mode}")
+        return modes.mode_name(self.kind, custom_mode)
 
     def set_mode_params(self) -> tuple[float, float]:
         """(param1, param2) of MAV_CMD_DO_SET_MODE for the engage mode."""
-        return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(self.engage_mode)
+        return self.engage.set_mode_params()[:2]
 
     def hold_mode_params(self) -> tuple[float, float, float]:
         """(param1, param2, param3) of MAV_CMD_DO_SET_MODE for the autopilot's own position
         hold, asked for when our state goes stale while engaged: the autopilot brakes at once
         on its own estimate instead of flying our last setpoint until its stream-loss timeout."""
-        if self.kind == "px4":
-            return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 4.0, 3.0  # AUTO.LOITER
-        return float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(ARDU_BRAKE), 0.0
+        return self.hold.set_mode_params()
 
     @staticmethod
     def armed(base_mode: int) -> bool:
