@@ -13,12 +13,20 @@ NAMED_VALUE_FLOAT (time_boot_ms = vehicle/sim time in ms, value):
   RM_SOLVEUS  QP solve time of the step (us)
   RM_ITERS    QP iterations of the step
   RM_STEPUS   state-received to setpoint-sent latency (us)
-  RM_WS       warm-start source code (WARM_START_CODES)
-  RM_FS       failsafe/engagement state code (FAILSAFE_CODES)
-  RM_QPSTAT   QP outcome code (QP_STATUS_CODES)
+  RM_WS       warm-start source code (WarmStart)
+  RM_FS       the service's phase (PhaseCode: roam_mav.service.engagement.Phase as a number)
+  RM_QPSTAT   QP outcome code (QpStatus)
   RM_NPE      live nearest-point error (m)
   RM_DELAYMS  measured loop delay (ms; -1: not measured), state sample to setpoint in effect
+
+The codes are IntEnums, defined here only; a member's ``label`` (its name in lower case) is the
+name the rest of the code uses (the phase's value, the controller's warm-start source), and
+``FAILSAFE_CODES``, ``WARM_START_CODES``, ``QP_STATUS_CODES`` map labels to members.
 """
+
+from __future__ import annotations
+
+from enum import IntEnum
 
 REF_NED = "REF_NED"
 DHAT_LIN = "DHAT_LIN"
@@ -35,7 +43,58 @@ QP_STATUS = "RM_QPSTAT"
 NPE = "RM_NPE"
 DELAY = "RM_DELAYMS"
 
-WARM_START_CODES = {"none": 0, "shift": 1, "policy": 2}
-FAILSAFE_CODES = {"idle": 0, "priming": 1, "engaged": 2, "stale_state": 3, "pilot_override": 4,
-                  "stopped": 5}
-QP_STATUS_CODES = {"solved": 0, "fallback_shift": 1, "fallback_unconstrained": 2}
+
+
+class _Code(IntEnum):
+    @property
+    def label(self) -> str:
+        return self.name.lower()
+
+    @classmethod
+    def of(cls, label: str):
+        """The member whose label is ``label`` (ValueError naming the known ones if none)."""
+        try:
+            return cls[label.upper()]
+        except (KeyError, AttributeError):
+            raise ValueError(f"{label!r} is not a {cls.__name__}: one of "
+                             f"{', '.join(m.label for m in cls)}") from None
+
+    @classmethod
+    def labels(cls) -> dict:
+        return {m.label: m for m in cls}
+
+
+class PhaseCode(_Code):
+    """RM_FS: the service's phase (labels: the values of ``engagement.Phase``)."""
+
+    IDLE = 0
+    PRIMING = 1
+    ENGAGED = 2
+    STALE_STATE = 3
+    PILOT_OVERRIDE = 4
+    STOPPED = 5
+
+
+class WarmStart(_Code):
+    """RM_WS: where the step's QP warm start came from (``ControlOutput.warm_source``)."""
+
+    NONE = 0
+    SHIFT = 1
+    POLICY = 2
+
+
+class QpStatus(_Code):
+    """RM_QPSTAT: what the step flew, the QP's answer or a fallback."""
+
+    SOLVED = 0
+    FALLBACK_SHIFT = 1
+    FALLBACK_UNCONSTRAINED = 2
+
+
+FAILSAFE_CODES = PhaseCode.labels()
+WARM_START_CODES = WarmStart.labels()
+QP_STATUS_CODES = QpStatus.labels()
+# the MPC solution's source (mpc.MPCSolution.source) -> the QP outcome code
+QP_STATUS_OF_SOURCE = {"qp": QpStatus.SOLVED, "qp_inexact": QpStatus.SOLVED,
+                       "fallback_shift": QpStatus.FALLBACK_SHIFT,
+                       "fallback_unconstrained": QpStatus.FALLBACK_UNCONSTRAINED}

@@ -33,6 +33,7 @@ from ..config import RoamConfig
 from ..configio import ConfigError
 from ..controller import Controller
 from ..frames import enu_to_ned
+from ..telemetry import QP_STATUS_OF_SOURCE as QP_CODES
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .config import ServiceConfig
@@ -51,7 +52,6 @@ log = logging.getLogger("roam_mav.service")
 MAV_STATE = {Phase.IDLE: mavlink.MAV_STATE_STANDBY, Phase.PRIMING: mavlink.MAV_STATE_STANDBY,
              Phase.ENGAGED: mavlink.MAV_STATE_ACTIVE, Phase.OVERRIDE: mavlink.MAV_STATE_STANDBY,
              Phase.STALE: mavlink.MAV_STATE_CRITICAL, Phase.STOPPED: mavlink.MAV_STATE_POWEROFF}
-QP_CODES = {"qp": 0, "qp_inexact": 0, "fallback_shift": 1, "fallback_unconstrained": 2}
 NPE_WINDOW_S = (3.0, 1.0)  # live NPE: the reference polyline from t - 3 s to t + 1 s
 NPE_EVERY = 5              # live NPE every 5th telemetry step
 B_REF, B_DLIN, B_DANG = tm.REF_NED.encode(), tm.DHAT_LIN.encode(), tm.DHAT_ANG.encode()
