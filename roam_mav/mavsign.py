@@ -37,15 +37,10 @@ import os
 import time
 from pathlib import Path
 
-try:  # fastcrc's C function, as pymavlink uses it
-    from pymavlink.generator.mavcrc import mcrf4xx as _crc_c
-except ImportError:  # pragma: no cover
-    _crc_c = None
+from .mavwire import CRC_EXTRA, MAGIC_V2, SIGNED, TRAILER, crc16, frame_header
 
 log = logging.getLogger("roam_mav.mavsign")
 
-SIGNED = 0x01                  # MAVLINK_IFLAG_SIGNED
-TRAILER = 13                   # link id, 6-byte timestamp, 6-byte signature
 EPOCH_S = 1420070400           # 2015-01-01T00:00:00Z
 UNITS_PER_S = 100_000          # timestamp units: 10 us
 
@@ -61,28 +56,8 @@ def now_timestamp(t: float | None = None) -> int:
     return int(((time.time() if t is None else t) - EPOCH_S) * UNITS_PER_S)
 
 
-def crc16(data: bytes, crc: int = 0xFFFF) -> int:
-    """CRC-16/MCRF4XX (X.25) as MAVLink uses it."""
-    if _crc_c is not None:
-        return _crc_c(data, crc)
-    for b in data:  # pragma: no cover - pymavlink without fastcrc
-        tmp = (b ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = (crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)
-    return crc
-
-
-def is_signed(frame: bytes) -> bool:
-    return len(frame) > 2 and frame[0] == 0xFD and bool(frame[2] & SIGNED)
-
-
 def frame_timestamp(frame: bytes) -> int:
     return int.from_bytes(frame[-12:-6], "little")
-
-
-def crc_extras(dialect) -> dict[int, int]:
-    """{msgid: crc_extra} of a pymavlink dialect module (``mavutil.mavlink``)."""
-    return {mid: cls.crc_extra for mid, cls in dialect.mavlink_map.items()}
 
 
 class Signer:
@@ -92,7 +67,7 @@ class Signer:
     ``on_reserve(ts)``: called when a timestamp reaches ``reserved`` (the owner persists a new
     reserve ahead and sets :attr:`reserved`); None: no reserve."""
 
-    def __init__(self, key: bytes, link_id: int = 0, timestamp: int = 0, crc_extra=None,
+    def __init__(self, key: bytes, link_id: int = 0, timestamp: int = 0, crc_extra=CRC_EXTRA,
                  on_reserve=None):
         if len(key) != 32:
             raise ValueError("a MAVLink signing key has 32 bytes")
@@ -127,14 +102,14 @@ class Signer:
         """An unsigned MAVLink 2 frame (as pymavlink packs it without a key) signed: the flag
         set, the CRC recomputed, the trailer appended. Signed frames pass unchanged; MAVLink 1
         frames cannot be signed (ValueError)."""
-        if frame[0] != 0xFD:
+        if frame[0] != MAGIC_V2:
             raise ValueError("MAVLink 1 frames cannot be signed")
         if frame[2] & SIGNED:
             return frame
         n = frame[1]
         if len(frame) != 12 + n:
             raise ValueError("not one whole MAVLink 2 frame")
-        msgid = frame[7] | frame[8] << 8 | frame[9] << 16
+        msgid = frame_header(frame)[1]
         hdr = bytearray(frame[:10 + n])
         hdr[2] |= SIGNED
         crc = crc16(bytes(hdr[1:]) + bytes((self.crc_extra[msgid],)))
@@ -170,7 +145,7 @@ class Verifier:
     def check(self, frame: bytes) -> str:
         """``OK`` (the stream's timestamp is then moved to this frame's), or why not."""
         n = len(frame)
-        if n < 12 + TRAILER or frame[0] != 0xFD or not frame[2] & SIGNED or n != 12 + frame[1] + TRAILER:
+        if n < 12 + TRAILER or frame[0] != MAGIC_V2 or not frame[2] & SIGNED or n != 12 + frame[1] + TRAILER:
             return MALFORMED
         h = self._h.copy()
         h.update(frame[:-6])

@@ -15,7 +15,7 @@ import heapq
 import numpy as np
 from pymavlink import mavutil
 
-from roam_mav import mavsign
+from roam_mav import mavsign, mavwire
 from roam_mav.mavwire import split_frames
 
 from .config import LinkFaultConfig
@@ -46,7 +46,7 @@ class _SigningWriter:
 
     def write(self, buf: bytes) -> None:
         frame = bytes(buf)
-        self.inner.write(self.signer.sign(frame) if frame[0] == 0xFD else frame)
+        self.inner.write(self.signer.sign(frame) if frame[0] == mavwire.MAGIC_V2 else frame)
 
 
 class Link:
@@ -71,7 +71,7 @@ class Link:
         if signing is not None:
             key, self.require_signed, link_id = signing
             self.verifier = mavsign.Verifier(key)
-            signer = mavsign.Signer(key, link_id, crc_extra=mavsign.crc_extras(mavutil.mavlink))
+            signer = mavsign.Signer(key, link_id)
             self.conn.mav.file = _SigningWriter(self.conn.mav.file, signer)
         self._out_q: list = []     # (release_t, n, bytes)
         self._in_q: list = []      # (release_t, n, msg)
@@ -195,7 +195,7 @@ class Link:
     def _verified(self, frame: bytes) -> bool:
         """A signed frame that passes :meth:`roam_mav.mavsign.Verifier.check`, or an unsigned
         one on a link that does not require signing; refusals are counted in ``stats``."""
-        if frame[0] == 0xFD and frame[2] & mavsign.SIGNED:
+        if mavwire.is_signed(frame):
             r = self.verifier.check(frame)
             if r is mavsign.OK:
                 return True

@@ -7,12 +7,12 @@ import stat
 
 from pymavlink import mavutil
 
-from roam_mav import mavsign
-from roam_mav.service.link import FastPacker, decode_state_frame
+from roam_mav import mavsign, mavwire
+from roam_mav.mavwire import FastPacker, decode_state_frame
 
 ML = mavutil.mavlink
 KEY = bytes(range(32))
-CRC = mavsign.crc_extras(ML)
+CRC = mavwire.CRC_EXTRA
 
 
 def pymav_signer(key=KEY, sysid=1, compid=1, link_id=0, timestamp=None):
@@ -40,7 +40,7 @@ def test_frames_signed_by_pymavlink_verify_and_tampered_ones_do_not():
         v = mavsign.Verifier(KEY)
         for msg in samples(src):
             frame = bytes(msg.pack(src))
-            assert mavsign.is_signed(frame) and frame[-13] == link_id
+            assert mavwire.is_signed(frame) and frame[-13] == link_id
             assert v.check(frame) == mavsign.OK
             assert v.check(frame) == mavsign.OLD_TIMESTAMP  # the same frame again: a replay
             # every single flipped bit anywhere in the frame is refused, the stream untouched

@@ -168,7 +168,7 @@ def test_sdnotify_datagrams(tmp_path):
 def test_fast_packer_is_byte_identical_to_pymavlink():
     from pymavlink import mavutil
 
-    from roam_mav.service.link import FastPacker
+    from roam_mav.mavwire import FastPacker
 
     ml = mavutil.mavlink
     a, b = ml.MAVLink(None, 1, 191), ml.MAVLink(None, 1, 191)
@@ -202,7 +202,7 @@ def test_fast_packer_is_byte_identical_to_pymavlink():
 def test_state_frames_decode_as_pymavlink_decodes_them():
     from pymavlink import mavutil
 
-    from roam_mav.service.link import decode_state_frame
+    from roam_mav.mavwire import decode_state_frame
 
     ml = mavutil.mavlink
     rng = np.random.default_rng(2)

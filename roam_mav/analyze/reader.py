@@ -30,21 +30,12 @@ from array import array
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
-from pymavlink.generator.mavcrc import mcrf4xx as _fast_crc
+
+from roam_mav.mavwire import CRC_EXTRA, MAGIC_V1, MAGIC_V2, PAYLOAD_LEN
+from roam_mav.mavwire import crc16 as _fast_crc
 
 _ml = mavutil.mavlink
 
-if _fast_crc is None:  # pragma: no cover - fastcrc is a dependency; keep working without it
-
-    def _fast_crc(data: bytes, crc: int = 0xFFFF) -> int:
-        c = _ml.x25crc()
-        c.crc = crc
-        c.accumulate(data)
-        return c.crc
-
-
-MAGIC_V1 = 0xFE
-MAGIC_V2 = 0xFD
 MAX_RECORD = 8 + 10 + 255 + 2 + 13
 CHUNK = 1 << 20
 TS_JUMP_US = 600 * 1_000_000  # a timestamp jump this large is suspicious
@@ -92,15 +83,8 @@ class ScanReport:
         return out
 
 
-def _tables():
-    extra, flen = {}, {}
-    for mid, cls in _ml.mavlink_map.items():
-        extra[mid] = bytes((cls.crc_extra,))
-        flen[mid] = cls.unpacker.size
-    return extra, flen
-
-
-_EXTRA, _FLEN = _tables()
+_EXTRA = {mid: bytes((x,)) for mid, x in CRC_EXTRA.items()}
+_FLEN = PAYLOAD_LEN
 
 
 def _sniff(head: bytes) -> str:

@@ -36,15 +36,14 @@ import logging
 import os
 import select
 import socket
-import struct
 import time
 from collections import Counter
 from pathlib import Path
 
 from pymavlink import mavutil
 
-from .. import mavsign
-from ..mavwire import split_frames
+from .. import mavsign, mavwire
+from ..mavwire import FastPacker, decode_state_frame, split_frames
 from .config import LinkConfig, SigningConfig
 from .endpoint import parse_connect
 from .keys import load_signing_key  # noqa: F401 (its home is .keys; importable here)
@@ -54,103 +53,6 @@ log = logging.getLogger("roam_mav.service")
 
 # MAVLink 2 signing epoch: 2015-01-01T00:00:00Z, in 10 us units
 SIGNING_EPOCH_S = mavsign.EPOCH_S
-
-
-try:
-    from pymavlink.generator.mavcrc import mcrf4xx as _crc  # fastcrc's C function
-except ImportError:  # pragma: no cover
-    _crc = None
-
-_NVF = struct.Struct("<If10s")
-_DBG = struct.Struct("<Qfff10s")
-_SAT = struct.Struct("<I4fffffBBB")
-_HDR = struct.Struct("<BBBBBBBHB")
-_CRC = struct.Struct("<H")
-
-
-class FastPacker:
-    """NAMED_VALUE_FLOAT and DEBUG_VECT frames built with struct and the C CRC, byte for byte
-    what pymavlink's MAVLink 2 pack gives (pinned by a test), at a fraction of its cost: the
-    service sends ten of them per control step. With a :class:`roam_mav.mavsign.Signer` the
-    frames are built signed (the flag in the header, then the trailer)."""
-
-    def __init__(self, mav, signer: mavsign.Signer | None = None):
-        self.mav = mav
-        self.signer = signer
-        self.iflags = mavsign.SIGNED if signer is not None else 0
-
-    def _frame(self, msgid: int, crc_extra: int, payload: bytes) -> bytes:
-        mav = self.mav
-        payload = payload.rstrip(b"\0") or b"\0"  # MAVLink 2 trims trailing zeros
-        seq = mav.seq
-        mav.seq = (seq + 1) % 256
-        mav.total_packets_sent += 1
-        hdr = _HDR.pack(0xFD, len(payload), self.iflags, 0, seq, mav.srcSystem, mav.srcComponent,
-                        msgid & 0xFFFF, msgid >> 16)
-        body = hdr[1:] + payload
-        crc = _crc(body + bytes((crc_extra,)))
-        frame = hdr[:1] + body + struct.pack("<H", crc)
-        if self.signer is not None:
-            return self.signer.append_signature(frame)
-        return frame
-
-    def named_value_float(self, t_ms: int, name: bytes, value: float) -> bytes:
-        return self._frame(251, 170, _NVF.pack(t_ms, value, name))
-
-    def debug_vect(self, name: bytes, t_us: int, x: float, y: float, z: float) -> bytes:
-        return self._frame(250, 49, _DBG.pack(t_us, x, y, z, name))
-
-    def set_attitude_target(self, t_ms: int, target_system: int, target_component: int,
-                            type_mask: int, q, roll_rate: float, pitch_rate: float,
-                            yaw_rate: float, thrust: float) -> bytes:
-        return self._frame(82, 49, _SAT.pack(t_ms, *q, roll_rate, pitch_rate, yaw_rate, thrust,
-                                             target_system, target_component, type_mask))
-
-
-class StateMsg:
-    """ATTITUDE or LOCAL_POSITION_NED decoded by :func:`decode_state_frame`: the fields the
-    service reads, under pymavlink's names, and ``get_type()``."""
-
-    __slots__ = ("_type", "time_boot_ms", "x", "y", "z", "vx", "vy", "vz", "roll", "pitch",
-                 "yaw", "rollspeed", "pitchspeed", "yawspeed")
-
-    def get_type(self) -> str:
-        return self._type
-
-
-# msgid: (name, crc_extra, payload length, field names after time_boot_ms)
-_STATE_FRAMES = {
-    30: ("ATTITUDE", 39, 28, ("roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed")),
-    32: ("LOCAL_POSITION_NED", 185, 28, ("x", "y", "z", "vx", "vy", "vz")),
-}
-_STATE_BODY = struct.Struct("<Iffffff")
-
-
-def decode_state_frame(frame: bytes, signed: bool = False) -> StateMsg | None:
-    """An unsigned MAVLink 2 ATTITUDE or LOCAL_POSITION_NED frame decoded with struct and the
-    C CRC, as pymavlink decodes it (trailing zeros restored; pinned by a test) at a fraction
-    of the cost. None for any other frame, a bad CRC or a signed frame: the caller then hands
-    the frame to pymavlink, which judges it. ``signed=True``: a signed frame whose signature
-    the caller has verified (:class:`roam_mav.mavsign.Verifier`), decoded the same way."""
-    if len(frame) < 12 or frame[0] != 0xFD or frame[2] != (mavsign.SIGNED if signed else 0):
-        return None
-    msgid = frame[7] | frame[8] << 8 | frame[9] << 16
-    spec = _STATE_FRAMES.get(msgid)
-    n = frame[1]
-    if spec is None or len(frame) != 12 + n + (mavsign.TRAILER if signed else 0) or n > spec[2] or n == 0:
-        return None
-    if _CRC.unpack_from(frame, 10 + n)[0] != _crc(frame[1:10 + n] + bytes((spec[1],))):
-        return None
-    payload = frame[10:10 + n]
-    if n < spec[2]:
-        payload += bytes(spec[2] - n)
-    vals = _STATE_BODY.unpack(payload)
-    m = StateMsg()
-    m._type = spec[0]
-    m.time_boot_ms = vals[0]
-    for name, v in zip(spec[3], vals[1:], strict=True):
-        setattr(m, name, v)
-    return m
 
 
 # the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
@@ -282,12 +184,11 @@ class Link:
                 self.store = mavsign.TimestampStore(path)
                 streams, out_ts = self.store.load()
             self.verifier = mavsign.Verifier(key, streams)
-            self.signer = mavsign.Signer(key, signing.link_id, out_ts, mavsign.crc_extras(mavlink),
-                                         on_reserve=self._on_reserve)
+            self.signer = mavsign.Signer(key, signing.link_id, out_ts, on_reserve=self._on_reserve)
             if self.store is not None:
                 self._save()  # the outgoing reserve is on disk before the first frame goes out
                 log.info("signing timestamps: %s (%d streams)", self.store.path, len(streams))
-        self.fast = FastPacker(self.mav, self.signer) if _crc is not None else None
+        self.fast = FastPacker(self.mav, self.signer) if mavwire.FAST_CRC else None
 
     # -- sending ------------------------------------------------------------------------------
     def begin_batch(self) -> None:
@@ -298,7 +199,7 @@ class Link:
     def write(self, buf) -> None:
         """The mav's file: pymavlink's ``send`` hands each packed frame here (signed here)."""
         frame = bytes(buf)
-        if self.signer is not None and frame[0] == 0xFD:
+        if self.signer is not None and frame[0] == mavwire.MAGIC_V2:
             frame = self.signer.sign(frame)
         self.send_frame(frame)
 
@@ -347,7 +248,7 @@ class Link:
         """Signing on: may this frame be logged and decoded? A signed frame must pass
         :meth:`roam_mav.mavsign.Verifier.check` (HMAC first); an unsigned one passes unless
         ``require_signed``. Refusals are counted."""
-        if frame[0] == 0xFD and frame[2] & mavsign.SIGNED:
+        if mavwire.is_signed(frame):
             r = self.verifier.check(frame)
             if r is mavsign.OK:
                 return True
@@ -417,14 +318,10 @@ class Link:
         when signing is required), decoded; None if there is none."""
         i, n = 0, len(data)
         for _ in range(4):
-            if i + 10 <= n and data[i] == 0xFD:
-                size = 12 + data[i + 1] + (mavsign.TRAILER if data[i + 2] & 1 else 0)
-                msgid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-                sysid, compid = data[i + 5], data[i + 6]
-            elif i + 6 <= n and data[i] == 0xFE:
-                size, msgid, sysid, compid = 8 + data[i + 1], data[i + 5], data[i + 3], data[i + 4]
-            else:
+            h = mavwire.frame_header(data, i)
+            if h is None:
                 return None
+            size, msgid, sysid, compid = h
             if i + size > n:
                 return None
             if msgid in LOCK_IDS and sysid == self.ap_sys and compid == self.ap_comp:
@@ -538,8 +435,8 @@ class Link:
                 if w is not None:
                     w.write(frame)
                 continue
-            if fast and msgid in _STATE_FRAMES:
-                m = decode_state_frame(frame, frame[2] == mavsign.SIGNED)
+            if fast and msgid in mavwire.STATE_IDS:
+                m = decode_state_frame(frame, frame[2] == mavwire.SIGNED)
                 if m is not None:
                     if w is not None:
                         w.write(frame)
