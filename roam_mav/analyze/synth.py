@@ -13,14 +13,15 @@ import math
 
 from pymavlink import mavutil
 
+from roam_mav import modes
 from roam_mav import telemetry as tm
 from roam_mav.tlog import TlogWriter
 
 ml = mavutil.mavlink
 T0_US = 1_765_600_000_000_000  # 2025-12-13, any epoch time works
 
-PX4_OFFBOARD = 6 << 16
-PX4_POSCTL = 3 << 16
+PX4_OFFBOARD = modes.by_name(modes.PX4, "OFFBOARD").custom_mode
+PX4_POSCTL = modes.by_name(modes.PX4, "POSCTL").custom_mode
 ARMED = ml.MAV_MODE_FLAG_SAFETY_ARMED | ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 DISARMED = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
