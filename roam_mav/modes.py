@@ -77,7 +77,7 @@ PX4_MODES: tuple[FlightMode, ...] = (
     _px4("MANUAL", 1),
     _px4("ALTCTL", 2),
     _px4("POSCTL", 3),
-    _px4("POSCTL.ORBIT", 3, 1),
+    _px4("POSCTL.ORBIT", 3, 1),    # POSCTL's sub-modes: PX4 1.15 and later
     _px4("POSCTL.SLOW", 3, 2),
     _px4("AUTO", 4),
     _px4("AUTO.READY", 4, 1),

@@ -84,3 +84,14 @@ def test_modes_outside_the_table_and_bad_input():
         modes.by_name(modes.PX4, "AUTO_LOITER")
     with pytest.raises(ValueError, match="px4 or ardupilot"):
         Autopilot("apm")
+
+
+def test_analyze_names_other_ardupilot_vehicles_by_their_own_table():
+    """The table is Copter's; an ArduPilot plane (MAV_TYPE_FIXED_WING) numbers its modes
+    differently (GUIDED 15, which analyze still counts as engaged)."""
+    ml = mavutil.mavlink
+    apm = modes.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert analyze_core.mode_name(15, apm, ml.MAV_TYPE_FIXED_WING) == "GUIDED"
+    assert analyze_core._is_engaged_mode(15, apm, ml.MAV_TYPE_FIXED_WING)
+    assert not analyze_core._is_engaged_mode(20, apm, ml.MAV_TYPE_FIXED_WING)
+    assert analyze_core.mode_name(20, apm, ml.MAV_TYPE_HEXAROTOR) == "GUIDED_NOGPS"
