@@ -83,7 +83,15 @@ def test_service_flies_over_a_serial_pty(pty_pair, tmp_path):
 
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and len(of("SET_ATTITUDE_TARGET")) < 20:
+        def asked_intervals():
+            return {int(c.param1) for c in of("COMMAND_LONG")
+                    if c.command == ML.MAV_CMD_SET_MESSAGE_INTERVAL}
+
+        want = {ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED, ML.MAVLINK_MSG_ID_ATTITUDE}
+        # until both the stream and the interval requests came (the request queue runs in the
+        # periodic work, on its own clock: stopping at 20 setpoints alone raced it under load)
+        while time.monotonic() < deadline and (len(of("SET_ATTITUDE_TARGET")) < 20
+                                               or not want <= asked_intervals()):
             assert p.poll() is None, p.stdout.read()
             send(ML.MAVLink_heartbeat_message(
                 ML.MAV_TYPE_QUADROTOR, ML.MAV_AUTOPILOT_PX4,

@@ -732,6 +732,8 @@ class Service:
                 f"deadline {self.counters['deadline_miss']} errors {self.counters['step_errors']}")
 
     # -- main loop ---------------------------------------------------------------------------
+    DRAIN_MAX = 256  # datagrams read in one go before the periodic work gets its turn
+
     def run(self, max_wall_s: float | None = None) -> int:
         self.notifier.ready(f"link {self.link.url}, waiting for autopilot")
         log.info("roam-mav %s on %s as %d/%d, autopilot %d/%d (%s), log dir %s", self.which,
@@ -745,9 +747,12 @@ class Service:
         self.t_wall0 = time.perf_counter()
         try:
             while not self.stop_requested:
+                # every datagram waiting is read before the periodic work, whose QP warm-up
+                # takes ~17 ms a yaw bin: one datagram per tick fell behind a 50 Hz stream
                 got = link.read()
                 now = time.perf_counter()
-                if got is not None:
+                drained = 0
+                while got is not None:
                     msgs, t_rx = got
                     for m in msgs:
                         try:
@@ -760,6 +765,11 @@ class Service:
                         except Exception:
                             self.counters["dispatch_errors"] += 1
                             log.exception("handling %s failed", m.get_type())
+                    drained += 1
+                    if drained >= self.DRAIN_MAX or self.stop_requested:
+                        break
+                    got = link.read()
+                    now = time.perf_counter()
                 if now >= self.next_tick:
                     self.next_tick = now + 0.005
                     try:
