@@ -1,8 +1,9 @@
 """The configuration schema: vehicle, MPC, observer, disturbance, reference, simulation.
 
-Presets live in ``configs/`` (``paper.toml``, ``tuned.toml``). ``load_config(path)`` reads a
-TOML file; a file may name ``base = "tuned"`` (a preset name or a path relative to it) and
-then only override keys. Units are in the field names.
+Presets are package data, ``roam_mav/presets/`` (``paper.toml``, ``tuned.toml``,
+``attitude.toml``; ``configs/`` in a checkout links there). ``load_config(path)`` reads a TOML
+file; a file may name ``base = "tuned"`` (a preset name or a path relative to it) and then
+only override keys. Units are in the field names.
 """
 
 from __future__ import annotations

@@ -9,6 +9,7 @@ This module is generic; the schema itself lives in :mod:`roam_mav.config`.
 from __future__ import annotations
 
 import dataclasses
+import importlib.resources
 import math
 import os
 import stat
@@ -188,23 +189,50 @@ def read_toml(path: str | Path) -> dict:
         raise ConfigError("<syntax>", f"not valid TOML: {e}", str(p)) from None
 
 
+PRESETS_PACKAGE = "roam_mav"
+PRESETS_DIR = "presets"
+
+
+def presets_dir() -> Path:
+    """The package's presets (``roam_mav/presets/*.toml``, package data): the same directory
+    from a checkout (where ``configs/`` links to it) and from an installed wheel."""
+    d = importlib.resources.files(PRESETS_PACKAGE) / PRESETS_DIR
+    if not isinstance(d, Path):  # a zipped install: read_toml and relative paths need files
+        raise ConfigError("preset", f"the package's presets ({d}) are not files on disk (a zipped "
+                          "install?); install roam-mav unpacked, with pip")
+    return d
+
+
 def config_dirs() -> list[Path]:
-    """Where presets are looked up: $ROAM_MAV_CONFIG_DIR, the repository's configs/, then
-    /etc/roam-mav."""
+    """Where presets are looked up, in order: $ROAM_MAV_CONFIG_DIR, the package's presets,
+    then /etc/roam-mav."""
     dirs = []
     if os.environ.get("ROAM_MAV_CONFIG_DIR"):
         dirs.append(Path(os.environ["ROAM_MAV_CONFIG_DIR"]))
-    dirs.append(Path(__file__).resolve().parent.parent / "configs")
+    dirs.append(presets_dir())
     dirs.append(Path("/etc/roam-mav"))
     return dirs
 
 
-def preset_path(name: str, key: str = "preset") -> Path:
+def preset_names() -> list[str]:
+    """The names of the presets found in :func:`config_dirs` (first occurrence wins)."""
+    names: list[str] = []
+    for d in config_dirs():
+        if d.is_dir():
+            names += [p.stem for p in sorted(d.glob("*.toml")) if p.stem not in names]
+    return names
+
+
+def preset_path(name: str, key: str = "preset", file: str | None = None) -> Path:
+    """The file of preset ``name``; ``key`` (and ``file``, the file that names it) go into the
+    error when there is none."""
     for d in config_dirs():
         p = d / f"{name}.toml"
         if p.is_file():
             return p
-    raise ConfigError(key, f"no preset {name!r} in {', '.join(str(d) for d in config_dirs())}")
+    known = ", ".join(preset_names()) or "none"
+    raise ConfigError(key, f"no preset {name!r} (presets: {known}; looked in "
+                      f"{', '.join(str(d) for d in config_dirs())})", file)
 
 
 def config_path(path_or_preset: str | os.PathLike) -> Path:
@@ -213,19 +241,44 @@ def config_path(path_or_preset: str | os.PathLike) -> Path:
     return Path(s) if (s.endswith(".toml") or os.sep in s) else preset_path(s)
 
 
-def load_raw(path: Path, depth: int = 0) -> dict:
+def load_chain(path: Path, depth: int = 0) -> tuple[dict, dict[str, str], list[Path]]:
     """Read a TOML file, following ``base = "preset"`` or ``base = "other.toml"`` (relative to
-    the file) and overriding the base's keys with the file's own."""
+    the file) and overriding the base's keys with the file's own. Returns the merged table,
+    the file that set each value (dotted key -> path; a table's key maps each of its values)
+    and the chain of files read, the named file first."""
     raw = read_toml(path)
     base = raw.pop("base", None)
+    own = _sources(raw, str(path))
     if base is None:
-        return raw
+        return raw, own, [path]
     if depth > 4:
-        raise ConfigError("base", "base chain too deep", str(path))
-    if not isinstance(base, str):
-        raise ConfigError("base", "expected a preset name or a path", str(path))
-    bp = (path.parent / base) if base.endswith(".toml") else preset_path(base, "base")
-    return merge(load_raw(bp, depth + 1), raw)
+        raise ConfigError("base", "base chain too deep (more than 5 files, or a loop)", str(path))
+    if not isinstance(base, str) or not base:
+        raise ConfigError("base", f"expected a preset name or a .toml path, got {base!r}", str(path))
+    bp = (path.parent / base) if base.endswith(".toml") else preset_path(base, "base", str(path))
+    braw, bsrc, chain = load_chain(bp, depth + 1)
+    merged = merge(braw, raw)
+    # where the file replaces a table by a value, or a value by a table, the base's entries
+    # below (or above) it are gone
+    bsrc = {k: f for k, f in bsrc.items()
+            if not any(k.startswith(o + ".") or o.startswith(k + ".") for o in own)}
+    return merged, {**bsrc, **own}, [path, *chain]
+
+
+def _sources(table: dict, file: str, prefix: str = "") -> dict[str, str]:
+    out = {}
+    for k, v in table.items():
+        key = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(_sources(v, file, key))
+        else:
+            out[key] = file
+    return out
+
+
+def load_raw(path: Path, depth: int = 0) -> dict:
+    """The merged table of ``path`` and its base chain (see :func:`load_chain`)."""
+    return load_chain(path, depth)[0]
 
 
 def load_typed(cls: type, path: Path, overrides: dict | None = None, defaults: dict | None = None) -> Any:

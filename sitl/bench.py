@@ -102,7 +102,8 @@ def bench_lockstep(config: str | None, sim_s: float) -> tuple[float, str]:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m sitl.bench", description=__doc__.split("\n")[0])
-    ap.add_argument("--config", default=None, help="SITL config (default configs/sitl.toml)")
+    ap.add_argument("--config", default=None, help="SITL config: a TOML file or a preset name "
+                    "(default: the sitl preset)")
     ap.add_argument("--sim-s", type=float, default=30.0, help="simulated seconds per benchmark")
     args = ap.parse_args(argv)
     print(f"roam-sitl benchmark on {socket.gethostname()}, {os.cpu_count()} cpus, "

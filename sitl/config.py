@@ -1,4 +1,4 @@
-"""Configuration schema of the SITL plant (``configs/sitl.toml``).
+"""Configuration schema of the SITL plant (the ``sitl`` preset, ``roam_mav/presets/sitl.toml``).
 
 Frames: everything in this file is in MAVLink's frames (local NED, body FRD) except the
 ``disturbance`` section, which reuses the controller's :class:`roam_mav.config.DisturbanceConfig`
@@ -6,8 +6,8 @@ Frames: everything in this file is in MAVLink's frames (local NED, body FRD) exc
 disturbance description means the same thing in the in-process simulation and here; the plant
 converts it with :func:`roam_mav.frames.disturbance_enu_flu_to_ned_frd`.
 
-Load with :func:`load_sitl_config`; a file may say ``base = "sitl"`` (a preset name in
-``configs/``, or a path ending in ``.toml`` relative to the file) and override only some keys.
+Load with :func:`load_sitl_config`; a file may say ``base = "sitl"`` (a preset name, from any
+directory, or a path ending in ``.toml`` relative to the file) and override only some keys.
 Unknown keys, wrong types and out-of-range values raise :class:`ConfigError` naming the key.
 """
 
@@ -17,7 +17,7 @@ import os
 from dataclasses import dataclass
 
 from roam_mav.config import DisturbanceConfig
-from roam_mav.configio import ConfigError, config_path, field, from_dict, load_typed, preset_path
+from roam_mav.configio import ConfigError, config_path, field, load_typed
 
 ZERO3 = (0.0, 0.0, 0.0)
 
@@ -277,13 +277,5 @@ class SitlConfig:
 
 
 def load_sitl_config(path: str | os.PathLike | None = None, overrides: dict | None = None) -> SitlConfig:
-    """Load ``path`` (default: the ``sitl`` preset, configs/sitl.toml, else the built-in
-    defaults)."""
-    if path is None:
-        try:
-            p = preset_path("sitl")
-        except ConfigError:
-            return from_dict(SitlConfig, overrides or {})
-    else:
-        p = config_path(path)
-    return load_typed(SitlConfig, p, overrides)
+    """Load ``path``, a file or a preset name (default: the ``sitl`` preset, package data)."""
+    return load_typed(SitlConfig, config_path("sitl" if path is None else path), overrides)

@@ -34,7 +34,7 @@ def _parse_set(items: list[str]) -> dict:
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="roam-sitl", description="Simulated PX4 quadrotor speaking "
                                  "MAVLink (software in the loop).")
-    ap.add_argument("--config", help="SITL config TOML (default configs/sitl.toml)")
+    ap.add_argument("--config", help="SITL config: a TOML file or a preset name (default: the sitl preset)")
     ap.add_argument("--link", action="extend", nargs="+", metavar="URL", help="pymavlink connection "
                     "string(s); repeatable; replaces the config's links (default udpout:127.0.0.1:14540 and "
                     "udpout:127.0.0.1:14550)")

@@ -199,7 +199,7 @@ def main(argv=None) -> int:
              nice=args.nice)
     from .config import load_service_config
 
-    scfg = load_service_config(str(ROOT / "configs" / "service_demo.toml"))
+    scfg = load_service_config("service_demo")
     preset = scfg.controller_preset
     paced = paced_step(scfg.controller_config(), args.controller)
     doc = {

@@ -1,11 +1,11 @@
-"""The companion service's own settings (``configs/service.toml``).
+"""The companion service's own settings (the ``service`` preset, ``roam_mav/presets/service.toml``).
 
 The controller itself (vehicle, MPC, observer, warm start) stays in its preset
-(``controller_preset``, ``attitude`` by default, ``configs/attitude.toml``: the tuned
+(``controller_preset``, ``attitude`` by default, ``roam_mav/presets/attitude.toml``: the tuned
 controller with its MPC's inputs an attitude + thrust setpoint); this file says how the
 service talks to the autopilot, when it engages, what it flies, its limits and failsafes,
 signing and logging. Load with :func:`load_service_config`; a file may say
-``base = "service"`` (a preset name in ``configs/`` or a ``.toml`` path relative to it) and
+``base = "service"`` (a preset name, from any directory, or a ``.toml`` path relative to it) and
 override only some keys. Unknown keys are an error naming the key and the file.
 
 Frames: MAVLink's (local NED, body FRD) for everything that goes on the link; waypoint files
@@ -274,5 +274,5 @@ class ServiceConfig:
 
 def load_service_config(path: str | os.PathLike | None = None, overrides: dict | None = None
                         ) -> ServiceConfig:
-    """Load ``path`` (default: the ``service`` preset, configs/service.toml)."""
+    """Load ``path``, a file or a preset name (default: the ``service`` preset)."""
     return load_typed(ServiceConfig, config_path("service" if path is None else path), overrides)

@@ -3,8 +3,8 @@ UDP (lockstep), flying the paper's path under the paper's disturbances.
 
     roam-mav demo [--duration S] [--controller roam|baseline|both] [--json PATH]
 
-For each controller: start ``roam-sitl --lockstep`` (configs/sitl.toml: the tuned preset's
-vehicle, the paper's disturbance) and ``roam-mav run`` (configs/service_demo.toml: auto-engage)
+For each controller: start ``roam-sitl --lockstep`` (the sitl preset: the tuned preset's
+vehicle, the paper's disturbance) and ``roam-mav run`` (the service_demo preset: auto-engage)
 on free loopback ports; this process is the ground station on the SITL's second link: it arms,
 takes off, waits until the service has engaged OFFBOARD, lets it fly ``--duration`` seconds of
 sim time, then stops the service with SIGTERM (the SITL's offboard-loss failsafe then holds)
@@ -28,6 +28,8 @@ from pathlib import Path
 from pymavlink import mavutil
 
 from sitl.testing import Client
+
+from ..configio import config_path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 mavlink = mavutil.mavlink
@@ -133,7 +135,7 @@ class Flight:
         self.gcs = Gcs(signing_key)
         self.seed = seed
         self.sitl_config = sitl_config
-        self.service_config = service_config or str(ROOT / "configs" / "service_demo.toml")
+        self.service_config = service_config or "service_demo"  # a preset (package data)
         self.extra_service = list(extra_service)
         self.extra_sitl = list(extra_sitl)
         if signing_key is not None:
@@ -149,7 +151,8 @@ class Flight:
         with os.fdopen(fd, "w") as fh:
             fh.write(key.hex())
         svc_cfg = self.run_dir / "service_signed.toml"
-        svc_cfg.write_text(f"base = {json.dumps(str(Path(self.service_config).resolve()))}\n\n"
+        base = config_path(self.service_config).resolve()  # the file, or the preset's
+        svc_cfg.write_text(f"base = {json.dumps(str(base))}\n\n"
                            f"[signing]\nkey_file = {json.dumps(str(key_path))}\nrequire_signed = true\n")
         self.service_config = str(svc_cfg)
         self.extra_sitl += ["--set", f"signing.key_file={json.dumps(str(key_path))}",
@@ -306,7 +309,7 @@ def in_process(controller: str, duration_s: float, service_config: str | None = 
     from ..sim import simulate
     from .config import load_service_config
 
-    scfg = load_service_config(service_config or str(ROOT / "configs" / "service_demo.toml"))
+    scfg = load_service_config(service_config or "service_demo")
     cfg = scfg.controller_config()
     m = simulate(cfg, controller, duration_s=duration_s).metrics(cfg)
     return {"npe_avg_m": m["npe_avg_m"], "npe_terminal_m": m["npe_terminal_m"],

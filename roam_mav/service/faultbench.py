@@ -53,7 +53,7 @@ from .. import frames
 from .. import telemetry as tm
 
 ROOT = Path(__file__).resolve().parent.parent.parent
-DEFAULT_SERVICE_CONFIG = ROOT / "configs" / "service_demo.toml"
+DEFAULT_SERVICE_CONFIG = "service_demo"  # a preset (package data)
 COMPANION_LINK = 0  # the SITL's first --link is the service's (demo.Flight.start)
 
 # fault name -> (faults.link settings, description); the names
@@ -511,7 +511,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     g.add_argument("--engage-timeout", type=float, default=None, help="wall seconds to wait for "
                    "the service to engage before the flight is a failure (120)")
     g.add_argument("--service-config", default=None,
-                   help="service config (default configs/service_demo.toml)")
+                   help="service config: a file or a preset name (default: the service_demo preset)")
 
 
 SUITE_ONLY = ("faults", "controllers", "seed", "out", "service_config", "engage_timeout")

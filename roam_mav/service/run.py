@@ -2,7 +2,7 @@
 
     roam-mav run [--config PATH] [--connect URL] [--log-dir DIR] [--controller roam|baseline]
 
-Settings: ``configs/service.toml`` (or ``--config``); the command-line options override it.
+Settings: the ``service`` preset (or ``--config``); the command-line options override it.
 SIGTERM and SIGINT stop the setpoint stream and exit cleanly with the tlog closed. Log lines
 go to stdout (journald under systemd).
 """
@@ -20,7 +20,8 @@ from pathlib import Path
 
 def parse_args(argv):
     ap = argparse.ArgumentParser(prog="roam-mav run", description=__doc__.split("\n\n")[0])
-    ap.add_argument("--config", help="service config (TOML; default configs/service.toml)")
+    ap.add_argument("--config", help="service config: a TOML file or a preset name (default: the "
+                    "service preset)")
     ap.add_argument("--connect", help="connection string: udpin:HOST:PORT (listen), udpout:HOST:PORT, "
                     "tcp:HOST:PORT, tcpin:HOST:PORT, or a serial DEVICE[,BAUD], e.g. "
                     "udpin:127.0.0.1:14540, /dev/ttyAMA0,921600")
