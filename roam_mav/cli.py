@@ -17,6 +17,7 @@ COMMANDS = {
     "run": ("roam_mav.service.run", "the companion service: fly a vehicle over MAVLink"),
     "demo": ("roam_mav.service.demo", "SITL + service over loopback UDP, the paper's path"),
     "analyze": ("roam_mav.analyze", "flight analysis from a tlog"),
+    "config": ("roam_mav.configcmd", "config show [PRESET|FILE]: a configuration, each value's file"),
 }
 
 
