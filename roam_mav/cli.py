@@ -1,8 +1,9 @@
 """``roam-mav``: one console script, one sub-command per job.
 
 Each sub-command lives in its own module with a ``main(argv) -> int``; they are imported only
-when called, so ``roam-mav analyze`` does not pay for torch and ``roam-mav run`` does not pay
-for matplotlib.
+when called, so ``roam-mav analyze`` does not pay for torch and ``roam-mav run`` imports neither
+torch nor matplotlib unless its configuration needs them (see :mod:`roam_mav.extras`: each is an
+extra of the package; a missing one is a one-line error naming what needed it).
 """
 
 from __future__ import annotations
@@ -43,12 +44,19 @@ def main(argv: list[str] | None = None) -> int:
         print(f"roam-mav: unknown command {name!r}\n\n{usage()}", file=sys.stderr)
         return 2
     from .configio import ConfigError
+    from .extras import EXTRAS, install_hint
 
-    module = importlib.import_module(COMMANDS[name][0])
     try:
+        module = importlib.import_module(COMMANDS[name][0])
         return int(module.main(rest) or 0)
     except ConfigError as e:
         print(f"roam-mav {name}: config error: {e}", file=sys.stderr)
+        return 2
+    except ModuleNotFoundError as e:  # an optional dependency (an extra) that is not installed
+        if (e.name or "").split(".")[0] not in EXTRAS:
+            raise
+        print(f"roam-mav {name}: needs {e.name}, which is not installed: {install_hint(e.name)}",
+              file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130

@@ -158,6 +158,10 @@ class KalmanDisturbanceObserver(Observer):
     name = "kf"
 
     def __init__(self, cfg: KalmanConfig, ts: float):
+        from .extras import require
+
+        require("filterpy", "observer", 'observer = "kf" (the Kalman-filter observer)',
+                instead='observer = "ast_smo"')
         self.cfg = cfg
         self.ts = ts
         self._model_yaw: float | None = None

@@ -172,6 +172,10 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--duration must be > 0")
     overrides = {"controllers": {"roam": {"observer": a.observer}}} if a.observer else None
     cfg = load_config(a.config or a.preset, overrides)
+    if not a.no_plots:  # before the runs, not after them
+        from .extras import require
+
+        require("matplotlib", "figures", "writing Fig. 3 and Fig. 4", instead="--no-plots")
     t0 = time.perf_counter()
     try:
         results = run(cfg, a.duration, a.seed, a.backend)

@@ -54,6 +54,20 @@ def load_policy(cfg, path: str | Path | None = None, penalize: str | None = None
     return pol
 
 
+def _require_torch(cfg, which: str, explicit: bool) -> None:
+    """The policy runs on numpy but its checkpoint is read with torch: without torch, a
+    ConfigError naming the key that asked for the policy (not a CheckpointError: no fallback)."""
+    from ..extras import require
+
+    ccfg = cfg.controller(which)
+    if explicit:
+        key, what = f"controllers.{which}.policy_checkpoint", f"{ccfg.policy_checkpoint!r}"
+    else:
+        key = f"controllers.{which}.warm_start"
+        what = f"{ccfg.warm_start!r} with the {cfg.mpc.backend} backend (the policy warm start)"
+    require("torch", key, what, cfg.source or None, 'warm_start = "shift"')
+
+
 def policy_for_controller(cfg, which: str, warm_mode: str):
     """(policy, warm_mode) for a controller whose mode needs a policy and got none.
 
@@ -76,11 +90,9 @@ def policy_for_controller(cfg, which: str, warm_mode: str):
     explicit = bool(ccfg.policy_checkpoint)
     fallback = on_mismatch == "shift" or (not explicit and on_mismatch != "error")
     try:
-        if explicit:
-            pol = load_policy(cfg, ccfg.policy_checkpoint, ccfg.penalize)
-        else:
-            path = shipped_checkpoint(cfg)  # CheckpointMismatch when none fits
-            pol = load_policy(cfg, path, ccfg.penalize)
+        path = ccfg.policy_checkpoint if explicit else shipped_checkpoint(cfg)  # mismatch: none fits
+        _require_torch(cfg, which, explicit)
+        pol = load_policy(cfg, path, ccfg.penalize)
     except CheckpointError as e:
         if fallback:
             warnings.warn(f"controllers.{which}: {e}; falling back to the shift warm start",
