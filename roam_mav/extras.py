@@ -9,7 +9,7 @@ module     extra     needed by
 ========== ========= ==============================================================
 torch      train     the policy warm start (a policy_checkpoint, or a backend that
                      takes the policy's plan: OSQP), ``roam-mav train``
-matplotlib plots     ``reproduce``'s figures, ``analyze --plots``
+matplotlib plots     ``reproduce``'s figures, ``analyze --out`` (its figures)
 filterpy   kf        the Kalman-filter observer (``observer = "kf"``)
 ========== ========= ==============================================================
 """
