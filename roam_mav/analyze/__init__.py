@@ -11,8 +11,9 @@ Library API::
     npe_from_samples(positions_ned, ref_points_ned)   # -> NpeResult(errors, avg_m, terminal_m)
     main(["flight.tlog", "--out", "dir", "--json", "f.json", "--compare", "other.tlog"])  # CLI
 
-The service's live figure should be ``npe_from_samples(its engaged LOCAL_POSITION_NED samples,
-the REF_NED points it sent)`` so that it and ``analyze``'s ``npe_avg_m`` agree by construction.
+The nearest-point distance is one definition, ``roam_mav.metrics.PathDistance``: ``npe_from_samples``,
+``reproduce`` and the service's live RM_NPE (against the reference it flew around the sample) all
+compute it; they differ only in which reference points the polyline runs through.
 Benchmark: ``python -m roam_mav.analyze.bench`` (one hour at 50 Hz; ``--tlog PATH`` for a real one).
 """
 

@@ -1,6 +1,7 @@
 """Flight analysis of a tlog: the metrics, as a library call.
 
-Definitions (the service's live figure uses the same ones, through :func:`npe_from_samples`):
+Definitions (the service's live figure uses the same distance, ``roam_mav.metrics.PathDistance``,
+against the reference it flew from 3 s before to 1 s after the sample):
 
 * **Engaged samples**: the LOCAL_POSITION_NED samples (from the autopilot, system 1 component
   1 unless the log says otherwise) taken while the controller was engaged - the last RM_FS

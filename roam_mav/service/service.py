@@ -33,6 +33,7 @@ from ..config import RoamConfig
 from ..configio import ConfigError
 from ..controller import Controller
 from ..frames import enu_to_ned
+from ..metrics import PathDistance
 from ..telemetry import QP_STATUS_OF_SOURCE as QP_CODES
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
@@ -59,20 +60,6 @@ B_STEP, B_SOLVE, B_ITERS = tm.STEP_US.encode(), tm.SOLVE_US.encode(), tm.ITERS.e
 B_WS, B_QP, B_FS, B_NPE = (tm.WARM_START.encode(), tm.QP_STATUS.encode(), tm.FAILSAFE.encode(),
                            tm.NPE.encode())
 B_DELAY = tm.DELAY.encode()
-
-
-def polyline_distance(p: np.ndarray, v: np.ndarray) -> float:
-    """Distance from point p (3,) to the polyline through vertices v (N, 3)."""
-    if len(v) == 1:
-        return float(np.linalg.norm(p - v[0]))
-    a, b = v[:-1], v[1:]
-    ab = b - a
-    L2 = np.einsum("ij,ij->i", ab, ab)
-    s = np.einsum("ij,ij->i", p - a, ab) / np.where(L2 > 0, L2, 1.0)
-    s = np.clip(s, 0.0, 1.0)
-    d = p - (a + s[:, None] * ab)
-    return float(np.sqrt(np.min(np.einsum("ij,ij->i", d, d))))
-
 
 
 def check_bounds_against_clamps(cfg, spc, thrust_max_n: float, src: str | None) -> None:
@@ -670,7 +657,8 @@ class Service:
                else -1.0)
             ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
             verts = np.vstack([np.array(self.ref_hist), ahead])
-            self.last_npe = polyline_distance(x[:3], verts)
+            # the one definition (roam_mav.metrics), as reproduce and analyze compute it
+            self.last_npe = float(PathDistance(verts)(x[:3])[0])
             nv(t_ms, B_NPE, float(self.last_npe))
 
     # -- periodic ----------------------------------------------------------------------------
