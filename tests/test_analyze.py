@@ -373,3 +373,44 @@ def test_odometry_state_source(tmp_path):
     assert fa.position_source == "ODOMETRY from 1:1" and fa.position_samples == 19
     assert fa.npe_avg_m == pytest.approx(0.25, abs=1e-6)
     assert fa.state_rate_hz == pytest.approx(18 / 0.38)
+
+
+def test_lockstep_wall_time_before_the_first_state_is_no_vehicle_time(tmp_path):
+    """Issue 11, defect 8: the service's start-up (here 0.5 s of its heartbeats) was
+    extrapolated with the clock ratio into vehicle time: a flight's duration grew by 4 x 0.5 s
+    and every event moved with it."""
+    fl = FlightLog(tmp_path, prefix="lockstart")
+    for k in range(5):
+        fl.heartbeat_svc(0.1 * k)
+    for k in range(100):  # the vehicle clock runs 4x the log clock, from log time 0.5 s
+        fl.lpn(0.5 + 0.01 * k, (0.0, 0.0, -1.0), boot_ms=40 * k)
+        if k == 50:
+            fl.statustext(0.5 + 0.01 * k + 0.001, "halfway")
+        fl.set_attitude_target(0.5 + 0.01 * k + 0.002)
+    fa = analyze_tlog(fl.close())
+    assert fa.time_base == "vehicle"
+    assert fa.duration_s == pytest.approx(3.96)  # the vehicle's time_boot_ms span
+    ev = next(e for e in fa.events if e["text"] == "halfway")
+    assert ev["t_s"] == pytest.approx(2.0)  # at the state before it: boot 2000 ms
+
+
+def test_a_log_clock_that_steps_back_is_noted_not_a_negative_duration(tmp_path):
+    fl = FlightLog(tmp_path, prefix="back")
+    for k in range(50):
+        fl.lpn(0.02 * k, (0.0, 0.0, -1.0), boot_ms=20 * k)
+    fl.heartbeat_svc(-3.0)  # the host clock stepped back 4 s before the last record
+    fa = analyze_tlog(fl.close())
+    assert fa.duration_log_s is None and fa.duration_s is None
+    assert "stepped back" in fa.unavailable["duration_log"]
+    assert any("stepped back" in n for n in fa.notes)
+
+
+def test_a_pilot_override_is_an_override_event_not_a_failsafe(tmp_path):
+    fl = FlightLog(tmp_path, prefix="override")
+    for k in range(20):
+        fl.lpn(0.02 * k, (0.0, 0.0, -1.0), boot_ms=20 * k)
+        code = tm.FAILSAFE_CODES["engaged"] if k < 10 else tm.FAILSAFE_CODES["pilot_override"]
+        fl.nvf(0.02 * k + 0.001, tm.FAILSAFE, float(code))
+    fa = analyze_tlog(fl.close())
+    kinds = {e["type"] for e in fa.events if "pilot_override" in e["text"]}
+    assert kinds == {"override"}

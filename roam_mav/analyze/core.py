@@ -62,7 +62,8 @@ ENGAGED = tm.FAILSAFE_CODES["engaged"]
 FS_NAMES = {v: k for k, v in tm.FAILSAFE_CODES.items()}
 WS_NAMES = {v: k for k, v in tm.WARM_START_CODES.items()}
 QP_NAMES = {v: k for k, v in tm.QP_STATUS_CODES.items()}
-FS_FAILSAFE = {tm.FAILSAFE_CODES["stale_state"], tm.FAILSAFE_CODES["pilot_override"]}
+FS_FAILSAFE = {tm.FAILSAFE_CODES["stale_state"]}
+FS_OVERRIDE = {tm.FAILSAFE_CODES["pilot_override"]}  # the pilot took over: no failsafe
 
 MAV_AUTOPILOT_INVALID = 8
 NON_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}  # GCS, onboard controller, gimbal, ADSB, camera...
@@ -447,18 +448,17 @@ def analyze_streams(
         )
         keep = np.r_[True, (np.diff(t_pos_us) > 0) & (np.diff(boot_ms) > 0)]
         kx, ky = t_pos_us[keep], boot_ms[keep] * 1e3
-        ratio = clock_ratio
 
         def vclock(t):
             # a record takes the vehicle time of the newest state logged at or before it (in
             # lockstep the setpoint answering a state belongs to that state's period); before
-            # the first state, extrapolate with the overall clock ratio
+            # the first state, the first state's: the vehicle's clock does not run before it
+            # is stepped, so the wall time before it (the service's start, the warm-up) is no
+            # vehicle time at all (extrapolated with the clock ratio it made a 14 s flight
+            # last 19.5 s and moved every event by ~6 s)
             t = np.atleast_1d(np.asarray(t, float))
             idx = np.searchsorted(kx, t, side="right") - 1
-            out = ky[np.clip(idx, 0, None)].copy()
-            lo = idx < 0
-            out[lo] = ky[0] + (t[lo] - kx[0]) * ratio
-            return out
+            return ky[np.clip(idx, 0, None)].copy()
 
     def tb(t):
         """log time (us) -> the time base (us)"""
@@ -704,7 +704,8 @@ def analyze_streams(
     for t, src, _tb, v in fs[change]:
         if v != prev:
             name = FS_NAMES.get(int(v), f"code_{v:g}")
-            kind = "failsafe" if int(v) in FS_FAILSAFE else "service"
+            kind = ("failsafe" if int(v) in FS_FAILSAFE else
+                    "override" if int(v) in FS_OVERRIDE else "service")
             ev(
                 t,
                 kind,
@@ -751,6 +752,14 @@ def analyze_streams(
             dhat=dhat_series,
             dtru=dtru_series,
         )
+    duration_s = float(rel(float(rep.last_t_us)))
+    duration_s = duration_s if duration_s >= 0 else None
+    duration_log_s = float((rep.last_t_us - rep.first_t_us) * us)
+    if duration_log_s < 0:
+        notes.append(f"the log's clock ends {-duration_log_s:.3f} s before it starts (the host "
+                     "clock stepped back): no log-clock duration")
+        unavailable["duration_log"] = "the log's clock stepped back"
+        duration_log_s = None
     return FlightAnalysis(
         path=rep.path,
         file_bytes=rep.file_bytes,
@@ -762,8 +771,8 @@ def analyze_streams(
         timestamp_repairs=rep.timestamp_repairs,
         timestamp_repairs_count=rep.timestamp_repairs_count,
         start_utc=start,
-        duration_s=float(rel(float(rep.last_t_us))),
-        duration_log_s=float((rep.last_t_us - rep.first_t_us) * us),
+        duration_s=duration_s,
+        duration_log_s=duration_log_s,
         time_base=time_base,
         vehicle=vehicle,
         service_present=bool(service_present),
