@@ -414,3 +414,34 @@ def test_a_pilot_override_is_an_override_event_not_a_failsafe(tmp_path):
     fa = analyze_tlog(fl.close())
     kinds = {e["type"] for e in fa.events if "pilot_override" in e["text"]}
     assert kinds == {"override"}
+
+
+def _switch_flight(tmp_path, prefix, foreign_until_end=True):
+    """Engaged by RM_FS for 2 s; the autopilot echoes our setpoints at 10 Hz until the pilot's
+    switch at 1.3 s, its own after; RM_FS says pilot_override only at 2.0 s (the heartbeat)."""
+    fl = FlightLog(tmp_path, prefix=prefix)
+    for k in range(125):
+        t = 0.02 * k
+        fl.lpn(t, (0.0, 0.0, -1.0), boot_ms=20 * k)
+        code = "engaged" if t < 2.0 else "pilot_override"
+        fl.nvf(t + 0.001, tm.FAILSAFE, float(tm.FAILSAFE_CODES[code]))
+        thrust = 0.5 + 1e-4 * k
+        fl.set_attitude_target(t + 0.002, thrust=thrust)
+        if k % 5 == 0:
+            switched = t >= 1.3 and (foreign_until_end or abs(t - 1.4) < 1e-9)
+            fl.attitude_target(t + 0.003, 0.42 if switched else 0.5 + 1e-4 * (k - 1))
+    return analyze_tlog(fl.close())
+
+
+def test_the_engaged_window_ends_at_the_first_echo_that_is_not_ours(tmp_path):
+    """Issue 11, defect 8: the window ran until the heartbeat that showed the pilot's switch
+    (1 Hz), so samples flown by the autopilot's own loop counted as ours."""
+    fa = _switch_flight(tmp_path, "switch")
+    assert fa.engaged_samples == 66  # t = 0 .. 1.30 s (the first foreign echo: 1.303 s), not 100
+    assert any("not ours" in n and "0.70 s before" in n for n in fa.notes)
+
+
+def test_one_stray_echo_does_not_end_the_engagement(tmp_path):
+    fa = _switch_flight(tmp_path, "stray", foreign_until_end=False)
+    assert fa.engaged_samples == 100
+    assert not any("not ours" in n for n in fa.notes)

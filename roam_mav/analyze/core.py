@@ -296,6 +296,45 @@ def mode_name(custom_mode: int, autopilot: int, vtype: int = 2) -> str:
     return modes.mode_name(kind, custom_mode)
 
 
+ECHO_LOOKBACK_US = 1.5e6   # a switch shows at the next heartbeat (1 Hz): look back this far
+ECHO_MATCH_US = 0.5e6      # an echo is ours if a setpoint we sent this recently had its thrust
+
+
+def _cut_at_foreign_echo(engaged, t_pos_us, sp_t, sp_thrust, echo_t, echo_thrust):
+    """End each engaged stretch where the autopilot stopped flying our setpoints: at the first
+    ATTITUDE_TARGET (its echo of the setpoint it flies) whose thrust none of our recent
+    SET_ATTITUDE_TARGETs had, when every echo from there to the stretch's end is foreign. The
+    engaged flag itself (RM_FS, or the autopilot's mode) changes only at the heartbeat that
+    shows the pilot's switch, up to a second later. Returns (engaged, [seconds cut])."""
+    engaged = engaged.copy()
+    cuts = []
+    if not len(echo_t) or not len(sp_t) or not len(engaged):
+        return engaged, cuts
+    order = np.argsort(sp_t, kind="stable")
+    sp_t, sp_thrust = sp_t[order], sp_thrust[order]
+    ends = np.nonzero(engaged[:-1] & ~engaged[1:])[0] + 1  # first sample after a stretch
+    for i in ends:
+        t_end = t_pos_us[i]
+        w = np.nonzero((echo_t > t_end - ECHO_LOOKBACK_US) & (echo_t <= t_end))[0]
+        if not len(w):
+            continue
+        ours = np.zeros(len(w), bool)
+        for k, j in enumerate(w):
+            lo, hi = np.searchsorted(sp_t, [echo_t[j] - ECHO_MATCH_US, echo_t[j]], side="right")
+            ours[k] = bool(np.any(sp_thrust[lo:hi] == echo_thrust[j]))
+        if ours.all() or not ours.any():
+            continue  # no change of hands seen in the window
+        last_ours = np.nonzero(ours)[0][-1]
+        if last_ours == len(w) - 1:
+            continue  # ours again at the end: a stray echo, no switch
+        t_cut = echo_t[w[last_ours + 1]]
+        stretch = (t_pos_us >= t_cut) & (t_pos_us < t_end) & engaged
+        if stretch.any():
+            engaged[stretch] = False
+            cuts.append(float((t_end - t_cut) * 1e-6))
+    return engaged, cuts
+
+
 def _is_engaged_mode(custom_mode: int, autopilot: int, vtype: int) -> bool:
     kind = modes.kind_of(autopilot)
     if kind == modes.ARDUPILOT and int(vtype) not in modes.ARDUCOPTER_TYPES:
@@ -498,6 +537,14 @@ def analyze_streams(
     else:
         engaged = np.ones(len(t_pos_us), bool)
         engaged_source = "all samples (no RM_FS and no autopilot heartbeat in the log)"
+    if len(fs) or len(ap_hb):
+        sp82 = s.setpoints[s.setpoints[:, 2] == 82] if len(s.setpoints) else s.setpoints
+        engaged, cuts = _cut_at_foreign_echo(engaged, t_pos_us, sp82[:, 0], sp82[:, 3],
+                                             s.echo[:, 0], s.echo[:, 3])
+        for lead_s in cuts:
+            notes.append(f"engagement ended at the autopilot's first ATTITUDE_TARGET that was not "
+                         f"ours, {lead_s:.2f} s before the engaged window's own end (a pilot's "
+                         "switch, seen at the next 1 Hz heartbeat)")
     n_eng = int(engaged.sum())
     engaged_s = None
     if len(t_pos_us) > 1:

@@ -26,6 +26,7 @@ ATTITUDE = 30
 LOCAL_POSITION_NED = 32
 GLOBAL_POSITION_INT = 33
 SET_ATTITUDE_TARGET = 82
+ATTITUDE_TARGET = 83
 SET_POSITION_TARGET_LOCAL_NED = 84
 SET_POSITION_TARGET_GLOBAL_INT = 86
 SET_ACTUATOR_CONTROL_TARGET = 139
@@ -55,6 +56,7 @@ class Streams:
     gpi: np.ndarray  # t, src, time_boot_ms, lat, lon, alt, relative_alt (degE7, mm)
     setpoints: np.ndarray  # t, src, msgid, a, b, c (82: thrust; 84: x, y, z)
     heartbeats: np.ndarray  # t, src, custom_mode, type, autopilot, base_mode, system_status
+    echo: np.ndarray  # ATTITUDE_TARGET: t, src, time_boot_ms, thrust (the setpoint flown)
     dv: dict[str, np.ndarray]  # name -> t, src, time_usec, x, y, z
     nvf: dict[str, np.ndarray]  # name -> t, src, time_boot_ms, value
     statustext: list[tuple[float, int, int, str]] = field(default_factory=list)  # t, src, sev, text
@@ -107,7 +109,7 @@ def _cols(c: Collected, rec: np.ndarray, names, mask=None) -> np.ndarray:
 
 
 WANTED = (LOCAL_POSITION_NED, ODOMETRY, ATTITUDE, GLOBAL_POSITION_INT, HEARTBEAT, *SETPOINT_IDS, DEBUG_VECT,
-          NAMED_VALUE_FLOAT, STATUSTEXT)
+          NAMED_VALUE_FLOAT, STATUSTEXT, ATTITUDE_TARGET)
 
 
 def extract(path, progress=None) -> tuple[Streams, ScanReport]:
@@ -132,6 +134,7 @@ def extract(path, progress=None) -> tuple[Streams, ScanReport]:
     att = take(ATTITUDE, ("time_boot_ms", "roll", "pitch", "yaw", "rollspeed", "pitchspeed", "yawspeed"))
     gpi = take(GLOBAL_POSITION_INT, ("time_boot_ms", "lat", "lon", "alt", "relative_alt"))
     hb = take(HEARTBEAT, ("custom_mode", "type", "autopilot", "base_mode", "system_status"))
+    echo = take(ATTITUDE_TARGET, ("time_boot_ms", "thrust"))
 
     sps = []
     for mid in SETPOINT_IDS:
@@ -187,7 +190,8 @@ def extract(path, progress=None) -> tuple[Streams, ScanReport]:
                 open_chunks[(src, tid)] = (j, seq)
             else:
                 open_chunks.pop((src, tid), None)
-    s = Streams(lpn=lpn, odom=odom, att=att, gpi=gpi, setpoints=setpoints, heartbeats=hb, dv=dv, nvf=nvf,
+    s = Streams(lpn=lpn, odom=odom, att=att, gpi=gpi, setpoints=setpoints, heartbeats=hb, echo=echo,
+                dv=dv, nvf=nvf,
                 statustext=texts, statustext_dropped=max(0, len(rec) - MAX_EVENTS_TEXT),
                 other_dv=other_dv, other_nvf=other_nvf)
     return s, rep

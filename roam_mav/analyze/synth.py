@@ -91,6 +91,12 @@ class FlightLog:
             self.svc,
         )
 
+    def attitude_target(self, t, thrust, boot_ms=None):
+        """The autopilot's echo of the setpoint it flies (ATTITUDE_TARGET)."""
+        self._put(t, ml.MAVLink_attitude_target_message(
+            int(t * 1000) if boot_ms is None else boot_ms, 0, [1, 0, 0, 0], 0.0, 0.0, 0.0, thrust),
+            self.ap)
+
     def set_position_target(self, t, pos):
         self._put(
             t,
