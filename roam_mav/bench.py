@@ -112,8 +112,52 @@ def format_report(rep: dict) -> str:
     return "\n".join(lines)
 
 
+# the other benchmarks, each its module's own command line: ``roam-mav bench --suite NAME
+# [ITS OPTIONS]`` runs ``python -m MODULE [ITS OPTIONS]`` in this process
+SUITES = {
+    "service": ("roam_mav.service.bench", "the service over loopback UDP: lockstep and real-time "
+                "latency, CPU, restart (--restart), soak (--soak HOURS)"),
+    "sitl": ("sitl.bench", "the SITL's plant and lockstep rates"),
+    "analyze": ("roam_mav.analyze.bench", "analyze on a synthetic one-hour tlog (or --tlog PATH)"),
+    "warmstart": ("roam_mav.warmstart.bench", "warm-start sources against cold starts"),
+}
+ALL_QUICK = {"controller": ["--quick", "--skip-warmstart"], "service": ["--duration", "5",
+             "--realtime-duration", "5"], "sitl": ["--sim-s", "5"], "analyze": ["--minutes", "2"],
+             "warmstart": ["--quick"]}
+
+
+def run_suite(name: str, argv: list[str]) -> int:
+    import importlib
+
+    mod = importlib.import_module(SUITES[name][0])
+    return int(mod.main(argv) or 0)
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="roam-mav bench", description=__doc__.splitlines()[0])
+    argv = list(sys.argv[1:] if argv is None else argv)
+    suite = "controller"
+    for i, arg in enumerate(argv):
+        if arg == "--suite" and i + 1 < len(argv):
+            suite = argv[i + 1]
+        elif arg.startswith("--suite="):
+            suite = arg.split("=", 1)[1]
+    if suite in SUITES:  # the suite's own options follow, whatever they are
+        rest = [a for i, a in enumerate(argv) if a != "--suite" and not a.startswith("--suite=")
+                and not (i > 0 and argv[i - 1] == "--suite")]
+        return run_suite(suite, rest)
+    if suite == "all":
+        rc = 0
+        for name, quick in ALL_QUICK.items():
+            print(f"== roam-mav bench --suite {name} {' '.join(quick)}", flush=True)
+            rc |= main(quick) if name == "controller" else run_suite(name, quick)
+        return rc
+    ap = argparse.ArgumentParser(prog="roam-mav bench", description=__doc__.splitlines()[0],
+                                 epilog="other suites, each with its own options: " + "; ".join(
+                                     f"--suite {k}: {v[1]}" for k, v in SUITES.items())
+                                 + "; --suite all: each of them in a short run (not faults)")
+    ap.add_argument("--suite", choices=("controller", "faults", *SUITES, "all"),
+                    default="controller", help="controller: the speed benchmark (default); "
+                    "faults: the fault suite; the others below")
     ap.add_argument("--presets", default="tuned,paper", help="comma-separated presets")
     ap.add_argument("--repeats", type=int, default=3, help="closed-loop runs per backend")
     ap.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run")

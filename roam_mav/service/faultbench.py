@@ -499,8 +499,6 @@ def table(doc: dict) -> str:
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     """The ``--suite faults`` options on ``roam-mav bench``'s parser."""
     g = ap.add_argument_group("--suite faults (the demo's flight under link faults)")
-    ap.add_argument("--suite", choices=("controller", "faults"), default="controller",
-                    help="controller: the speed benchmark (default); faults: the fault suite")
     g.add_argument("--realtime", action="store_true", help="fly the SITL in real time, not in "
                    "lockstep (link delays are then wall time, as on a real link)")
     g.add_argument("--faults", default=None, help=f"comma-separated, of {', '.join(FAULTS)} "
