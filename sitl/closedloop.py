@@ -1,6 +1,6 @@
 """The controller flying the SITL's vehicle in process: the same plant, rotors, inner loop and
 setpoint validation as ``roam-sitl``, and the service's setpoint conversion
-(``Controller.setpoint``, ``SetpointBuilder.build_target``), without sockets, processes or real time.
+(``roam_mav.service.bridge.SetpointBridge``), without sockets, processes or real time.
 
     r = fly(load_config("attitude"), "roam", state_delay=2, command_delay=3)
     r.npe_avg_m
@@ -33,8 +33,8 @@ from roam_mav.config import RoamConfig
 from roam_mav.controller import Controller
 from roam_mav.metrics import PathDistance
 from roam_mav.paths import make_path
+from roam_mav.service.bridge import SetpointBridge
 from roam_mav.service.config import SetpointConfig
-from roam_mav.service.setpoint import SetpointBuilder
 
 from .config import SitlConfig, load_sitl_config
 from .env import QuadrotorEnv
@@ -70,8 +70,7 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
     v = env.vehicle
     path = make_path(cfg.reference)
     ctrl = Controller(cfg, which, path)
-    builder = SetpointBuilder(setpoint or SetpointConfig(), cfg.vehicle.thrust_max_n,
-                              cfg.vehicle.hover_thrust_n)
+    bridge = SetpointBridge(cfg, setpoint or SetpointConfig(), ctrl)  # the service's bridge
     told = (state_delay + command_delay) if told_periods is None else told_periods
     n = int(round(duration_s / ts))
 
@@ -92,7 +91,7 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
         while states and states[0][0] <= k:
             _, ks, xk = states.popleft()
             out = ctrl.step(ks * ts, xk, told * ts)
-            sp = builder.build_target(ctrl.setpoint(out))
+            sp = bridge.setpoint(out.solution.U, out.x_start, out)
             clamped += sp.clamped
             commands.append((ks + state_delay + command_delay, sp))
         while commands and commands[0][0] <= k:

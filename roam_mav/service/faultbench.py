@@ -149,7 +149,7 @@ def limits_from_config(service_config: str | Path | None = None) -> Limits:
     cfg = scfg.controller_config()
     sp = scfg.setpoint
     mpc = cfg.mpc
-    # the service's builder: SetpointBuilder(scfg.setpoint, thrust_max, hover) (service.py)
+    # the thrust map of the service's bridge (bridge.SetpointBridge: SetpointBuilder)
     thrust_max_n = sp.thrust_max_n or cfg.vehicle.thrust_max_n
     tmodel = ThrustModel(sp, thrust_max_n, cfg.vehicle.hover_thrust_n)
     trim = 0.0

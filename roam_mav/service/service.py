@@ -27,7 +27,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import frames
 from .. import telemetry as tm
 from ..config import RoamConfig
 from ..configio import ConfigError
@@ -37,13 +36,14 @@ from ..metrics import PathDistance
 from ..telemetry import QP_STATUS_OF_SOURCE as QP_CODES
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
+from .bridge import SetpointBridge
 from .config import ServiceConfig
 from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
 from .link import Link, load_signing_key, mavlink
 from .mission import anchored, make_mission
 from .sdnotify import Notifier
-from .setpoint import NonFiniteSetpoint, SetpointBuilder
+from .setpoint import NonFiniteSetpoint
 from .state import Reboot, StateInput
 from .stats import Quantiles
 
@@ -61,28 +61,6 @@ B_WS, B_QP, B_FS, B_NPE = (tm.WARM_START.encode(), tm.QP_STATUS.encode(), tm.FAI
                            tm.NPE.encode())
 B_DELAY = tm.DELAY.encode()
 
-
-def check_bounds_against_clamps(cfg, spc, thrust_max_n: float, src: str | None) -> None:
-    """An attitude preset's MPC bounds against the service's setpoint clamps: a plan the clamp
-    cuts is flown otherwise than the model (and the observer) assume, so the clamps must hold
-    every input the MPC may plan."""
-    m = cfg.mpc
-    trim_t = cfg.vehicle.hover_thrust_n if m.bounds_on == "deviation" else 0.0
-    roll = max(abs(m.u_min[1]), abs(m.u_max[1]))
-    pitch = max(abs(m.u_min[2]), abs(m.u_max[2]))
-    tilt = math.degrees(frames.tilt_of(roll, pitch))
-    if tilt > spc.tilt_max_deg + 1e-6:
-        raise ConfigError("setpoint.tilt_max_deg", f"{spc.tilt_max_deg:g} deg is under the tilt "
-                          f"the MPC may plan ({tilt:.1f} deg: mpc.u_min/u_max roll +-{roll:g}, "
-                          f"pitch +-{pitch:g} rad); raise the clamp or lower the MPC's bounds", src)
-    lo_n, hi_n = m.u_min[0] + trim_t, m.u_max[0] + trim_t
-    lo, hi = lo_n / thrust_max_n, hi_n / thrust_max_n
-    if hi > spc.thrust_max + 1e-6 or lo < spc.thrust_min - 1e-6:
-        raise ConfigError("setpoint.thrust_max" if hi > spc.thrust_max + 1e-6 else
-                          "setpoint.thrust_min",
-                          f"the normalized thrust clamp {spc.thrust_min:g}..{spc.thrust_max:g} "
-                          f"cuts the thrust the MPC may plan (mpc.u_min/u_max[0] {lo_n:g}..{hi_n:g} "
-                          f"N = {lo:.3f}..{hi:.3f} of {thrust_max_n:g} N)", src)
 
 class CommandQueue:
     """COMMAND_LONGs sent one at a time (COMMAND_ACK names only the command), each resent
@@ -167,22 +145,11 @@ class Service:
         self.mission = make_mission(scfg, cfg)
         self.ctrl = Controller(cfg, self.which, self.mission,
                                max_gap_s=scfg.state.stale_periods * self.ts)
-        self.attitude_input = cfg.mpc.input_model == "attitude"
-        if self.attitude_input and (scfg.setpoint.attitude_state != "measured"
-                                    or scfg.setpoint.lead_steps != 1):
-            raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
-                              "attitude setpoint (mpc.input_model = attitude): it steps from the "
-                              "measured attitude and sends its input; set attitude_state = "
-                              "\"measured\" and lead_steps = 1 (torque presets only)", src)
-        if self.attitude_input and scfg.setpoint.mode == "rates":
-            raise ConfigError("setpoint.mode", "the controller preset's MPC models the autopilot's "
-                              "attitude loop (mpc.input_model = attitude): send attitudes "
-                              "(mode = \"attitude\"); rates need a torque preset", src)
+        # the controller's output -> the autopilot's setpoint (bridge.py, without sockets)
+        self.bridge = SetpointBridge(cfg, scfg.setpoint, self.ctrl, src)
+        self.attitude_input = self.bridge.attitude_input
+        self.builder = self.bridge.builder
         self._warm = None  # the QP warm-up generator, created once the state input exists
-        thrust_max = scfg.setpoint.thrust_max_n or cfg.vehicle.thrust_max_n
-        self.builder = SetpointBuilder(scfg.setpoint, thrust_max, cfg.vehicle.hover_thrust_n)
-        if self.attitude_input:
-            check_bounds_against_clamps(cfg, scfg.setpoint, thrust_max, src)
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
         self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
@@ -219,7 +186,7 @@ class Service:
         self.consecutive_errors = 0
         self.step_k = 0
         self.npe_k = 0
-        self.x_model = None
+        self.bridge.reset()
         self.last_npe = float("nan")
         self.last_latency_us = 0.0
         # control timing: the last control step (wall, state time s, mission time) and coasting
@@ -362,7 +329,7 @@ class Service:
             self.ctrl.path = anchored(self.mission, self.engage_anchor)
         self.ctrl.reset(x)
         self.delay.reset()
-        self.x_model = None
+        self.bridge.reset()
         self.npe_k = NPE_EVERY - 1
         self.ref_hist.clear()
         self.consecutive_errors = 0
@@ -491,7 +458,7 @@ class Service:
         t = self.eng.mission_t
         spc = self.scfg.setpoint
         if spc.attitude_state == "model":
-            xm = self.x_model
+            xm = self.bridge.x_model
             if xm is not None:
                 err = max(abs(float(x[9] - xm[9])), abs(float(x[10] - xm[10])),
                           abs((float(x[11] - xm[11]) + math.pi) % (2 * math.pi) - math.pi))
@@ -510,7 +477,7 @@ class Service:
         U = sol.U
         if time.perf_counter() - t_rx > spc.deadline_s:
             self.counters["deadline_miss"] += 1  # over even so (sent all the same: the freshest)
-        sp = self.setpoint_from(U, out.x_start, out)
+        sp = self.bridge.setpoint(U, out.x_start, out)
         self.send_setpoint(sp, t_rx, t_s)
         self.delay.on_sent(t_s, sp.thrust)
         self.last_ctrl_wall = t_rx
@@ -532,23 +499,6 @@ class Service:
                 log.debug("internals: %s", e)
             finally:
                 link.end_batch()
-
-    def setpoint_from(self, U: np.ndarray, xs: np.ndarray, out=None):
-        """The SET_ATTITUDE_TARGET for the plan U from the state xs (the state when it takes
-        effect). A torque preset needs the step's output ``out`` (its model prediction); None
-        without one."""
-        if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
-            return self.builder.build_target(
-                self.ctrl.input_model.setpoint(U, self.ctrl.trim[0], xs[11]))
-        thrust_n = float(U[0] + self.ctrl.trim[0])
-        if out is None:
-            return None
-        prob = out.solution.problem
-        x_next = out.predicted_next(xs, 1, U)
-        self.x_model = x_next
-        lead = self.scfg.setpoint.lead_steps
-        x_pred = x_next if lead == 1 else out.predicted_next(xs, min(lead, prob.P), U)
-        return self.builder.build(x_pred, thrust_n)
 
     def delay_s(self) -> float:
         """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one.
@@ -586,7 +536,7 @@ class Service:
         if self.ctrl.coast(self.last_ctrl_t + self.coasted * self.ts, self.delay_s()) is None:
             return
         try:
-            sp = self.setpoint_from(self.ctrl.plan[4 * self.coasted:], x)
+            sp = self.bridge.setpoint(self.ctrl.plan[4 * self.coasted:], x)
         except NonFiniteSetpoint:
             return
         if sp is None:
