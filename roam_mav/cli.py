@@ -19,6 +19,7 @@ COMMANDS = {
     "demo": ("roam_mav.service.demo", "SITL + service over loopback UDP, the paper's path"),
     "analyze": ("roam_mav.analyze", "flight analysis from a tlog"),
     "config": ("roam_mav.configcmd", "config show [PRESET|FILE]: a configuration, each value's file"),
+    "identify": ("roam_mav.identify.cli", "fit the vehicle model to flight logs (tlog, ULog, .BIN)"),
 }
 
 
