@@ -239,3 +239,42 @@ def test_px4_ulog_hover_thrust(capsys):
 def test_not_a_log_raises_logerror(tmp_path):
     with pytest.raises(LogError, match="directory"):
         read_log(tmp_path)
+
+
+def test_cli_subprocess_one_line(tmp_path):
+    """Through the console entry point: a refusal is one line on stderr, exit 2, no traceback."""
+    import subprocess
+
+    root = Path(__file__).resolve().parent.parent
+    env = dict(os.environ, MAVLINK20="1", PYTHONPATH=str(root))
+    (tmp_path / "zeros.tlog").write_bytes(bytes(4096))
+    r = subprocess.run([sys.executable, "-m", "roam_mav.cli", "identify", str(tmp_path / "zeros.tlog")],
+                       env=env, cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "zeros.tlog" in lines[0] and "all zero" in lines[0], lines
+
+
+def test_identified_preset_flies_like_the_truth(flights, tmp_path):
+    """The paper's path on the slow-loop airframe (under the SITL's disturbance) with the preset
+    identified from the manoeuvre: NPE within 1.3x of the same flight with the true parameters,
+    and far below the shipped preset's (measured 0.0073 / 0.0076 / 0.128 m)."""
+    import dataclasses
+
+    from sitl.closedloop import fly
+    from sitl.config import load_sitl_config
+
+    cfg, _, _, r = flights["slow-loops"]
+    scfg = dataclasses.replace(load_sitl_config(), vehicle=cfg.vehicle, inner_loop=cfg.inner_loop)
+    tr = truth(cfg)
+    true_p = tmp_path / "true.toml"
+    true_p.write_text(
+        'base = "attitude"\n[mpc.attitude_loop]\n'
+        f"attitude_p = {list(tr['attitude_p'])}\nrate_tau_s = {list(tr['rate_tau_s'])}\n"
+        f"rotor_lag_s = {tr['rotor_lag_s']}\n")
+    ident_p = tmp_path / "identified.toml"
+    ident_p.write_text(preset_text(r))
+    npe = {name: fly(load_config(p), "roam", sitl_cfg=scfg, duration_s=30.0).npe_avg_m
+           for name, p in (("true", true_p), ("identified", ident_p), ("shipped", "attitude"))}
+    assert npe["identified"] <= 1.3 * npe["true"], npe
+    assert npe["shipped"] > 5 * npe["identified"], npe

@@ -53,6 +53,7 @@ MIN_VZ_STD = 0.1            # m/s: below it the vertical drag is not told
 MIN_V_STD = 0.3             # m/s: below it the horizontal drag is not told
 MIN_SP_STD = 0.02           # rad: a segment whose setpoint moves less is not excitation
 SETPOINT_STALE_S = 0.5      # a setpoint older than this is not in force
+MAX_STRETCH_S = 30.0        # the attitude fit's stretches are cut to this length
 AXES = ("roll", "pitch", "yaw")
 
 
@@ -356,6 +357,10 @@ def fit_attitude(s: Samples, lag: float | None, excluded: list, max_samples: int
             # split at segment boundaries
             segs = s.seg[i0:i1]
             cuts = [i0, *list(i0 + np.flatnonzero(np.diff(segs)) + 1), i1]
+            # and into pieces of at most MAX_STRETCH_S (the most excited are fitted)
+            step = max(int(MAX_STRETCH_S / s.dt), 1)
+            cuts = sorted({c for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+                           for c in range(a, b, step)} | {i1})
             for c0, c1 in zip(cuts[:-1], cuts[1:], strict=True):
                 if s.t[c1 - 1] - s.t[c0] < MIN_SEGMENT_S:
                     continue

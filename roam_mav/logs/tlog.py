@@ -8,13 +8,15 @@ stream without tlog time stamps refused) and decoded with pymavlink's wire forma
 What is taken, from the autopilot (the source of the vehicle's HEARTBEAT; analyze's rule:
 system 1 component 1 if it is there, else the commonest vehicle source):
 ATTITUDE (attitude and body rates), LOCAL_POSITION_NED (else GLOBAL_POSITION_INT, flat earth
-about the first fix), an IMU (HIGHRES_IMU, else SCALED_IMU, else ArduPilot's RAW_IMU, which it
-sends in mG), EXTENDED_SYS_STATE (landed state), the armed flag of HEARTBEAT and PARAM_VALUE.
-The attitude setpoint and thrust command: SET_ATTITUDE_TARGET as sent to the vehicle (by the
-service or any companion; what the autopilot was told), else the autopilot's ATTITUDE_TARGET
-echo. Times: the autopilot's time_boot_ms; a record without the autopilot's clock (a sent
-SET_ATTITUDE_TARGET) takes the time of the newest ATTITUDE logged at or before it, as analyze
-does (in lockstep the setpoint answering a state belongs to that state's period).
+about the first fix), an IMU (HIGHRES_IMU, else SCALED_IMU / SCALED_IMU2, else ArduPilot's
+RAW_IMU, which it sends in mG), EXTENDED_SYS_STATE (landed state), the armed flag of
+HEARTBEAT and PARAM_VALUE. The attitude setpoint and thrust command: SET_ATTITUDE_TARGET as
+sent to the vehicle (by the service or any companion; what the autopilot was told), else the
+autopilot's ATTITUDE_TARGET echo; without either, the throttle of VFR_HUD (whole percent: a
+coarse thrust command, but what an ArduCopter ground station logs). Times: the autopilot's
+time_boot_ms; a record without the autopilot's clock (a sent SET_ATTITUDE_TARGET) takes the
+time of the newest ATTITUDE logged at or before it, as analyze does (in lockstep the setpoint
+answering a state belongs to that state's period).
 """
 
 from __future__ import annotations
@@ -31,9 +33,11 @@ from . import G0, FlightLog, LogError, world_accel
 
 HEARTBEAT, PARAM_VALUE, SCALED_IMU, RAW_IMU, ATTITUDE = 0, 22, 26, 27, 30
 LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 32, 33
-SET_ATTITUDE_TARGET, ATTITUDE_TARGET, HIGHRES_IMU, EXTENDED_SYS_STATE = 82, 83, 105, 245
+VFR_HUD, SET_ATTITUDE_TARGET, ATTITUDE_TARGET, HIGHRES_IMU, SCALED_IMU2 = 74, 82, 83, 105, 116
+EXTENDED_SYS_STATE = 245
 WANTED = (HEARTBEAT, PARAM_VALUE, SCALED_IMU, RAW_IMU, ATTITUDE, LOCAL_POSITION_NED,
-          GLOBAL_POSITION_INT, SET_ATTITUDE_TARGET, ATTITUDE_TARGET, HIGHRES_IMU, EXTENDED_SYS_STATE)
+          GLOBAL_POSITION_INT, VFR_HUD, SET_ATTITUDE_TARGET, ATTITUDE_TARGET, HIGHRES_IMU,
+          SCALED_IMU2, EXTENDED_SYS_STATE)
 MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 3, 12, 8
 NON_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}
 FIXED_WING_TYPES = {1, 16, 19, 20, 21, 22, 23, 24, 25}   # fixed wing, VTOL variants (hybrid)
@@ -171,10 +175,18 @@ def read_tlog(path) -> FlightLog:
             log.missing["attitude_sp"] = f"{what}: the attitude is ignored (type_mask) or invalid"
         if not log.has("thrust"):
             log.missing["thrust"] = f"{what}: no valid thrust"
+    if not log.has("thrust"):
+        hud, thud = from_ap(VFR_HUD)
+        if hud is not None and len(hud) > 1:
+            log.set("thrust", vclock(thud), [hud["throttle"].astype(float) * 0.01],
+                    "VFR_HUD throttle (whole percent)")
+            log.notes.append("thrust command from VFR_HUD throttle (whole percent, at "
+                             f"{len(hud) / max(log.duration_s(), 1e-9):.1f} Hz): coarse")
 
     # ---- acceleration from an IMU ---------------------------------------------------------------
     imu = None
     for mid, name, scale in ((HIGHRES_IMU, "HIGHRES_IMU", 1.0), (SCALED_IMU, "SCALED_IMU", G0 * 1e-3),
+                             (SCALED_IMU2, "SCALED_IMU2", G0 * 1e-3),
                              (RAW_IMU, "RAW_IMU (ArduPilot: mG)", G0 * 1e-3)):
         if mid == RAW_IMU and log.autopilot != "ardupilot":
             continue
