@@ -92,9 +92,10 @@ def test_drag_from_a_moving_flight():
     assert abs(kx - cfg.vehicle.drag_n_s_m[0]) < 0.5 * cfg.vehicle.drag_n_s_m[0] + 0.02
 
 
-def _write_tlog(path, raw, t0_us=1_700_000_000_000_000):
+def _write_tlog(path, raw, t0_us=1_700_000_000_000_000, offboard_from_s=0.0):
     """The flight as the service logs it: ATTITUDE + LOCAL_POSITION_NED from the autopilot,
-    then the SET_ATTITUDE_TARGET answering them from component 191, a 1 Hz HEARTBEAT."""
+    then the SET_ATTITUDE_TARGET answering them from component 191, a 1 Hz HEARTBEAT (in
+    POSCTL before ``offboard_from_s``, OFFBOARD after)."""
     os.environ.setdefault("MAVLINK20", "1")
     from pymavlink import mavutil
 
@@ -110,8 +111,9 @@ def _write_tlog(path, raw, t0_us=1_700_000_000_000_000):
         for row, sp in zip(raw["rows"], raw["setpoints"], strict=True):
             t = row[0]
             tb = int(round(t * 1000))
-            if t - last_hb >= 1.0:
-                rec(t, ap, ml.MAVLink_heartbeat_message(2, 12, 128 | 1, 6 << 16, 4, 3))
+            if t - last_hb >= 1.0 or (last_hb < offboard_from_s <= t):
+                main_mode = 6 if t >= offboard_from_s else 3
+                rec(t, ap, ml.MAVLink_heartbeat_message(2, 12, 128 | 1, main_mode << 16, 4, 3))
                 last_hb = t
             rec(t, ap, ml.MAVLink_attitude_message(tb, *row[1:7]))
             rec(t, ap, ml.MAVLink_local_position_ned_message(tb, *row[7:13]))
@@ -144,6 +146,21 @@ def test_tlog_round_trip(flights, tmp_path):
     assert (tmp_path / "plots" / "thrust.png").stat().st_size > 1000
     assert (tmp_path / "plots" / "attitude.png").stat().st_size > 1000
     load_config(out)
+
+
+def test_setpoints_outside_offboard_are_not_used(flights, tmp_path):
+    """Sent before the autopilot is in OFFBOARD (the neutral stream, its own takeoff), a
+    SET_ATTITUDE_TARGET is not what it flew: left out, and the log says so."""
+    cfg, _, raw, _ = flights["default"]
+    p = tmp_path / "flight.tlog"
+    _write_tlog(p, raw, offboard_from_s=5.0)
+    lg = read_log(p)
+    sp = lg.get("attitude_sp")
+    assert sp[0, 0] >= 5.0 - 1e-6 and len(sp) == pytest.approx(len(raw["setpoints"]) - 250, abs=2)
+    assert any("outside the autopilot's offboard mode" in n for n in lg.notes)
+    r = identify([lg], mass_kg=cfg.vehicle.mass_kg)
+    assert r.segments_used[0]["t0"] >= 5.0 - 1e-6
+    assert _rel(r.params["identified.hover_thrust"]["value"], truth(cfg)["hover_thrust"]) < 0.01
 
 
 def test_ground_segments_are_excluded(flights, tmp_path):

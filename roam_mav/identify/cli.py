@@ -49,6 +49,8 @@ def _why(fit) -> str:
         return f"not identified: {fit['reason']}"
     if isinstance(fit, dict):
         q = ", ".join(f"{k} {fit[k]}" for k in ("r2", "nrmse", "n") if k in fit)
+        if "quality" in fit:
+            q += f"; {fit['quality'].split(':')[0]}"
         return q
     return ""
 

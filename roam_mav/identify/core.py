@@ -47,18 +47,32 @@ class Identification:
 MIN_R2 = 0.5  # a fit that explains less of the variance than this identifies nothing
 
 
-def _gate(p: F.Param) -> F.Param:
+LEVEL_RMS_M_S2 = 1.0   # the hover level alone: residual rms below this, and
+LEVEL_REL_STD = 0.05   # a relative std below this
+
+
+def _gate(p: F.Param, level: bool = False) -> F.Param:
     """A value whose fit explains less than MIN_R2 of the variance is not identified (the
-    attempted value stays in the fit, for the record)."""
+    attempted value stays in the fit, for the record). ``level``: the hover thrust and thrust
+    scale, which are a level, not a response: in a flight whose thrust varies only to cancel a
+    disturbance (an ordinary closed-loop flight) the command's variations explain nothing of
+    the vertical acceleration, yet the mean ratio of the two is the hover level; it is kept
+    when the residual is small and the relative std low, marked ``level only``."""
     r2 = p.fit.get("r2") if isinstance(p.fit, dict) else None
+    if (level and p.value is not None and r2 is not None and r2 < MIN_R2
+            and p.fit.get("rms_m_s2", math.inf) < LEVEL_RMS_M_S2 and p.std is not None
+            and p.std < LEVEL_REL_STD * abs(p.value)):
+        return F.Param(p.value, p.std, {**p.fit, "quality": "level only: the thrust command's "
+                                        f"variations do not explain the vertical acceleration (R^2 "
+                                        f"{r2} < {MIN_R2}); the level is the mean ratio"})
     if p.value is not None and (r2 is None or not math.isfinite(r2) or r2 < MIN_R2):
         return F.Param(None, None, {"reason": f"the fit explains too little (R^2 {r2} < {MIN_R2})",
                                     "attempted": p.value, "attempted_std": p.std, **p.fit})
     return p
 
 
-def _combine(items: list[F.Param]) -> F.Param:
-    items = [_gate(p) for p in items]
+def _combine(items: list[F.Param], level: bool = False) -> F.Param:
+    items = [_gate(p, level) for p in items]
     ok = [p for p in items if p.value is not None]
     if not ok:
         return items[0] if items else F.Param(None, None, {"reason": "no log"})
@@ -103,11 +117,11 @@ def identify(logs: list[FlightLog], mass_kg: float | None = None, base_mass_kg: 
         out.notes.append(f"mass not given (--mass-kg): the base preset's {m} kg is written; a log "
                          "tells thrust and drag per mass only, which is what the model uses")
 
-    def comb(get):
-        return _combine([get(r) for r in per])
+    def comb(get, level=False):
+        return _combine([get(r) for r in per], level)
 
-    sa = comb(lambda r: r["thrust"]["thrust_accel"])
-    hov = comb(lambda r: r["thrust"]["hover_thrust"])
+    sa = comb(lambda r: r["thrust"]["thrust_accel"], level=True)
+    hov = comb(lambda r: r["thrust"]["hover_thrust"], level=True)
     lag = comb(lambda r: r["thrust"]["rotor_lag"])
     if lag.value is None:  # the attitude fits' own lag, where the thrust could not tell it
         lags = [r["attitude"][ax]["rotor_lag"] for r in per for ax in ("roll", "pitch")

@@ -138,14 +138,19 @@ def prepare(log: FlightLog) -> Samples:
         m = (step_lookup(log.get("airborne"), t, 0.0) < 0.5) & (reasons == "")
         reasons[m] = "on the ground (the autopilot's landed state)"
     if len(thr):
-        m = (np.nan_to_num(u, nan=0.0) < 0.05) & (reasons == "")
+        m = np.isnan(u) & (reasons == "")
+        reasons[m] = (f"no thrust command in force (none in the last {SETPOINT_STALE_S:g} s, or "
+                      "sent outside the autopilot's offboard mode)")
+        m = (np.nan_to_num(u, nan=1.0) < 0.05) & (reasons == "")
         reasons[m] = "on the ground or idle (thrust command below 0.05)"
     gap = np.r_[False, dts > 3 * dt]
     air = reasons == ""
     k = 0
-    for i0, i1 in _runs(reasons != ""):
-        s.excluded.append({"t0": float(t[i0]), "t1": float(t[i1 - 1]), "reason": reasons[i0],
-                           "for": "all"})
+    change = np.flatnonzero(reasons[1:] != reasons[:-1]) + 1
+    for i0, i1 in zip(np.r_[0, change], np.r_[change, n], strict=True):
+        if reasons[i0]:
+            s.excluded.append({"t0": float(t[i0]), "t1": float(t[i1 - 1]), "reason": reasons[i0],
+                               "for": "all"})
     # split the airborne runs at gaps
     starts = np.flatnonzero(gap)
     for i0, i1 in _runs(air):
@@ -261,10 +266,12 @@ def fit_thrust(s: Samples, excluded: list) -> dict:
         e = float(res @ res)
         sse.append(e)
         if best is None or e < best[0]:
-            best = (e, tau, beta, cov, r2, nrmse, ul)
-    e, tau, beta, cov, r2, nrmse, ul = best
+            best = (e, tau, beta, cov, r2, nrmse, ul, X)
+    e, tau, beta, cov, r2, nrmse, ul, X = best
     sa, sa_std = float(beta[0]), float(math.sqrt(cov[0, 0]))
-    fitd = {"r2": round(r2, 5), "nrmse": round(nrmse, 5), "n": n, "u_std": round(u_std, 4),
+    rms = float(np.sqrt(np.mean((y[use] - X @ beta) ** 2)))
+    fitd = {"r2": round(r2, 5), "nrmse": round(nrmse, 5), "rms_m_s2": round(rms, 4), "n": n,
+            "u_std": round(u_std, 4),
             "accel_from": "log" if not mid else "velocity differences",
             "method": "least squares of g - a_z on u_lag cos(roll) cos(pitch)"
                       + (" and v_z" if with_vz else "")}

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from roam_mav import frames
+from roam_mav import frames, modes
 from roam_mav.analyze.extract import wire_dtype
 from roam_mav.analyze.reader import TlogError, scan
 
@@ -72,6 +72,7 @@ def read_tlog(path) -> FlightLog:
     # ---- the autopilot's source, the vehicle type and the armed flag --------------------
     hb, thb, shb = _decode(col, HEARTBEAT)
     ap_src = None
+    armed_log_t = engaged_v = None
     if hb is not None:
         cand = (hb["autopilot"] != MAV_AUTOPILOT_INVALID) & ~np.isin(hb["type"], list(NON_VEHICLE_TYPES))
         if np.any(cand):
@@ -85,10 +86,9 @@ def read_tlog(path) -> FlightLog:
                 ap, f"MAV_AUTOPILOT {ap}")
             armed_log_t = thb[mine]
             armed_v = (hb["base_mode"][mine] & ARMED_FLAG) > 0
-        else:
-            armed_log_t = None
-    else:
-        armed_log_t = None
+            kind = modes.kind_of(ap)
+            engaged_v = np.array([modes.is_engaged(kind, int(cm)) for cm in hb["custom_mode"][mine]]) \
+                if kind in modes.KINDS else None
 
     def from_ap(mid):
         rec, t, src = _decode(col, mid)
@@ -151,8 +151,18 @@ def read_tlog(path) -> FlightLog:
     if sat is not None and ap_src is not None:
         to_ap = (sat["target_system"] == (ap_src >> 8)) | (sat["target_system"] == 0)
         sat, tsat = sat[to_ap], tsat[to_ap]
+    if sat is not None and len(sat) > 1 and armed_log_t is not None and engaged_v is not None:
+        # a setpoint sent is what the vehicle flies only in its offboard mode (OFFBOARD, GUIDED):
+        # before it (the neutral stream that makes the mode available, a takeoff in the
+        # autopilot's own mode) the autopilot flies something else
+        i = np.searchsorted(armed_log_t, tsat, side="right") - 1
+        flown = (i >= 0) & engaged_v[np.clip(i, 0, None)]
+        if not np.all(flown):
+            log.notes.append(f"{int((~flown).sum())} of {len(sat)} SET_ATTITUDE_TARGET sent outside the "
+                             "autopilot's offboard mode: not what it flew, left out")
+        sat, tsat = sat[flown], tsat[flown]
     if sat is not None and len(sat) > 1:
-        rec, t, what = sat, vclock(tsat), "SET_ATTITUDE_TARGET (sent to the vehicle)"
+        rec, t, what = sat, vclock(tsat), "SET_ATTITUDE_TARGET (sent to the vehicle, in its offboard mode)"
     elif at is not None and len(at) > 1:
         rec, t, what = at, boot_s(at, tat), "ATTITUDE_TARGET (the autopilot's echo)"
     else:
