@@ -295,3 +295,22 @@ def test_identified_preset_flies_like_the_truth(flights, tmp_path):
            for name, p in (("true", true_p), ("identified", ident_p), ("shipped", "attitude"))}
     assert npe["identified"] <= 1.3 * npe["true"], npe
     assert npe["shipped"] > 5 * npe["identified"], npe
+
+
+def test_readers_on_public_logs():
+    """Each format into the one structure: NED/FRD in rad on the vehicle's clock, sources named."""
+    _shared()
+    u = read_log(LOGS / "pyulog_sample_log_small.ulg")
+    assert (u.kind, u.autopilot, u.vehicle) == ("ulog", "px4", "multirotor")
+    assert u.sources["thrust"] == "actuator_controls_0 control[3]"
+    assert len(u.get("attitude")) == 1298 and u.params["MC_ROLL_P"] == pytest.approx(6.5)
+    b = read_log(LOGS / "uav_sysid_00000002.BIN")
+    assert (b.kind, b.autopilot, b.vehicle) == ("dataflash", "ardupilot", "multirotor")
+    att = b.get("attitude")
+    assert len(att) == 152 and abs(att[:, 1:3]).max() < 0.5   # degrees in the log, rad here
+    assert b.sources["position"].startswith("XKF1") and "MOT_THST_HOVER" in b.params
+    h = read_log(LOGS / "uav_sysid_00000002_head256k.BIN")
+    assert 0 < len(h.get("attitude")) < len(att)              # truncated: read up to its end
+    t = read_log(LOGS / "lucagemma_masterthesis_crlf.tlog")
+    assert any(n.startswith("damaged:") for n in t.notes) and t.has("attitude")
+    assert t.sources["thrust"] == "VFR_HUD throttle (whole percent)"
