@@ -314,3 +314,11 @@ def test_readers_on_public_logs():
     t = read_log(LOGS / "lucagemma_masterthesis_crlf.tlog")
     assert any(n.startswith("damaged:") for n in t.notes) and t.has("attitude")
     assert t.sources["thrust"] == "VFR_HUD throttle (whole percent)"
+
+
+def test_plots_without_matplotlib_is_one_line(monkeypatch, tmp_path, capsys):
+    import roam_mav.extras as extras
+
+    monkeypatch.setattr(extras, "installed", lambda m: m != "matplotlib")
+    assert main([str(tmp_path / "any.tlog"), "--plots", str(tmp_path / "p")]) == 2
+    _one_line(capsys, "--plots", "roam-mav[plots]")

@@ -178,6 +178,11 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     if args.mass_kg is not None and not (args.mass_kg > 0 and math.isfinite(args.mass_kg)):
         return _err(f"--mass-kg {args.mass_kg}: must be a positive mass in kg")
+    if args.plots:
+        from roam_mav.extras import install_hint, installed
+
+        if not installed("matplotlib"):
+            return _err(f"--plots needs matplotlib, which is not installed: {install_hint('matplotlib')}")
     logs = []
     for p in args.logs:
         try:
