@@ -58,7 +58,9 @@ def manoeuvre(t: float) -> tuple[float, float, float, float]:
         return 0.0
     roll = doublet(2.0, 0.4, 0.15) + doublet(4.0, 0.25, 0.1)
     pitch = doublet(6.0, 0.4, 0.15) + doublet(8.0, 0.25, 0.1)
-    yaw = doublet(10.0, 1.0, 0.3)
+    # 0.1 rad: a 0.3 rad yaw doublet saturates the yaw torque (rotor drag: 0.05 N m), and the
+    # saturated response reads as a slower loop (rate tau +35 % on the default airframe)
+    yaw = doublet(10.0, 1.0, 0.1)
     thrust = doublet(13.0, 0.5, 0.06) + doublet(15.0, 0.3, 0.08)
     return roll, pitch, yaw, thrust
 

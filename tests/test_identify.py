@@ -53,9 +53,9 @@ def test_sitl_truth_recovered(flights, kind):
         assert _rel(P["mpc.attitude_loop.rate_tau_s"]["value"][i], tr["rate_tau_s"][i]) < 0.15
         assert _rel(P["mpc.attitude_loop.attitude_p"]["value"][i], tr["attitude_p"][i]) < 0.25
         assert P["mpc.attitude_loop.rate_tau_s"]["fit"][i]["r2"] > 0.99
-    # yaw: the SITL's yaw rate loop has a strong integrator the model leaves out (measured
-    # 36-74 % off in tau): only within a factor of two
-    assert 0.5 < P["mpc.attitude_loop.rate_tau_s"]["value"][2] / tr["rate_tau_s"][2] < 2.0
+    # yaw (measured: tau within 6.3 %, P within 20 %)
+    assert _rel(P["mpc.attitude_loop.rate_tau_s"]["value"][2], tr["rate_tau_s"][2]) < 0.15
+    assert _rel(P["mpc.attitude_loop.attitude_p"]["value"][2], tr["attitude_p"][2]) < 0.25
     lag = P["mpc.attitude_loop.rotor_lag_s"]["value"]
     assert 0.0 < lag <= 0.03
     # the manoeuvre holds position: too little speed for the drag, and it says so
