@@ -45,6 +45,7 @@ class Identification:
 
 
 MIN_R2 = 0.5  # a fit that explains less of the variance than this identifies nothing
+MAX_REL_STD = 0.5  # nor one whose std exceeds this fraction of its value
 
 
 LEVEL_RMS_M_S2 = 1.0   # the hover level alone: residual rms below this, and
@@ -65,6 +66,11 @@ def _gate(p: F.Param, level: bool = False) -> F.Param:
         return F.Param(p.value, p.std, {**p.fit, "quality": "level only: the thrust command's "
                                         f"variations do not explain the vertical acceleration (R^2 "
                                         f"{r2} < {MIN_R2}); the level is the mean ratio"})
+    if (p.value is not None and p.std is not None and math.isfinite(p.std)
+            and p.std > MAX_REL_STD * abs(p.value) and (r2 is not None and r2 >= MIN_R2)):
+        return F.Param(None, None, {"reason": f"too uncertain (std {p.std:.3g} over "
+                                    f"{MAX_REL_STD:g} of the value)", "attempted": p.value,
+                                    "attempted_std": p.std, **p.fit})
     if p.value is not None and (r2 is None or not math.isfinite(r2) or r2 < MIN_R2):
         return F.Param(None, None, {"reason": f"the fit explains too little (R^2 {r2} < {MIN_R2})",
                                     "attempted": p.value, "attempted_std": p.std, **p.fit})
