@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -10,6 +11,19 @@ import pytest
 import roam_mav  # noqa: F401  (sets MAVLINK20 before any test imports pymavlink)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+# the public flight logs nobody here wrote (../shared/logs beside the repository, or
+# $ROAM_MAV_PUBLIC_LOGS): every log reader is tested on them; never committed
+PUBLIC_LOGS = Path(os.environ.get("ROAM_MAV_PUBLIC_LOGS")
+                   or Path(__file__).resolve().parent.parent.parent / "shared" / "logs")
+
+
+def public_logs() -> list[Path]:
+    """The public logs (their README left out), or a skip that says where they were looked for."""
+    if not PUBLIC_LOGS.is_dir():
+        pytest.skip(f"the public logs are not here ({PUBLIC_LOGS}: ../shared/logs beside the "
+                    "repository, or $ROAM_MAV_PUBLIC_LOGS)")
+    return sorted(p for p in PUBLIC_LOGS.iterdir() if p.is_file() and p.name != "README.md")
 
 
 @pytest.fixture

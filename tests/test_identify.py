@@ -17,14 +17,14 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from conftest import PUBLIC_LOGS as LOGS  # noqa: E402
+from conftest import public_logs  # noqa: E402
 from identify_flights import airframe, fly_manoeuvre, truth  # noqa: E402
 
 from roam_mav.config import load_config  # noqa: E402
 from roam_mav.identify import identify  # noqa: E402
 from roam_mav.identify.cli import main, preset_text  # noqa: E402
 from roam_mav.logs import LogError, read_log  # noqa: E402
-
-LOGS = Path(__file__).resolve().parent.parent.parent / "shared" / "logs"
 
 
 def _rel(a, b):
@@ -203,9 +203,7 @@ def test_bad_input_one_line(tmp_path, capsys):
 
 
 def _shared():
-    if not LOGS.is_dir():
-        pytest.skip(f"the public logs are not here ({LOGS}: ../shared/logs beside the repository)")
-    return sorted(p for p in LOGS.iterdir() if p.is_file() and p.name != "README.md")
+    return public_logs()
 
 
 EXPECT_REFUSED = {
