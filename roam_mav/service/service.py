@@ -32,14 +32,13 @@ from ..config import RoamConfig
 from ..configio import ConfigError
 from ..controller import Controller
 from ..frames import enu_to_ned
-from ..metrics import PathDistance
-from ..telemetry import QP_STATUS_OF_SOURCE as QP_CODES
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .bridge import SetpointBridge
 from .config import ServiceConfig
 from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
+from .internals import Internals
 from .link import Link, load_signing_key, mavlink
 from .mission import anchored, make_mission
 from .sdnotify import Notifier
@@ -53,13 +52,6 @@ log = logging.getLogger("roam_mav.service")
 MAV_STATE = {Phase.IDLE: mavlink.MAV_STATE_STANDBY, Phase.PRIMING: mavlink.MAV_STATE_STANDBY,
              Phase.ENGAGED: mavlink.MAV_STATE_ACTIVE, Phase.OVERRIDE: mavlink.MAV_STATE_STANDBY,
              Phase.STALE: mavlink.MAV_STATE_CRITICAL, Phase.STOPPED: mavlink.MAV_STATE_POWEROFF}
-NPE_WINDOW_S = (3.0, 1.0)  # live NPE: the reference polyline from t - 3 s to t + 1 s
-NPE_EVERY = 5              # live NPE every 5th telemetry step
-B_REF, B_DLIN, B_DANG = tm.REF_NED.encode(), tm.DHAT_LIN.encode(), tm.DHAT_ANG.encode()
-B_STEP, B_SOLVE, B_ITERS = tm.STEP_US.encode(), tm.SOLVE_US.encode(), tm.ITERS.encode()
-B_WS, B_QP, B_FS, B_NPE = (tm.WARM_START.encode(), tm.QP_STATUS.encode(), tm.FAILSAFE.encode(),
-                           tm.NPE.encode())
-B_DELAY = tm.DELAY.encode()
 
 
 class CommandQueue:
@@ -185,9 +177,8 @@ class Service:
         self.engage_anchor = None
         self.consecutive_errors = 0
         self.step_k = 0
-        self.npe_k = 0
+        self.internals = Internals(self.ts)  # the step's telemetry (internals.py)
         self.bridge.reset()
-        self.last_npe = float("nan")
         self.last_latency_us = 0.0
         # control timing: the last control step (wall, state time s, mission time) and coasting
         self.last_ctrl_wall = None
@@ -204,7 +195,6 @@ class Service:
         self.next_rate_check = self.t_start + 5.0
         self.next_status = self.t_start + (scfg.logging.status_every_s or 1e12)
         self.next_summary = self.t_start + scfg.logging.summary_every_s
-        self.ref_hist: deque = deque()
         self.tlog: TlogWriter | None = None
         self.tlog_paths: list[str] = []
         self._open_tlog()
@@ -330,8 +320,7 @@ class Service:
         self.ctrl.reset(x)
         self.delay.reset()
         self.bridge.reset()
-        self.npe_k = NPE_EVERY - 1
-        self.ref_hist.clear()
+        self.internals.reset()
         self.consecutive_errors = 0
         self.engaged_since = t_s
         self.last_ctrl_wall = None
@@ -569,11 +558,8 @@ class Service:
         self.counters["setpoints"] += 1
 
     def send_internals(self, out, source: str, x: np.ndarray, t: float, t_s: float) -> None:
+        """The step's internals telemetry (internals.py), on this link."""
         link = self.link
-        t_us = int(t_s * 1e6)
-        t_ms = int(t_s * 1000) & 0xFFFFFFFF
-        ref_enu = out.reference_now[:3]
-        rn = enu_to_ned(ref_enu)
         fast = link.fast
         if fast is not None:  # unsigned link: frames built directly (a tenth of the cost)
             def nv(ms, name, value):
@@ -584,32 +570,9 @@ class Service:
         else:
             nv = link.mav.named_value_float_send
             dv = link.mav.debug_vect_send
-        dv(B_REF, t_us, rn[0], rn[1], rn[2])
-        if out.d_hat is not None:
-            d = out.d_hat
-            dv(B_DLIN, t_us, d[0], d[1], d[2])
-            dv(B_DANG, t_us, d[3], d[4], d[5])
-        qp = out.qp
-        nv(t_ms, B_STEP, float(self.last_latency_us))
-        nv(t_ms, B_SOLVE, float(qp.solve_time_s * 1e6))
-        nv(t_ms, B_ITERS, float(qp.iterations))
-        nv(t_ms, B_WS, float(tm.WARM_START_CODES.get(out.warm_source, 0)))
-        nv(t_ms, B_QP, float(QP_CODES.get(source, 2)))
-        nv(t_ms, B_FS, float(tm.FAILSAFE_CODES[self.phase]))
-        # live nearest-point error against the reference polyline around now (10 Hz)
-        self.ref_hist.append(ref_enu)
-        while len(self.ref_hist) > int(NPE_WINDOW_S[0] / self.ts) + 1:
-            self.ref_hist.popleft()
-        self.npe_k += 1
-        if self.npe_k >= NPE_EVERY:
-            self.npe_k = 0
-            nv(t_ms, B_DELAY, float(self.delay.loop_s * 1000.0) if self.delay.loop_s is not None
-               else -1.0)
-            ahead = self.ctrl.path.eval(t + self.ts * np.arange(1, int(NPE_WINDOW_S[1] / self.ts) + 1))[0]
-            verts = np.vstack([np.array(self.ref_hist), ahead])
-            # the one definition (roam_mav.metrics), as reproduce and analyze compute it
-            self.last_npe = float(PathDistance(verts)(x[:3])[0])
-            nv(t_ms, B_NPE, float(self.last_npe))
+        self.internals.send(out, source, x, t, t_s, latency_us=self.last_latency_us,
+                            phase=self.phase, loop_delay_s=self.delay.loop_s, path=self.ctrl.path,
+                            nv=nv, dv=dv)
 
     # -- periodic ----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -661,7 +624,7 @@ class Service:
         loop = self.delay.loop_s
         sc = self.state.counters
         return (f"status {self.phase} mode {self.ap_mode} {'armed' if self.ap_armed else 'disarmed'} "
-                f"setpoints {self.counters['setpoints']} {lat_s} npe {self.last_npe:.3f} m "
+                f"setpoints {self.counters['setpoints']} {lat_s} npe {self.internals.last_npe:.3f} m "
                 f"delay {'-' if loop is None else f'{loop * 1000:.0f} ms'} "
                 f"coasted {self.counters['coasted']} foreign {c['foreign']} "
                 f"bad {c['bad_data']} unsigned {c['unsigned_dropped']} "
