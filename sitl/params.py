@@ -27,8 +27,14 @@ PARAMS = {
     "COM_DISARM_PRFLT": ("autopilot", "disarm_preflight_s", REAL32, None, None),
     "MPC_LAND_SPEED": ("position_loop", "land_speed_m_s", REAL32, None, None),
     "MAV_SYS_ID": ("autopilot", "system_id", INT32, None, None),
+    # the true inner loop and thrust map, read-only (set them in the SITL config: the inner loop
+    # takes its gains at start): what the service and `identify` compare their models with
+    "MC_ROLL_P": ("inner_loop", "attitude_p[0]", REAL32, None, None),
+    "MC_PITCH_P": ("inner_loop", "attitude_p[1]", REAL32, None, None),
+    "MC_YAW_P": ("inner_loop", "attitude_p[2]", REAL32, None, None),
+    "MPC_THR_HOVER": ("vehicle", "hover_thrust_norm", REAL32, None, None),
 }
-READ_ONLY = {"MAV_SYS_ID"}
+READ_ONLY = {"MAV_SYS_ID", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MPC_THR_HOVER"}
 NAMES = list(PARAMS)
 
 
@@ -46,7 +52,10 @@ def decode(raw: float, ptype: int):
 
 def get(cfg, name: str):
     sec, fld, ptype, to_p, _ = PARAMS[name]
+    fld, _, idx = fld.partition("[")
     v = getattr(getattr(cfg, sec), fld)
+    if idx:
+        v = v[int(idx.rstrip("]"))]
     return to_p(v) if to_p else v, ptype
 
 

@@ -374,8 +374,12 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     values = {}
     c.handlers["PARAM_VALUE"] = lambda m: values.__setitem__(m.param_id, m)
     c.mav.param_request_list_send(1, 1)
-    c.wait(lambda: len(values) == 7, 3, "7 PARAM_VALUEs")
+    c.wait(lambda: len(values) == 11, 3, "11 PARAM_VALUEs")
     assert values["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
+    # the true inner loop and hover thrust, read-only (issue 12: compared with the models)
+    assert values["MC_ROLL_P"].param_value == pytest.approx(6.5)
+    assert values["MC_YAW_P"].param_value == pytest.approx(2.8)
+    assert values["MPC_THR_HOVER"].param_value == pytest.approx(0.65 * 9.81 / 12.75, rel=1e-6)
     as_int = struct.unpack("<i", struct.pack("<f", values["COM_OBL_RC_ACT"].param_value))[0]
     assert as_int == 5 and values["COM_OBL_RC_ACT"].param_type == 6      # Hold, INT32 byte-wise
     values.clear()
@@ -385,7 +389,9 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     c.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 0.3, 9)
     c.mav.param_set_send(1, 1, b"COM_OBL_RC_ACT", struct.unpack("<f", struct.pack("<i", 4))[0], 6)
     c.mav.param_set_send(1, 1, b"NO_SUCH_PARAM", 1.0, 9)                 # ignored, as PX4
-    c.wait(lambda: {"COM_OF_LOSS_T", "COM_OBL_RC_ACT"} <= set(values), 3, "PARAM_VALUEs")
+    c.mav.param_set_send(1, 1, b"MC_ROLL_P", 3.0, 9)                     # read-only: unchanged
+    c.wait(lambda: {"COM_OF_LOSS_T", "COM_OBL_RC_ACT", "MC_ROLL_P"} <= set(values), 3, "PARAM_VALUEs")
+    assert values["MC_ROLL_P"].param_value == pytest.approx(6.5)
     assert values["COM_OF_LOSS_T"].param_value == pytest.approx(0.3)
     assert c.command(400, 1).result == ACCEPTED
     stream(c, 110)
