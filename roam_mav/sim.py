@@ -132,10 +132,10 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     sources, warm_sources = [], []
     x = np.array(cfg.sim.initial_state, float)
     im = ctrl.input_model  # roam_mav.inputs: what the rotors are asked for an input
-    loop = cfg.mpc.attitude_loop if im.kind == "attitude" else None
+    attitude = im.kind == "attitude"  # its torques are state feedback: every sub-step
     u_asked = None
     # the rotors' lag (attitude input: mpc.attitude_loop.rotor_lag_s; 0: they follow at once)
-    lag = loop.rotor_lag_s if loop is not None else 0.0
+    lag = im.rotor_lag_s
     lag_a = 1.0 - math.exp(-h / lag) if lag > 0 else 0.0
     act = np.array([params.hover_thrust, 0.0, 0.0, 0.0])
     ctrl.reset(x)
@@ -176,14 +176,14 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
             while pending and pending[0][0] <= k + 1e-9:
                 u_cmd = pending.pop(0)[1]
             u_now = u_cmd
-        U[k] = np.clip(u_now, u_lo, u_hi) if loop is None else u_now
+        U[k] = u_now if attitude else np.clip(u_now, u_lo, u_hi)
         for i in range(sub):
             if link is not None and pending and pending[0][0] <= k + i / sub + 1e-9:
                 while pending and pending[0][0] <= k + i / sub + 1e-9:  # arrives mid-period
                     u_now = u_cmd = pending.pop(0)[1]
             # what the rotors are asked for (the attitude loop's torques are state feedback:
             # each sub-step); the torque model's input is only clipped, once per input
-            if loop is not None or i == 0 or u_now is not u_asked:
+            if attitude or i == 0 or u_now is not u_asked:
                 u = im.plant_wrench(x, u_now, params, u_lo, u_hi)
                 u_asked = u_now
             if lag_a:  # the rotors follow the thrust and torques asked of them to first order

@@ -230,40 +230,23 @@ def test_signed_mavlink2_frames(tmp_path):
     assert fa.series.pos[:, 0] == pytest.approx([0.1 * k for k in range(20)], abs=1e-6)
 
 
-def test_ardupilot_guided_counts_as_engaged(tmp_path):
+@pytest.mark.parametrize("mode_id, name", [(4, "GUIDED"), (20, "GUIDED_NOGPS")])
+def test_ardupilot_guided_modes_count_as_engaged(tmp_path, mode_id, name):
+    """Defect 2 (issue 11): an ArduPilot tlog without our internals (no RM_FS) flown in
+    GUIDED_NOGPS, the mode the service asks ArduPilot for, had no engaged samples."""
     ml = mavutil.mavlink
-    fl = FlightLog(tmp_path, prefix="apm")
+    fl = FlightLog(tmp_path, prefix=f"apm{mode_id}")
     for k in range(30):
         t = 0.1 * k
-        mode = 4 if 10 <= k < 20 else 5  # copter GUIDED / LOITER
+        mode = mode_id if 10 <= k < 20 else 5  # copter GUIDED or GUIDED_NOGPS / LOITER
         if k % 5 == 0:
             fl._put(t, ml.MAVLink_heartbeat_message(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                                     ARMED, mode, ml.MAV_STATE_ACTIVE, 3), fl.ap)
-        fl.lpn(t + 0.001, (0.0, 0.2 if mode == 4 else 3.0, -1.0))
-        fl.debug_vect(t + 0.002, tm.REF_NED, (0.1 * k, 0.0, -1.0))
-    fa = analyze_tlog(fl.close())
-    assert [e["text"] for e in fa.events if e["type"] == "mode"] == ["LOITER", "LOITER -> GUIDED",
-                                                                     "GUIDED -> LOITER"]
-    assert fa.engaged_samples == 10
-    assert fa.npe_avg_m == pytest.approx(0.2, abs=1e-6)
-
-
-def test_ardupilot_guided_nogps_counts_as_engaged(tmp_path):
-    """Defect 2: an ArduPilot tlog without our internals (no RM_FS) flown in GUIDED_NOGPS, the
-    mode the service asks ArduPilot for, had no engaged samples."""
-    ml = mavutil.mavlink
-    fl = FlightLog(tmp_path, prefix="nogps")
-    for k in range(30):
-        t = 0.1 * k
-        mode = 20 if 10 <= k < 20 else 5  # copter GUIDED_NOGPS / LOITER
-        if k % 5 == 0:
-            fl._put(t, ml.MAVLink_heartbeat_message(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
-                                                    ARMED, mode, ml.MAV_STATE_ACTIVE, 3), fl.ap)
-        fl.lpn(t + 0.001, (0.0, 0.2 if mode == 20 else 3.0, -1.0))
+        fl.lpn(t + 0.001, (0.0, 0.2 if mode == mode_id else 3.0, -1.0))
         fl.debug_vect(t + 0.002, tm.REF_NED, (0.1 * k, 0.0, -1.0))
     fa = analyze_tlog(fl.close())
     assert [e["text"] for e in fa.events if e["type"] == "mode"] == [
-        "LOITER", "LOITER -> GUIDED_NOGPS", "GUIDED_NOGPS -> LOITER"]
+        "LOITER", f"LOITER -> {name}", f"{name} -> LOITER"]
     assert fa.engaged_samples == 10
     assert fa.npe_avg_m == pytest.approx(0.2, abs=1e-6)
 

@@ -140,7 +140,6 @@ class Service:
         # the controller's output -> the autopilot's setpoint (bridge.py, without sockets)
         self.bridge = SetpointBridge(cfg, scfg.setpoint, self.ctrl, src)
         self.attitude_input = self.bridge.attitude_input
-        self.builder = self.bridge.builder
         self._warm = None  # the QP warm-up generator, created once the state input exists
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
@@ -414,7 +413,7 @@ class Service:
             self.engage(x, t_s, kind)
         self.announce()
         if act == NEUTRAL:
-            self.send_setpoint(self.builder.neutral(float(x[11])), t_rx, None, t_s)
+            self.send_setpoint(self.bridge.neutral(float(x[11])), t_rx, None, t_s)
             self.last_ctrl_wall = t_rx
             self.coasted = 0
             return
@@ -516,7 +515,7 @@ class Service:
             return
         if ph == Phase.PRIMING:
             if not self.eng.in_mode:
-                self.send_setpoint(self.builder.neutral(float(x[11])), now, None,
+                self.send_setpoint(self.bridge.neutral(float(x[11])), now, None,
                                    self.state.t_s + self.coasted * self.ts)
                 self.counters["coasted_neutral"] += 1
             return
