@@ -89,11 +89,15 @@ class AttitudeLoopConfig:
                                           "the yaw of the attitude setpoint", length=3, positive=True)
     rate_tau_s: tuple[float, ...] = field((0.07, 0.07, 0.1), doc="response time of the closed "
                                           "rate loop roll, pitch, yaw", length=3, positive=True)
-    rotor_lag_s: float = field(0.0, doc="first-order lag of the rotors' thrust (ESC and motor), "
-                               "which the 12-state model leaves out: the controller compensates "
-                               "it as that much more loop delay (a first-order lag delays a slow "
-                               "signal by its time constant), and the in-process simulation "
-                               "flies it", min=0.0, max=0.2)
+    rotor_lag_s: float = field(0.0, doc="first-order lag of the rotors' thrust and torques "
+                               "(ESC and motor), compensated as rotor_model says; the in-process "
+                               "simulation flies it", min=0.0, max=0.2)
+    rotor_model: str = field("delay", doc="how the controller compensates rotor_lag_s: delay, "
+                             "as that much more loop delay (a first-order lag delays a slow "
+                             "signal by its time constant); state, as four more states of the "
+                             "MPC's model (thrust and torques following the attitude loop's "
+                             "command to first order), which the controller tracks from the "
+                             "inputs it sent", choices=("delay", "state"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -276,9 +280,10 @@ class RoamConfig:
         if self.mpc.input_model == "torque":  # the attitude loop's keys leave this QP be
             skip += ("input_model", "attitude_loop")
         mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in skip}
-        if "attitude_loop" in mpc:  # the rotors' lag is compensated as delay, not in the QP
+        if "attitude_loop" in mpc and mpc["attitude_loop"]["rotor_model"] == "delay":
+            # the rotors' lag is then compensated as delay, not in the QP
             mpc["attitude_loop"] = {k: v for k, v in mpc["attitude_loop"].items()
-                                    if k != "rotor_lag_s"}
+                                    if k not in ("rotor_lag_s", "rotor_model")}
         blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": mpc}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -119,8 +119,9 @@ class Controller:
         self.ref_now = np.zeros(12)
         self.feed_linear_only = ccfg.disturbance_feed == "linear"
         self.input_model = self.mpc.input_model  # roam_mav.inputs: what the inputs are
-        # the rotors' lag, compensated with the loop delay (attitude input: mpc.attitude_loop)
-        self.rotor_lag_s = self.input_model.rotor_lag_s
+        # the rotors' lag compensated as more loop delay (attitude input, mpc.attitude_loop:
+        # rotor_model = "delay"; with "state" the model has rotor states instead, rotors_now)
+        self.rotor_lag_s = self.input_model.lag_as_delay_s
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
             raise ConfigError("warm_start", f"unknown warm start {self.warm_mode!r}")
@@ -160,6 +161,10 @@ class Controller:
         self.delay_frac = 0.0
         self.gaps = 0           # steps that followed more than one period
         self.resyncs = 0        # gaps too long to predict across
+        # a model with rotor states: their estimate at the last step's sample time (t_prev)
+        # and the state measured then
+        self.w: np.ndarray | None = None
+        self._x_last: np.ndarray | None = None
 
     def input_at(self, tau: float) -> np.ndarray:
         """The input (deviation from trim) acting at time ``tau``: the last one given that
@@ -198,9 +203,12 @@ class Controller:
         if self.t_prev is None:
             return obs.update(x, self.u_prev, model)
         ts = self.ts
+        w = self.w if model.rotor_states else None  # the rotor states at t_prev
         n = int(round((t - self.t_prev) / ts))
         if n <= 1:
-            return obs.update(x, self.acting(self.t_prev), model)
+            if w is None:
+                return obs.update(x, self.acting(self.t_prev), model)
+            return obs.update(x, self.acting(self.t_prev), model, (), w)
         self.gaps += 1
         if n > self.max_gap_periods:
             self.resyncs += 1
@@ -208,7 +216,25 @@ class Controller:
             return None if obs.name == "none" else obs.estimate
         t0 = self.t_prev
         gap = [self.acting(t0 + j * ts) for j in range(n - 1)]
-        return obs.update(x, self.acting(t0 + (n - 1) * ts), model, gap)
+        if w is None:
+            return obs.update(x, self.acting(t0 + (n - 1) * ts), model, gap)
+        return obs.update(x, self.acting(t0 + (n - 1) * ts), model, gap, w)
+
+    def rotors_now(self, t: float, x: np.ndarray, model, d) -> np.ndarray:
+        """The rotor states (4, deviations from trim) at ``t``: the previous step's estimate
+        carried across the periods since with the inputs that acted and the state measured
+        then (the rotors' command is the attitude loop's, state feedback); at the first step
+        and after a gap too long to predict across, settled on the command now. They are never
+        measured: the model's rotor lag is all there is to them."""
+        tp = self.t_prev
+        n = 0 if tp is None or self.w is None else max(1, int(round((t - tp) / self.ts)))
+        if not 1 <= n <= self.max_gap_periods:
+            return model.rotor_command(x, self.acting(t))
+        z = np.concatenate([self._x_last, self.w])
+        Ed = model.Ea @ d if d is not None else 0.0
+        for j in range(n):
+            z = model.Aa @ z + model.Ba @ self.acting(tp + j * self.ts) + Ed
+        return z[NX:]
 
     @property
     def path(self) -> Path:
@@ -357,19 +383,38 @@ class Controller:
         prob = self.mpc.problem_for_yaw(self.linearization_yaw(x, W))
         self.delay_frac = frac_before
         d_hat = self._observe(t, x, self._obs_model or prob.model)
-        self.delay_frac = frac
         d_fed = d_hat
         if d_hat is not None and self.feed_linear_only:
             d_fed = d_hat.copy()
             d_fed[3:] = 0.0
-        self._obs_model = prob.model
+        m = prob.model
+        Wq = W  # the reference the QP is given
+        if m.rotor_states:  # (across the periods since, with the delay's split of then)
+            w = self.rotors_now(t, x, m, d_fed)
+            if not all_finite(w):
+                raise ValueError(f"the rotor states estimated are not finite: {w!r}")
+            self.w, self._x_last = w, x
+        self.delay_frac = frac
+        self._obs_model = m
         self.t_prev = t
         xs = x
-        if lead:
+        if m.rotor_states:
+            # the 16 states carried across the delay, as below for the 12
+            Ed = m.Ea @ d_fed if d_fed is not None else 0.0
+            z = np.concatenate([x, w])
+            for j in range(nd):
+                z = m.Aa @ z + m.Ba @ self.acting(t + j * ts) + Ed
+            if frac:
+                u_old = self.input_at(t + (nd - 1) * ts)
+                z = z + frac * (m.Aa @ z + m.Ba @ u_old + Ed - z)
+            if not all_finite(z):
+                raise ValueError(f"the state predicted across the delay is not finite: {z!r}")
+            xs = z[:NX]
+            Wq = prob.reference_for_rotors(W, z[NX:])
+        elif lead:
             # the state when this step's input takes effect: x propagated with the inputs
             # that act until then (already sent) and the disturbance estimate; the last
             # fraction of a period by linear interpolation, with the input then acting
-            m = prob.model
             Ed = m.E @ d_fed if d_fed is not None else 0.0
             xs = x.copy()
             for j in range(nd):
@@ -379,9 +424,9 @@ class Controller:
                 xs = xs + frac * (m.A @ xs + m.B @ u_old + Ed - xs)
             if not all_finite(xs):
                 raise ValueError(f"the state predicted across the delay is not finite: {xs!r}")
-        warm, source, t_inf = self._warm(prob, xs, W, d_fed)
+        warm, source, t_inf = self._warm(prob, xs, Wq, d_fed)
         tl = None if deadline is None else deadline - time.perf_counter() - self.RESERVE_S
-        sol = self.mpc.solve(prob, xs, W, d_fed, self.u_prev, warm, self.plan,
+        sol = self.mpc.solve(prob, xs, Wq, d_fed, self.u_prev, warm, self.plan,
                              self.dual if self._uses_duals else None, tl)
         self.u_prev = sol.u
         self.plan = sol.U

@@ -7,7 +7,7 @@
 
 Each gives its input names and units, the linear model the MPC plans with, the check of the
 MPC's bounds against the vehicle (at load, naming both keys), the thrust and torques the
-in-process plant's rotors are asked for, and the rotors' lag that the controller compensates.
+in-process plant's rotors are asked for, and the rotors' lag (as more delay or as states).
 ``AttitudeInput.setpoint`` turns a plan into the setpoint to send: a library user flying the
 controller on another simulator needs only that (README, "The controller as a library").
 
@@ -50,7 +50,14 @@ class InputModel:
 
     @property
     def rotor_lag_s(self) -> float:
-        """The rotors' lag the controller compensates as loop delay (0: none modelled)."""
+        """The rotors' first-order lag (0: they follow at once): what the in-process plant
+        flies."""
+        return 0.0
+
+    @property
+    def lag_as_delay_s(self) -> float:
+        """The part of the rotors' lag the controller compensates as more loop delay (0 when
+        it is modelled as states, or not at all)."""
         return 0.0
 
     def linearize(self, params: Params, yaw: float) -> LinearModel:
@@ -118,8 +125,13 @@ class AttitudeInput(InputModel):
     def rotor_lag_s(self) -> float:
         return self.loop.rotor_lag_s
 
+    @property
+    def lag_as_delay_s(self) -> float:
+        return self.loop.rotor_lag_s if self.loop.rotor_model == "delay" else 0.0
+
     def linearize(self, params: Params, yaw: float) -> LinearModel:
-        return linearize(params, yaw, self.ts, self.loop)
+        lag = self.loop.rotor_lag_s if self.loop.rotor_model == "state" else 0.0
+        return linearize(params, yaw, self.ts, self.loop, lag)
 
     def plant_wrench(self, x, u, params, lo, hi):
         out = np.empty(4)

@@ -49,8 +49,10 @@ def all_finite(v):
 
 
 # AST-SMO workspace rows (observers.AstSmo): [A B E] on the acceleration rows, the
-# coefficients, the state; 22 columns
+# coefficients, the state; SMO_COLS columns: A (12), B (up to 8: the 4 inputs, then a model's
+# 4 rotor states, taken as inputs), E (6) from column SMO_E
 SMO_ABE, SMO_COEF, SMO_D, SMO_XI, SMO_RES, SMO_S, SMO_XPREV, SMO_ROWS = 0, 6, 15, 16, 17, 18, 19, 20
+SMO_E, SMO_COLS = 20, 26
 
 
 @_jit
@@ -58,7 +60,8 @@ def ast_smo_update(x, u_prev, ws, ts, alpha, scale, d_out):
     """One AST-SMO step (see ``observers.AstSmo``): the new estimate into ``d_out`` and the
     workspace ``ws`` (SMO_ROWS x 22) updated in place.
 
-    ``ws`` rows: 0-5 [A B E] on the acceleration rows (6 x 22); 6-14 (first 6 columns) a,
+    ``ws`` rows: 0-5 [A B E] on the acceleration rows (6 x SMO_COLS: B from column 12, one
+    column per entry of ``u_prev``, E from SMO_E); 6-14 (first 6 columns) a,
     Lambda, Lambda / Ts, k1_base Ts, k1_base gamma Ts, k2 Ts, d_max, xi_max and 1 / Ts; then
     d_hat, xi, the filtered residual, s (6 each) and x(k-1) (12).
 
@@ -76,10 +79,10 @@ def ast_smo_update(x, u_prev, ws, ts, alpha, scale, d_out):
         v = 0.0
         for j in range(12):
             v += ws[i, j] * x_prev[j]
-        for j in range(4):
+        for j in range(u_prev.shape[0]):
             v += ws[i, 12 + j] * u_prev[j]
         for j in range(6):
-            v += ws[i, 16 + j] * d_hat[j]
+            v += ws[i, SMO_E + j] * d_hat[j]
         e = (x[3 + i] - v) / scale
         if alpha < 1.0:
             res_f[i] += alpha * (e * inv_ts - res_f[i])
@@ -261,7 +264,7 @@ def warm_up() -> None:
         return
     x, u, d = np.zeros(12), np.zeros(4), np.zeros(6)
     all_finite(x)
-    ast_smo_update(x, u, np.zeros((SMO_ROWS, 22)), 0.02, 1.0, 1.0, d)
+    ast_smo_update(x, u, np.zeros((SMO_ROWS, SMO_COLS)), 0.02, 1.0, 1.0, d)
     idx, vals = gradient_layout(np.ones((4, 34)), 12, 22)
     data = np.concatenate([np.zeros(4 + 16), vals])
     W = np.zeros((1, 12))

@@ -126,9 +126,18 @@ def hover_point(p: Params, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
     return x, np.array([p.hover_thrust, 0.0, 0.0, 0.0])
 
 
+NW = 4  # rotor states: thrust and the three torques, deviations from hover trim
+
+
 @dataclass(frozen=True)
 class LinearModel:
-    """Continuous (Ac, Bc, Ec) and ZOH-discretized (A, B, E) model about hover at ``yaw``."""
+    """Continuous (Ac, Bc, Ec) and ZOH-discretized (A, B, E) model about hover at ``yaw``.
+
+    With rotor states (``Aa`` not None): the same 12 states plus the thrust and torques the
+    rotors give, w (4: N deviation from trim, N m), each following the command of the
+    (attitude-loop) input to first order; ``Aa`` (16 x 16), ``Ba`` (16 x 4), ``Ea`` (16 x 6)
+    discretize it. ``A``, ``B``, ``E`` stay the 12-state model with rotors that follow at
+    once (what the observer differences against)."""
     Ac: np.ndarray
     Bc: np.ndarray
     Ec: np.ndarray
@@ -138,6 +147,19 @@ class LinearModel:
     ts: float
     yaw: float
     u_trim: np.ndarray
+    Aa: np.ndarray | None = None
+    Ba: np.ndarray | None = None
+    Ea: np.ndarray | None = None
+    Cx: np.ndarray | None = None  # (4 x 12) the rotors' command from the state ...
+    Cu: np.ndarray | None = None  # (4 x 4) ... and from the input: w_cmd = Cx x + Cu u
+
+    @property
+    def rotor_states(self) -> bool:
+        return self.Aa is not None
+
+    def rotor_command(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The thrust and torques (4, deviations) the rotors are asked for: where w settles."""
+        return self.Cx @ x + self.Cu @ u
 
 
 def discretize(Ac: np.ndarray, Bc: np.ndarray, Ec: np.ndarray, ts: float):
@@ -176,19 +198,39 @@ def attitude_loop_map(p: Params, loop) -> tuple[np.ndarray, np.ndarray]:
     return Kx, Ku
 
 
-def linearize(p: Params, yaw: float, ts: float, attitude_loop=None) -> LinearModel:
+def linearize(p: Params, yaw: float, ts: float, attitude_loop=None,
+              rotor_lag_s: float = 0.0) -> LinearModel:
     """The model about hover at ``yaw``; with ``attitude_loop`` (an AttitudeLoopConfig) the
     inputs are [T, phi_sp, theta_sp, r_sp] through that loop (chain rule: the torques of
-    :func:`attitude_loop_map` substituted into Eq. (3)'s Jacobian)."""
+    :func:`attitude_loop_map` substituted into Eq. (3)'s Jacobian). ``rotor_lag_s`` > 0 adds
+    the rotor states (see LinearModel): dw/dt = (Cx x + Cu u - w) / rotor_lag_s, the 12 states
+    driven by w instead of by the command."""
     x0, u0 = hover_point(p, yaw)
-    Ac, Bc = jacobian(x0, u0, p)
+    A0, B0 = jacobian(x0, u0, p)
+    Ac, Bc = A0, B0
+    Cx, Cu = np.zeros((NW, NX)), np.eye(NW)
     if attitude_loop is not None:
         Kx, Ku = attitude_loop_map(p, attitude_loop)
-        Bt = Bc[:, 1:4]
-        Ac = Ac + Bt @ Kx
-        Bc = np.hstack([Bc[:, :1], Bt @ Ku])
+        Bt = B0[:, 1:4]
+        Ac = A0 + Bt @ Kx
+        Bc = np.hstack([B0[:, :1], Bt @ Ku])
+        Cx[1:] = Kx
+        Cu[1:, 1:] = Ku
     A, B, E = discretize(Ac, Bc, E_CONT, ts)
-    return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0)
+    if not rotor_lag_s > 0:
+        return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0)
+    n = NX + NW
+    A16 = np.zeros((n, n))
+    A16[:NX, :NX] = A0
+    A16[:NX, NX:] = B0
+    A16[NX:, :NX] = Cx / rotor_lag_s
+    A16[NX:, NX:] = -np.eye(NW) / rotor_lag_s
+    B16 = np.zeros((n, NU))
+    B16[NX:] = Cu / rotor_lag_s
+    E16 = np.zeros((n, ND))
+    E16[:NX] = E_CONT
+    Aa, Ba, Ea = discretize(A16, B16, E16, ts)
+    return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0, Aa, Ba, Ea, Cx, Cu)
 
 
 def rk4_step(x: np.ndarray, u: np.ndarray, p: Params, d: np.ndarray | None, dt: float) -> np.ndarray:

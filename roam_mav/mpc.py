@@ -44,7 +44,7 @@ SHIFT = "shift"  # MPC.solve's warm start: the previous plan and duals shifted b
 
 
 def prediction_matrices(A: np.ndarray, B: np.ndarray, E: np.ndarray, P: int, M: int):
-    """F (12P x 12), G (12P x 4M, inputs held after M), Hd (12P x 6)."""
+    """F (nP x n), G (nP x 4M, inputs held after M), Hd (nP x 6), n the model's states."""
     n, m = B.shape
     F = np.zeros((n * P, n))
     G = np.zeros((n * P, m * M))
@@ -93,6 +93,10 @@ class MPCProblem:
     du: np.ndarray
     backend: QPBackend
     du_tiled: np.ndarray  # du repeated over the M inputs
+    # (12P x 4) the rotor states' part of the prediction, X = F x + Fw w + G U + Hd d (a model
+    # with rotor states; None: none). Its term goes into the reference the QP is given:
+    # reference_for_rotors
+    Fw: np.ndarray | None = None
 
     def __post_init__(self):
         self.time_limit_s = 0.0  # the backend's time limit as last set (0: none)
@@ -129,17 +133,36 @@ class MPCProblem:
         uc[:NU] += u_prev
         return lc, uc
 
-    def predict(self, x: np.ndarray, U: np.ndarray, d_hat: np.ndarray | None) -> np.ndarray:
+    def predict(self, x: np.ndarray, U: np.ndarray, d_hat: np.ndarray | None,
+                w: np.ndarray | None = None) -> np.ndarray:
+        """The predicted states (P, 12); ``w``: the rotor states now (a model with them)."""
         X = self.F @ x + self.G @ U
         if d_hat is not None:
             X += self.Hd @ d_hat
+        if self.Fw is not None and w is not None:
+            X += self.Fw @ w
         return X.reshape(self.P, NX)
+
+    def reference_for_rotors(self, W: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The reference (P, 12) to give the QP for the rotor states ``w`` now: W less their
+        part of the prediction, so that the cost (F x + Fw w + G U + Hd d - W)' Q (...) is the
+        QP's own, on x alone (a new array)."""
+        return np.ascontiguousarray(W - (self.Fw @ w).reshape(self.P, NX))
 
 
 def build_problem(model: LinearModel, cfg: MPCConfig, penalize: str, backend: str | None = None
                   ) -> MPCProblem:
     P, M = cfg.prediction_horizon, cfg.control_horizon
-    F, G, Hd = prediction_matrices(model.A, model.B, model.E, P, M)
+    Fw = None
+    if model.rotor_states:
+        # predicted with the rotor states; the cost and the QP on the 12 states' rows
+        Fa, G, Hd = prediction_matrices(model.Aa, model.Ba, model.Ea, P, M)
+        n = model.Aa.shape[0]
+        rows = (np.arange(P)[:, None] * n + np.arange(NX)[None, :]).ravel()
+        F, Fw = np.ascontiguousarray(Fa[rows, :NX]), np.ascontiguousarray(Fa[rows, NX:])
+        G, Hd = np.ascontiguousarray(G[rows]), np.ascontiguousarray(Hd[rows])
+    else:
+        F, G, Hd = prediction_matrices(model.A, model.B, model.E, P, M)
     qbar = np.tile(np.asarray(cfg.q_diag, float), P)
     rbar = np.tile(np.asarray(cfg.r_diag, float), M)
     D = difference_matrix(M)
@@ -161,7 +184,8 @@ def build_problem(model: LinearModel, cfg: MPCConfig, penalize: str, backend: st
     be = make_backend(backend or cfg.backend, H, D, cfg)
     return MPCProblem(model, P, M, penalize, F, G, Hd, H, np.linalg.inv(H), D, GtQ, GtQ @ F,
                       GtQ @ Hd, DtR_first, np.tile(lo, M), np.tile(hi, M),
-                      np.asarray(cfg.du_max, float), be, np.tile(np.asarray(cfg.du_max, float), M))
+                      np.asarray(cfg.du_max, float), be, np.tile(np.asarray(cfg.du_max, float), M),
+                      Fw)
 
 
 def project_feasible(U: np.ndarray, u_prev: np.ndarray, lb, ub, du, M: int) -> np.ndarray:

@@ -40,7 +40,7 @@ class Observer:
         pass
 
     def update(self, x: np.ndarray, u_prev: np.ndarray, model: LinearModel,
-               gap_inputs=()) -> np.ndarray | None:
+               gap_inputs=(), w_prev: np.ndarray | None = None) -> np.ndarray | None:
         """Fold in the state measured now and the input applied over the last period
         (deviation from trim); return the estimate (6,) or None when there is none. The
         estimate is handed out as it is (``ControlOutput.d_hat``): an array the observer does
@@ -49,7 +49,9 @@ class Observer:
         ``gap_inputs``: when more than one control period has passed since the previous
         update (lost or late states), the inputs applied over the earlier periods, oldest
         first; ``u_prev`` is the one applied over the last period. The observer then
-        predicts across the whole gap with them and integrates over its real length."""
+        predicts across the whole gap with them and integrates over its real length.
+        ``w_prev``: with a model that has rotor states (``LinearModel.rotor_states``), their
+        estimate at the previous update, for an observer that predicts with them."""
         return None
 
     def resync(self, x: np.ndarray) -> None:
@@ -80,13 +82,14 @@ class AstSmo(Observer):
         self._xi_max = self.dmax / np.maximum(self.k2, 1e-9)
         # the kernel's workspace (kernels.ast_smo_update): [A B E] of the model in use, the
         # coefficients with Delta t folded into the gains, then the observer's state
-        ws = np.zeros((kernels.SMO_ROWS, 22))
+        ws = np.zeros((kernels.SMO_ROWS, kernels.SMO_COLS))
         c = ws[kernels.SMO_COEF:kernels.SMO_COEF + 9, :6]
         c[0], c[1], c[2] = self.a, self.lam, self.lam / ts
         c[3], c[4], c[5] = self.k1b * ts, self.k1b * self.gamma * ts, self.k2 * ts
         c[6], c[7], c[8] = self.dmax, self._xi_max, 1.0 / ts
         self._ws = ws
         self._model = None
+        self._rotors = False
         self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
         self.reset()
 
@@ -108,27 +111,47 @@ class AstSmo(Observer):
         if self.x_prev is not None:
             self.x_prev[:] = x
 
-    def update(self, x, u_prev, model, gap_inputs=()):
+    def update(self, x, u_prev, model, gap_inputs=(), w_prev=None):
         """``x`` must be finite (the controller checks it before calling). The estimate
-        returned is a new array each step (the previous one is left as it was)."""
+        returned is a new array each step (the previous one is left as it was). ``w_prev``: a
+        model with rotor states, their estimate at the previous update; the prediction is then
+        the model's with them (else with rotors that follow at once)."""
         ws = self._ws
         if self.x_prev is None:
             self.x_prev = xp = ws[kernels.SMO_XPREV, :12]
             xp[:] = x
             return self.d_hat
-        if model is not self._model:
-            self._model = model
-            ws[:6] = np.hstack([model.A[ACC], model.B[ACC], model.E[ACC]])  # kernels.SMO_ABE
+        rotors = w_prev is not None and model.rotor_states
+        if model is not self._model or rotors != self._rotors:
+            self._model, self._rotors = model, rotors
+            ws[:6] = 0.0
+            if rotors:  # x(k-1) and the rotor states then, the model with them
+                ws[:6, :12] = model.Aa[ACC, :12]
+                ws[:6, 12:16] = model.Ba[ACC]
+                ws[:6, 16:20] = model.Aa[ACC, 12:]
+                ws[:6, kernels.SMO_E:] = model.Ea[ACC]
+            else:
+                ws[:6, :16] = np.hstack([model.A[ACC], model.B[ACC]])  # kernels.SMO_ABE
+                ws[:6, kernels.SMO_E:] = model.E[ACC]
         scale = 1.0
         if gap_inputs:
             # a gap of n periods: x(k-1) becomes the last state propagated to one period
             # before now with the inputs applied meanwhile and the current estimate; the
             # kernel then takes the residual per period and makes one period's correction
             xp = self.x_prev
-            Ed = model.E @ self.d_hat
-            for u in gap_inputs:
-                xp[:] = model.A @ xp + model.B @ u + Ed
+            if rotors:
+                z = np.concatenate([xp, w_prev])
+                Ed = model.Ea @ self.d_hat
+                for u in gap_inputs:
+                    z = model.Aa @ z + model.Ba @ u + Ed
+                xp[:], w_prev = z[:12], z[12:]
+            else:
+                Ed = model.E @ self.d_hat
+                for u in gap_inputs:
+                    xp[:] = model.A @ xp + model.B @ u + Ed
             scale = float(len(gap_inputs) + 1)
+        if rotors:
+            u_prev = np.concatenate([u_prev, w_prev])
         # Eq. (19)-(20): s = Lambda (a_meas - a_hat) with a = (v(k) - v(k-1)) / Ts, so that
         # s = Lambda / Ts (v(k) - v_hat(k)), v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat]_v;
         # optionally filtered: res_f += alpha ((v(k) - v_hat(k)) / Ts - res_f), s = Lambda res_f.
@@ -196,7 +219,7 @@ class KalmanDisturbanceObserver(Observer):
         if self.kf is not None:
             self.kf.x[:12, 0] = x
 
-    def update(self, x, u_prev, model, gap_inputs=()):
+    def update(self, x, u_prev, model, gap_inputs=(), w_prev=None):
         if not np.all(np.isfinite(x)):
             return self.estimate
         if self.kf is None:

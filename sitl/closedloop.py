@@ -13,12 +13,12 @@ the place to find what the model leaves out (rotor lag, the rate loop's D term, 
 that costs on a link, seconds per flight instead of a real-time flight per figure.
 
 Measured with it (attitude preset, the paper's path and disturbance, 12 s): 0.0049 m clean;
-with 2 + 3 periods of loop delay compensated, 0.026 m, and 0.012 m when the SITL's 20 ms rotor
-lag is made instant (``vehicle.motor_tau_s``) and the preset's ``rotor_lag_s`` set to 0: the loop
-is then the model's own. The 12-state model has no state for the rotors; it compensates their
-lag as that much more delay (``mpc.attitude_loop.rotor_lag_s``), which leaves most of a long
-delay's cost. Before that compensation, and with the angular disturbance estimate in the plan,
-the same 5-period flight gave 0.058 m.
+with 2 + 3 periods of loop delay compensated, 0.026 m while the 12-state model took the SITL's
+20 ms rotor lag for that much more delay (``mpc.attitude_loop.rotor_model = "delay"``), and
+0.0134 m with the lag as four rotor states (``"state"``, the preset), as against 0.012 m when
+the lag is made instant (``vehicle.motor_tau_s``, ``rotor_lag_s`` = 0). In calm air the same
+delay costs nothing with rotor states (0.0002 m against 0.0094 m as delay); what is left in the
+wind is the disturbance's change over the delay, which the prediction holds constant.
 """
 
 from __future__ import annotations

@@ -130,3 +130,38 @@ def test_a_step_whose_input_was_never_sent_is_retracted(cfg):
     np.testing.assert_array_equal(ctrl.u_prev, u0)
     out = ctrl.step(2 * ctrl.ts, x, 0.05)  # predicts across a delay with what really acted
     assert np.all(np.isfinite(out.x_start)) and np.all(np.isfinite(out.u))
+
+
+def test_rotor_states_carry_the_delay_prediction_on_a_lagged_plant():
+    """On the model's own plant with the preset's 20 ms rotor lag (``simulate`` flies it), a
+    5-period delay: with the lag as rotor states the state predicted across the delay is the
+    state that comes but for the disturbance's change over the delay (under a millimetre), and
+    the flight within 3x of the clean one (8 s: 0.0140 against 0.0048 m); with the lag as
+    20 ms more delay ("delay", what the 12-state model could do) the prediction is off by
+    centimetres and the flight 2.5x worse (0.035 m). The preset's disturbance: in calm air
+    both fly as clean."""
+    out = {}
+    for mode in ("state", "delay"):
+        c = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_model": mode}}})
+        ctrl = Controller(c, "roam", make_path(c.reference))
+        got = {}
+        orig = ctrl.step
+
+        def step(t, x, delay_s=0.0, deadline=None, orig=orig, ctrl=ctrl, got=got):
+            o = orig(t, x, delay_s, deadline)
+            got[round(t / ctrl.ts)] = (np.array(x), o.x_start.copy())
+            return o
+
+        ctrl.step = step
+        r = simulate(c, "roam", duration_s=8.0, controller=ctrl, link=SimLink(delay_steps=5))
+        npe = float(np.mean(PathDistance(r.path_vertices)(r.x[SETTLE:, :3])))
+        lead = 5 if mode == "state" else 6  # "delay" predicts to the lag's end too
+        err = max(np.abs(got[k][1] - got[k + lead][0])[:3].max() for k in range(SETTLE, 300))
+        out[mode] = (npe, err)
+    clean = npe_settled(load_config("attitude"), "roam", duration=8.0)
+    print(f"20 ms rotor lag: clean {clean:.5f} m; 5 periods, the lag as states "
+          f"{out['state'][0]:.5f} m (predicted position off by at most {out['state'][1]:.1e} m), "
+          f"as delay {out['delay'][0]:.5f} m ({out['delay'][1]:.1e} m)")
+    assert out["state"][1] < 2e-3 and out["state"][1] < 0.2 * out["delay"][1]
+    assert out["state"][0] < 3.5 * clean
+    assert out["delay"][0] > 2.0 * out["state"][0]

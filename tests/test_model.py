@@ -7,7 +7,16 @@ import numpy as np
 import pytest
 
 from roam_mav.config import load_config
-from roam_mav.model import E_CONT, Params, discretize, dynamics, hover_point, jacobian, linearize
+from roam_mav.model import (
+    E_CONT,
+    Params,
+    discretize,
+    dynamics,
+    hover_point,
+    jacobian,
+    linearize,
+    rk4_step,
+)
 
 
 @pytest.fixture(scope="module")
@@ -122,3 +131,44 @@ def test_attitude_input_model_is_the_jacobian_of_eq3_through_the_attitude_loop(p
                          -lm.Bc[6:11, 1])
     assert ss[3] == pytest.approx(1.0)  # phi = phi_sp
     assert lm.Bc[8, 3] == pytest.approx(1.0 / loop.rate_tau_s[2])
+
+
+def test_rotor_states_follow_the_nonlinear_plant_with_its_rotor_lag():
+    """The 16-state model (rotor_lag_s as states): an attitude and thrust step flown open loop
+    through the modelled attitude loop and first-order rotors (RK4 at 10 sub-steps, the rotors'
+    lag per sub-step, as ``roam_mav.sim`` flies it) is what Aa, Ba predict; the rotor states
+    are the thrust and torques the rotors give."""
+    from roam_mav.inputs import input_model
+
+    cfg = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_model": "state"}}})
+    p = Params.from_config(cfg.vehicle)
+    im = input_model(cfg.mpc)
+    m = im.linearize(p, 0.0)
+    assert m.rotor_states and m.Aa.shape == (16, 16) and m.Ba.shape == (16, 4)
+    assert np.array_equal(m.A, linearize(p, 0.0, m.ts, cfg.mpc.attitude_loop).A)  # the 12 stay
+    lag, sub = cfg.mpc.attitude_loop.rotor_lag_s, 10
+    h = m.ts / sub
+    a = 1.0 - math.exp(-h / lag)
+    trim = np.array([p.hover_thrust, 0.0, 0.0, 0.0])
+    u = np.array([0.3, 0.1, -0.05, 0.1])
+    x, act, z = np.zeros(12), trim.copy(), np.zeros(16)
+    big = np.full(4, 1e3)
+    for _ in range(10):
+        for _ in range(sub):
+            act += a * (im.plant_wrench(x, u + trim, p, -big, big) - act)
+            x = rk4_step(x, act, p, None, h)
+        z = m.Aa @ z + m.Ba @ u
+        assert np.allclose(z[12:], act - trim, atol=2e-3 * np.abs(act - trim).max())
+        assert np.allclose(z[3:12], x[3:12], atol=0.1 * np.abs(x[3:12]).max())
+    # and without the lag's states the 12 states run ahead of the plant
+    z12 = np.zeros(12)
+    for _ in range(10):
+        z12 = m.A @ z12 + m.B @ u
+    e16, e12 = np.abs(z[3:12] - x[3:12]).max(), np.abs(z12[3:12] - x[3:12]).max()
+    print(f"after 10 periods: 16 states off by {e16:.2g}, 12 states by {e12:.2g}")
+    assert e12 > 5 * e16
+    # a 'delay' preset keeps the 12-state model
+    as_delay = input_model(load_config("attitude", {"mpc": {"attitude_loop": {
+        "rotor_model": "delay"}}}).mpc)
+    assert not as_delay.linearize(p, 0.0).rotor_states and as_delay.lag_as_delay_s == lag
+    assert im.lag_as_delay_s == 0.0 and im.rotor_lag_s == lag

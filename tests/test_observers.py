@@ -68,3 +68,34 @@ def test_observer_reset_forgets():
     assert np.abs(obs.estimate).max() > 0.1
     obs.reset()
     assert not obs.estimate.any()
+
+
+def test_ast_smo_with_rotor_states_converges_on_a_lagged_plant_where_the_12_state_model_errs():
+    """The attitude preset's model with rotor states as the plant (thrust and torques lagging
+    the attitude loop's command), a constant disturbance and changing setpoints: given the
+    rotor states, the observer predicts as the plant moves and converges to the disturbance;
+    with the 12-state model (rotors that follow at once) it reads each setpoint change as a
+    disturbance of its own."""
+    from roam_mav.inputs import input_model
+
+    cfg = load_config("attitude")
+    assert cfg.mpc.attitude_loop.rotor_model == "state"
+    m = input_model(cfg.mpc).linearize(Params.from_config(cfg.vehicle), 0.0)
+    ts = cfg.mpc.ts_s
+    d = np.array([0.3, -0.2, 0.1, 0.0, 0.0, 0.0])
+    errs = {}
+    for rotors in (True, False):
+        obs = AstSmo(cfg.observer.ast_smo, ts)
+        z = np.zeros(16)
+        out = []
+        for k in range(int(6.0 / ts)):
+            u = np.array([0.2 * np.sin(0.5 * k * ts), 0.05 * np.sign(np.sin(2.0 * k * ts)),
+                          -0.05 * np.sign(np.sin(1.5 * k * ts)), 0.0])
+            w_prev = z[12:].copy()
+            z = m.Aa @ z + m.Ba @ u + m.Ea @ d
+            out.append(obs.update(z[:12], u, m, (), w_prev if rotors else None))
+        errs[rotors] = np.abs(np.array(out)[150:] - d).max(axis=0)
+    print(f"max estimate error after 3 s, with rotor states {np.round(errs[True], 4)}, "
+          f"without {np.round(errs[False], 4)}")
+    assert errs[True].max() < 0.02
+    assert errs[False].max() > 5 * errs[True].max()

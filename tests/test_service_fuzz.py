@@ -31,6 +31,7 @@ from pymavlink import mavutil
 from roam_mav.service.demo import Flight
 
 ML = mavutil.mavlink
+FUZZ_S = 3.0  # vehicle seconds the fuzz lasts at least
 N_DATAGRAMS = 10_000
 
 
@@ -102,6 +103,10 @@ def test_ten_thousand_hostile_datagrams_in_flight(tmp_path):
                 if sent % 500 < 9:
                     gcs.pump(0.0)  # the flight goes on: sim time moves with the service's setpoints
                     time.sleep(0.002)
+                    # spread over FUZZ_S of vehicle time at least, however fast the machine runs
+                    # the service (in lockstep it sets the clock): whole seconds to count in
+                    due = t_fuzz0 + FUZZ_S * sent / N_DATAGRAMS
+                    gcs.wait(lambda due=due: gcs.sim_t >= due, 30, "the vehicle's clock")
         finally:
             raw.close()
             for s in plain:

@@ -35,21 +35,26 @@ def test_clean_flight_tracks_as_the_service_does(cfg):
 def test_the_two_plants_agree_with_and_without_the_rotor_lag(cfg):
     """``simulate``'s plant (the attitude loop and, with mpc.attitude_loop.rotor_lag_s, the
     rotors' lag) and the SITL's (rate PID, rotors, mixer): a compensated 5-period delay costs
-    about the same on both, with the preset's 20 ms lag and with none. Without a lag the loop
-    is the model's own and tracks several times better: the lag, which the 12-state model has
-    no state for and compensates as delay only, is what is left of the delay's cost."""
+    about the same on both, with the preset's 20 ms lag and with none. With the lag as rotor
+    states (the preset) it costs little beside no lag at all (12 s: 0.0139 against 0.0125 m);
+    taken as 20 ms more delay (rotor_model = "delay", what the 12-state model did) it cost
+    most of a long delay's price."""
+    assert cfg.mpc.attitude_loop.rotor_model == "state"
     instant_sitl = load_sitl_config(overrides={"vehicle": {"motor_tau_s": 0.0005}})
     no_lag_cfg = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_lag_s": 0.0}}})
+    as_delay = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_model": "delay"}}})
     sim_lag = sim_npe(cfg, SimLink(delay_steps=5))
     sim_none = sim_npe(no_lag_cfg, SimLink(delay_steps=5))
     sitl_lag = fly(cfg, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
     sitl_none = fly(no_lag_cfg, sitl_cfg=instant_sitl, duration_s=DUR, state_delay=2,
                     command_delay=3).npe_avg_m
-    print(f"5 periods, 20 ms rotor lag: simulate {sim_lag:.4f} m, SITL plant {sitl_lag:.4f} m; "
-          f"no lag: {sim_none:.4f} m, {sitl_none:.4f} m")
+    sitl_delay = fly(as_delay, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
+    print(f"5 periods, 20 ms rotor lag: simulate {sim_lag:.4f} m, SITL plant {sitl_lag:.4f} m "
+          f"(the lag as delay: {sitl_delay:.4f} m); no lag: {sim_none:.4f} m, {sitl_none:.4f} m")
     assert 0.5 < sitl_lag / sim_lag < 2.0
     assert 0.67 < sitl_none / sim_none < 1.5
-    assert sim_none < 0.6 * sim_lag
+    assert sitl_lag < 1.3 * sitl_none
+    assert sitl_lag < 0.7 * sitl_delay
 
 
 def test_an_uncompensated_delay_is_worse_than_a_compensated_one(cfg):
