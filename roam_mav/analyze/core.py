@@ -406,15 +406,60 @@ def analyze_tlog(
     return analyze_streams(streams, rep, converge_threshold_m, keep_series)
 
 
-def analyze_streams(
-    s: Streams, rep: ScanReport, converge_threshold_m: float = DEFAULT_CONVERGE_M, keep_series: bool = True
-) -> FlightAnalysis:
-    t0 = float(rep.first_t_us)
-    us = 1e-6
-    unavailable: dict[str, str] = {}
-    notes: list[str] = []
+# ------------------------------------------------------------------------------------------
+# the sections: each a function of the decoded streams (and of the sections before it),
+# returning its figures with its own notes and reasons for what the log cannot tell; the
+# report is their concatenation in this order (vehicle, trajectory, engagement, tracking,
+# setpoints, latency, solver, observer, events, read)
+US = 1e-6
 
-    # ---- vehicle: the autopilot's heartbeats ---------------------------------------------
+
+@dataclass
+class Section:
+    notes: list = field(default_factory=list, kw_only=True)
+    unavailable: dict = field(default_factory=dict, kw_only=True)
+
+
+@dataclass
+class Clock:
+    """Log time (us since the epoch) -> report time (s since the first record), on the log's
+    clock, or on the vehicle's (``knots``: log time -> time_boot_ms in us, a step function)."""
+
+    t0_us: float
+    knots: tuple[np.ndarray, np.ndarray] | None = None
+
+    def tb(self, t):
+        """log time (us) -> the time base (us)"""
+        if self.knots is None:
+            return np.asarray(t, float)
+        # a record takes the vehicle time of the newest state logged at or before it (in
+        # lockstep the setpoint answering a state belongs to that state's period); before
+        # the first state, the first state's: the vehicle's clock does not run before it
+        # is stepped, so the wall time before it (the service's start, the warm-up) is no
+        # vehicle time at all (extrapolated with the clock ratio it made a 14 s flight
+        # last 19.5 s and moved every event by ~6 s)
+        kx, ky = self.knots
+        t = np.atleast_1d(np.asarray(t, float))
+        idx = np.searchsorted(kx, t, side="right") - 1
+        return ky[np.clip(idx, 0, None)].copy()
+
+    def rel(self, t):
+        tb0 = float(np.asarray(self.tb(self.t0_us)).reshape(-1)[0])
+        r = (self.tb(t) - tb0) * US
+        return float(r.reshape(-1)[0]) if np.ndim(t) == 0 else r
+
+
+@dataclass
+class VehicleSection(Section):
+    vehicle: dict
+    ap_src: float | None
+    ap_hb: np.ndarray  # the autopilot's heartbeats (rows of Streams.heartbeats)
+    service_hb: bool   # a heartbeat of an onboard controller (the service) in the log
+
+
+def vehicle_section(s: Streams) -> VehicleSection:
+    """The autopilot: the source of the vehicle heartbeats (system 1 component 1 if there,
+    else the commonest), its MAV_AUTOPILOT and MAV_TYPE."""
     hb = _sorted(s.heartbeats)
     vehicle = {"autopilot_source": None, "autopilot": None, "type": None}
     ap_src = None
@@ -431,8 +476,31 @@ def analyze_streams(
                 "type": int(ap_hb[0, 3]),
             }
     service_hb = bool(len(hb) and np.any(hb[:, 3] == 18))
+    return VehicleSection(vehicle=vehicle, ap_src=ap_src, ap_hb=ap_hb, service_hb=service_hb)
 
-    # ---- positions ------------------------------------------------------------------------
+
+@dataclass
+class TrajectorySection(Section):
+    position_source: str | None
+    local_frame: bool      # positions in local NED, the frame of REF_NED
+    t_pos_us: np.ndarray   # log time of each position sample
+    pos: np.ndarray        # N, 3
+    clock_ratio: float | None
+    time_base: str         # "log" or "vehicle"
+    clock: Clock
+    att: np.ndarray        # the autopilot's ATTITUDE rows
+    state_rate_hz: float | None
+    state_max_gap_ms: float | None
+    state_max_gap_log_ms: float | None
+
+
+def trajectory_section(s: Streams, veh: VehicleSection, t0_us: float) -> TrajectorySection:
+    """Positions (LOCAL_POSITION_NED, else local ODOMETRY, else GLOBAL_POSITION_INT flat-earth
+    about the first fix), the time base (the vehicle's clock when it ran over 5 % off the
+    log's), the attitude and the state stream's rate and gaps."""
+    notes: list[str] = []
+    unavailable: dict[str, str] = {}
+    ap_src = veh.ap_src
     # LOCAL_POSITION_NED, else ODOMETRY in a local NED/FRD frame (same columns), both in the
     # frame of REF_NED; else GLOBAL_POSITION_INT (trajectory only)
     local_name = "LOCAL_POSITION_NED" if len(s.lpn) or not len(s.odom) else "ODOMETRY"
@@ -477,7 +545,7 @@ def analyze_streams(
     if len(t_pos_us) > 10 and np.all(np.diff(boot_ms) >= 0) and t_pos_us[-1] > t_pos_us[0]:
         clock_ratio = float((boot_ms[-1] - boot_ms[0]) * 1e3 / (t_pos_us[-1] - t_pos_us[0]))
     time_base = "log"
-    vclock = None
+    clock = Clock(float(t0_us))
     if clock_ratio is not None and abs(clock_ratio - 1) > 0.05 and clock_ratio > 0:
         time_base = "vehicle"
         notes.append(
@@ -486,29 +554,7 @@ def analyze_streams(
             "position sample before it); latencies stay in log time"
         )
         keep = np.r_[True, (np.diff(t_pos_us) > 0) & (np.diff(boot_ms) > 0)]
-        kx, ky = t_pos_us[keep], boot_ms[keep] * 1e3
-
-        def vclock(t):
-            # a record takes the vehicle time of the newest state logged at or before it (in
-            # lockstep the setpoint answering a state belongs to that state's period); before
-            # the first state, the first state's: the vehicle's clock does not run before it
-            # is stepped, so the wall time before it (the service's start, the warm-up) is no
-            # vehicle time at all (extrapolated with the clock ratio it made a 14 s flight
-            # last 19.5 s and moved every event by ~6 s)
-            t = np.atleast_1d(np.asarray(t, float))
-            idx = np.searchsorted(kx, t, side="right") - 1
-            return ky[np.clip(idx, 0, None)].copy()
-
-    def tb(t):
-        """log time (us) -> the time base (us)"""
-        return vclock(t) if vclock is not None else np.asarray(t, float)
-
-    tb0 = float(np.asarray(tb(t0)).reshape(-1)[0])
-
-    def rel(t):
-        r = (tb(t) - tb0) * us
-        return float(r.reshape(-1)[0]) if np.ndim(t) == 0 else r
-
+        clock = Clock(float(t0_us), (t_pos_us[keep], boot_ms[keep] * 1e3))
 
     att = _sorted(s.att)
     if len(att):
@@ -519,13 +565,31 @@ def analyze_streams(
 
     state_rate = state_gap = state_gap_log = None
     if len(t_pos_us) >= 2 and t_pos_us[-1] > t_pos_us[0]:
-        tpb = tb(t_pos_us)
+        tpb = clock.tb(t_pos_us)
         if tpb[-1] > tpb[0]:
-            state_rate = float((len(tpb) - 1) / ((tpb[-1] - tpb[0]) * us))
+            state_rate = float((len(tpb) - 1) / ((tpb[-1] - tpb[0]) * US))
         state_gap = float(np.max(np.diff(tpb)) * 1e-3)
         state_gap_log = float(np.max(np.diff(t_pos_us)) * 1e-3)
+    return TrajectorySection(
+        position_source=position_source, local_frame=local_frame, t_pos_us=t_pos_us, pos=pos,
+        clock_ratio=clock_ratio, time_base=time_base, clock=clock, att=att, state_rate_hz=state_rate,
+        state_max_gap_ms=state_gap, state_max_gap_log_ms=state_gap_log, notes=notes,
+        unavailable=unavailable)
 
-    # ---- engagement -----------------------------------------------------------------------
+
+@dataclass
+class EngagementSection(Section):
+    engaged: np.ndarray  # bool per position sample
+    source: str
+    engaged_s: float | None
+    samples: int
+
+
+def engagement_section(s: Streams, veh: VehicleSection, traj: TrajectorySection) -> EngagementSection:
+    """Which position samples were flown by the controller: RM_FS == engaged, else the
+    autopilot's mode, else all; each stretch ended at the autopilot's first foreign echo."""
+    notes: list[str] = []
+    t_pos_us, ap_hb = traj.t_pos_us, veh.ap_hb
     fs = _sorted(s.nvf[tm.FAILSAFE])
     if len(fs):
         engaged = _fs_per_sample(fs[:, 0], fs[:, 3], t_pos_us) == ENGAGED
@@ -549,11 +613,36 @@ def analyze_streams(
     engaged_s = None
     if len(t_pos_us) > 1:
         both = engaged[:-1] & engaged[1:]
-        engaged_s = float(np.sum(np.diff(tb(t_pos_us))[both]) * us)
+        engaged_s = float(np.sum(np.diff(traj.clock.tb(t_pos_us))[both]) * US)
     if len(t_pos_us) and n_eng == 0:
         notes.append(f"the controller was never engaged ({engaged_source})")
+    return EngagementSection(engaged=engaged, source=engaged_source, engaged_s=engaged_s,
+                             samples=n_eng, notes=notes)
 
-    # ---- reference, NPE, RMSE, convergence ----------------------------------------------------
+
+@dataclass
+class TrackingSection(Section):
+    ref: np.ndarray  # REF_NED rows, sorted
+    npe_avg_m: float | None
+    npe_terminal_m: float | None
+    npe_summary_m: dict | None
+    rmse_m: dict | None
+    time_to_converge_s: float | None
+    t_npe: np.ndarray
+    npe: np.ndarray
+    axis_err: np.ndarray
+    t_axis_err: np.ndarray
+    live_npe_last_m: float | None
+    live_npe_avg_m: float | None
+
+
+def tracking_section(s: Streams, traj: TrajectorySection, eng: EngagementSection,
+                     converge_threshold_m: float = DEFAULT_CONVERGE_M) -> TrackingSection:
+    """NPE of the engaged samples against the REF_NED polyline, per-axis RMSE against the
+    reference at the sample's time, time to converge; the service's own RM_NPE."""
+    unavailable: dict[str, str] = {}
+    t_pos_us, pos, engaged, n_eng = traj.t_pos_us, traj.pos, eng.engaged, eng.samples
+    rel = traj.clock.rel
     ref = _sorted(s.dv[tm.REF_NED])
     ref_pts = ref[:, 3:6]
     npe_avg = npe_term = npe_sum = rmse = ttc = None
@@ -563,10 +652,10 @@ def analyze_streams(
     t_axis = np.zeros(0)
     if not len(ref):
         unavailable["npe"] = "no REF_NED reference in the log"
-    elif not local_frame:
+    elif not traj.local_frame:
         unavailable["npe"] = "no LOCAL_POSITION_NED or local ODOMETRY (REF_NED is in local NED)"
     elif n_eng == 0:
-        unavailable["npe"] = f"no position samples while engaged ({engaged_source})"
+        unavailable["npe"] = f"no position samples while engaged ({eng.source})"
     else:
         r = npe_from_samples(pos[engaged], ref_pts)
         npe = r.errors
@@ -597,6 +686,7 @@ def analyze_streams(
         unavailable.setdefault("time_to_converge", "no NPE")
         unavailable.setdefault("rmse", unavailable.get("npe", "no NPE"))
 
+    fs = _sorted(s.nvf[tm.FAILSAFE])
     live = _sorted(s.nvf[tm.NPE])
     live_last = live_avg = None
     if len(live):
@@ -609,37 +699,60 @@ def analyze_streams(
             live_avg = float(np.mean(live[sel, 3]))
     if live_last is None:
         unavailable["live_npe"] = "no RM_NPE in the log"
+    return TrackingSection(
+        ref=ref, npe_avg_m=npe_avg, npe_terminal_m=npe_term, npe_summary_m=npe_sum, rmse_m=rmse,
+        time_to_converge_s=ttc, t_npe=t_npe, npe=npe, axis_err=axis_err, t_axis_err=t_axis,
+        live_npe_last_m=live_last, live_npe_avg_m=live_avg, unavailable=unavailable)
 
-    # ---- setpoints ---------------------------------------------------------------------------
+
+SETPOINT_NAMES = {
+    82: "SET_ATTITUDE_TARGET",
+    84: "SET_POSITION_TARGET_LOCAL_NED",
+    86: "SET_POSITION_TARGET_GLOBAL_INT",
+    139: "SET_ACTUATOR_CONTROL_TARGET",
+}
+MAX_GAPS = 20
+
+
+@dataclass
+class SetpointSection(Section):
+    t_us: np.ndarray  # log time of each setpoint, sorted
+    types: dict
+    rate_hz: float | None
+    rate_log_hz: float | None
+    max_gap_ms: float | None
+    jitter_ms: float | None
+    interval_ms: dict | None
+    gaps: list
+
+
+def setpoints_section(s: Streams, clock: Clock) -> SetpointSection:
+    """Count per type, rate, largest gaps (over 1.5x the median interval), jitter."""
+    notes: list[str] = []
+    unavailable: dict[str, str] = {}
     sp = _sorted(s.setpoints)
     t_sp_us = sp[:, 0]
     sp_types = {}
-    names = {
-        82: "SET_ATTITUDE_TARGET",
-        84: "SET_POSITION_TARGET_LOCAL_NED",
-        86: "SET_POSITION_TARGET_GLOBAL_INT",
-        139: "SET_ACTUATOR_CONTROL_TARGET",
-    }
     for mid in np.unique(sp[:, 2]) if len(sp) else []:
-        sp_types[names[int(mid)]] = int(np.sum(sp[:, 2] == mid))
+        sp_types[SETPOINT_NAMES[int(mid)]] = int(np.sum(sp[:, 2] == mid))
     rate = max_gap = jitter = interval = None
     gaps: list = []
     rate_log = None
     if len(sp) >= 2 and t_sp_us[-1] > t_sp_us[0]:
-        rate_log = float((len(sp) - 1) / ((t_sp_us[-1] - t_sp_us[0]) * us))
-        t_sp_b = tb(t_sp_us)
-        dt = np.diff(t_sp_b) * us
-        rate = float((len(sp) - 1) / ((t_sp_b[-1] - t_sp_b[0]) * us))
+        rate_log = float((len(sp) - 1) / ((t_sp_us[-1] - t_sp_us[0]) * US))
+        t_sp_b = clock.tb(t_sp_us)
+        dt = np.diff(t_sp_b) * US
+        rate = float((len(sp) - 1) / ((t_sp_b[-1] - t_sp_b[0]) * US))
         max_gap = float(dt.max() * 1e3)
         jitter = float(np.std(dt) * 1e3)
         interval = _ps(dt, 1e3)
         med = float(np.median(dt))
         big = np.nonzero(dt > 1.5 * med)[0]
-        order = big[np.argsort(-dt[big])][:20]
-        gaps = [{"t_s": float(rel(t_sp_us[k])), "gap_ms": float(dt[k] * 1e3)} for k in sorted(order)]
-        if len(big) > 20:
+        order = big[np.argsort(-dt[big])][:MAX_GAPS]
+        gaps = [{"t_s": float(clock.rel(t_sp_us[k])), "gap_ms": float(dt[k] * 1e3)} for k in sorted(order)]
+        if len(big) > MAX_GAPS:
             notes.append(
-                f"{len(big)} setpoint gaps over {1.5 * med * 1e3:.0f} ms; 20 largest listed"
+                f"{len(big)} setpoint gaps over {1.5 * med * 1e3:.0f} ms; {MAX_GAPS} largest listed"
             )
     else:
         unavailable["setpoint_rate"] = (
@@ -647,17 +760,47 @@ def analyze_streams(
             if len(sp) < 2
             else "the setpoints' timestamps do not advance"
         )
+    return SetpointSection(t_us=t_sp_us, types=sp_types, rate_hz=rate, rate_log_hz=rate_log,
+                           max_gap_ms=max_gap, jitter_ms=jitter, interval_ms=interval, gaps=gaps,
+                           notes=notes, unavailable=unavailable)
 
+
+@dataclass
+class LatencySection(Section):
+    latency_ms: dict | None
+
+
+def latency_section(s: Streams, traj: TrajectorySection) -> LatencySection:
+    """For each setpoint, the age of the newest local position logged before it (log clock)."""
+    unavailable: dict[str, str] = {}
+    t_sp_us = _sorted(s.setpoints)[:, 0]
+    t_pos_us = traj.t_pos_us
     latency = None
-    if len(sp) and len(t_pos_us) and local_frame:
+    if len(t_sp_us) and len(t_pos_us) and traj.local_frame:
         idx = np.searchsorted(t_pos_us, t_sp_us, side="right") - 1
         ok = idx >= 0
         if ok.any():
             latency = _ps((t_sp_us[ok] - t_pos_us[idx[ok]]), 1e-3)
     if latency is None:
         unavailable["latency"] = "needs both local positions and setpoints in the log"
+    return LatencySection(latency_ms=latency, unavailable=unavailable)
 
-    # ---- service internals ----------------------------------------------------------------------
+
+@dataclass
+class SolverSection(Section):
+    step_latency_us: dict | None
+    solve_us: dict | None
+    iterations: dict | None
+    warm_start: dict | None
+    qp_status: dict | None
+    solve_series: np.ndarray  # RM_SOLVEUS values in log order (the plot)
+    service_present: bool
+
+
+def solver_section(s: Streams, veh: VehicleSection) -> SolverSection:
+    """The service's internals: step latency, solve time, iterations, warm start, QP status."""
+    unavailable: dict[str, str] = {}
+
     def nv(name):
         return _sorted(s.nvf[name])[:, 3]
 
@@ -682,9 +825,24 @@ def analyze_streams(
     ):
         if val is None:
             unavailable[key] = f"no {name} in the log"
-    service_present = service_hb or any(len(s.nvf[n]) for n in s.nvf) or len(ref) > 0
+    service_present = veh.service_hb or any(len(s.nvf[n]) for n in s.nvf) or len(s.dv[tm.REF_NED]) > 0
+    return SolverSection(step_latency_us=step_us, solve_us=solve, iterations=iters, warm_start=ws,
+                         qp_status=qp, solve_series=nv(tm.SOLVE_US), service_present=bool(service_present),
+                         unavailable=unavailable)
 
-    # ---- observer ----------------------------------------------------------------------------------
+
+@dataclass
+class ObserverSection(Section):
+    observer_rmse: dict | None
+    dhat: dict  # "lin"/"ang" -> (t, values (K, 3))
+    dtru: dict
+    truth_present: bool
+
+
+def observer_section(s: Streams, clock: Clock) -> ObserverSection:
+    """DHAT_* minus DTRU_* (SITL truth) at the estimate's vehicle time, per channel."""
+    unavailable: dict[str, str] = {}
+    rel = clock.rel
     obs = {}
     dhat_series, dtru_series = {}, {}
     truth_present = bool(len(s.dv[tm.DTRU_LIN]) or len(s.dv[tm.DTRU_ANG]))
@@ -715,19 +873,30 @@ def analyze_streams(
             if not dhat_series
             else "no DTRU_* ground truth in the log (SITL only)"
         )
+    return ObserverSection(observer_rmse=observer, dhat=dhat_series, dtru=dtru_series,
+                           truth_present=truth_present, unavailable=unavailable)
 
-    # ---- events ------------------------------------------------------------------------------------
+
+@dataclass
+class EventsSection(Section):
+    events: list
+
+
+def events_section(s: Streams, veh: VehicleSection, clock: Clock) -> EventsSection:
+    """Mode changes, arming, system status, the service's RM_FS changes, STATUSTEXT; in time
+    order."""
+    notes: list[str] = []
     events = []
 
     def ev(t_us, kind, text, src=None, **extra):
-        e = {"t_s": float(rel(t_us)), "type": kind, "text": text}
+        e = {"t_s": float(clock.rel(t_us)), "type": kind, "text": text}
         if src is not None:
             e["source"] = _src_str(src)
         e.update(extra)
         events.append(e)
 
     prev_mode = prev_arm = prev_state = None
-    for row in ap_hb:
+    for row in veh.ap_hb:
         t, src, cm, ty, ap, bm, st = row
         name = mode_name(cm, int(ap), int(ty))
         armed = bool(int(bm) & 128)
@@ -746,6 +915,7 @@ def analyze_streams(
                 src,
             )
         prev_mode, prev_arm, prev_state = name, armed, st
+    fs = _sorted(s.nvf[tm.FAILSAFE])
     prev = None
     change = np.nonzero(np.diff(fs[:, 3], prepend=np.nan) != 0)[0] if len(fs) else []
     for t, src, _tb, v in fs[change]:
@@ -765,8 +935,21 @@ def analyze_streams(
     if s.statustext_dropped:
         notes.append(f"{s.statustext_dropped} further STATUSTEXT messages not listed")
     events.sort(key=lambda e: e["t_s"])
+    return EventsSection(events=events, notes=notes)
 
-    # ---- read report --------------------------------------------------------------------------------
+
+@dataclass
+class ReadSection(Section):
+    start_utc: str | None
+    duration_s: float | None
+    duration_log_s: float | None
+
+
+def read_section(rep: ScanReport, clock: Clock) -> ReadSection:
+    """What the reader skipped or repaired; the start time and the durations."""
+    notes: list[str] = []
+    unavailable: dict[str, str] = {}
+    t0 = float(rep.first_t_us)
     if rep.skipped_regions:
         notes.append(f"skipped {rep.skipped_bytes} damaged bytes in {rep.skipped_regions} region(s)")
     if rep.timestamp_repairs_count:
@@ -776,37 +959,61 @@ def analyze_streams(
     if rep.unknown_ids:
         notes.append(f"message ids unknown to the dialect: {sorted(rep.unknown_ids)}")
     start = (
-        _dt.datetime.fromtimestamp(t0 * us, _dt.UTC).isoformat().replace("+00:00", "Z")
-        if 0 <= t0 * us < 4e9
+        _dt.datetime.fromtimestamp(t0 * US, _dt.UTC).isoformat().replace("+00:00", "Z")
+        if 0 <= t0 * US < 4e9
         else None
     )
-    series = None
-    if keep_series:
-        series = FlightSeries(
-            t_pos=rel(t_pos_us),
-            pos=pos,
-            engaged=engaged,
-            t_ref=rel(ref[:, 0]),
-            ref=ref_pts,
-            t_npe=t_npe,
-            npe=npe,
-            axis_err=axis_err,
-            t_axis_err=t_axis,
-            t_setpoints=rel(t_sp_us),
-            t_att=rel(att[:, 0]),
-            att=att[:, 3:6],
-            solve_us=nv(tm.SOLVE_US),
-            dhat=dhat_series,
-            dtru=dtru_series,
-        )
-    duration_s = float(rel(float(rep.last_t_us)))
+    duration_s = float(clock.rel(float(rep.last_t_us)))
     duration_s = duration_s if duration_s >= 0 else None
-    duration_log_s = float((rep.last_t_us - rep.first_t_us) * us)
+    duration_log_s = float((rep.last_t_us - rep.first_t_us) * US)
     if duration_log_s < 0:
         notes.append(f"the log's clock ends {-duration_log_s:.3f} s before it starts (the host "
                      "clock stepped back): no log-clock duration")
         unavailable["duration_log"] = "the log's clock stepped back"
         duration_log_s = None
+    return ReadSection(start_utc=start, duration_s=duration_s, duration_log_s=duration_log_s,
+                       notes=notes, unavailable=unavailable)
+
+
+def analyze_streams(
+    s: Streams, rep: ScanReport, converge_threshold_m: float = DEFAULT_CONVERGE_M, keep_series: bool = True
+) -> FlightAnalysis:
+    """The report of decoded streams: the sections in order, their notes and reasons joined."""
+    veh = vehicle_section(s)
+    traj = trajectory_section(s, veh, rep.first_t_us)
+    clock = traj.clock
+    eng = engagement_section(s, veh, traj)
+    trk = tracking_section(s, traj, eng, converge_threshold_m)
+    spt = setpoints_section(s, clock)
+    lat = latency_section(s, traj)
+    sol = solver_section(s, veh)
+    obs = observer_section(s, clock)
+    evs = events_section(s, veh, clock)
+    red = read_section(rep, clock)
+    notes: list[str] = []
+    unavailable: dict[str, str] = {}
+    for sec in (veh, traj, eng, trk, spt, lat, sol, obs, evs, red):
+        notes += sec.notes
+        unavailable.update(sec.unavailable)
+    series = None
+    if keep_series:
+        series = FlightSeries(
+            t_pos=clock.rel(traj.t_pos_us),
+            pos=traj.pos,
+            engaged=eng.engaged,
+            t_ref=clock.rel(trk.ref[:, 0]),
+            ref=trk.ref[:, 3:6],
+            t_npe=trk.t_npe,
+            npe=trk.npe,
+            axis_err=trk.axis_err,
+            t_axis_err=trk.t_axis_err,
+            t_setpoints=clock.rel(spt.t_us),
+            t_att=clock.rel(traj.att[:, 0]),
+            att=traj.att[:, 3:6],
+            solve_us=sol.solve_series,
+            dhat=obs.dhat,
+            dtru=obs.dtru,
+        )
     return FlightAnalysis(
         path=rep.path,
         file_bytes=rep.file_bytes,
@@ -817,47 +1024,48 @@ def analyze_streams(
         skipped_bytes=rep.skipped_bytes,
         timestamp_repairs=rep.timestamp_repairs,
         timestamp_repairs_count=rep.timestamp_repairs_count,
-        start_utc=start,
-        duration_s=duration_s,
-        duration_log_s=duration_log_s,
-        time_base=time_base,
-        vehicle=vehicle,
-        service_present=bool(service_present),
-        sitl_truth_present=truth_present,
-        position_source=position_source,
-        position_samples=len(t_pos_us),
-        engaged_source=engaged_source,
-        engaged_s=engaged_s,
-        engaged_samples=n_eng,
-        reference_points=len(ref),
-        npe_avg_m=npe_avg,
-        npe_terminal_m=npe_term,
-        npe_summary_m=npe_sum,
-        rmse_m=rmse,
+        start_utc=red.start_utc,
+        duration_s=red.duration_s,
+        duration_log_s=red.duration_log_s,
+        time_base=traj.time_base,
+        vehicle=veh.vehicle,
+        service_present=sol.service_present,
+        sitl_truth_present=obs.truth_present,
+        position_source=traj.position_source,
+        position_samples=len(traj.t_pos_us),
+        engaged_source=eng.source,
+        engaged_s=eng.engaged_s,
+        engaged_samples=eng.samples,
+        reference_points=len(trk.ref),
+        npe_avg_m=trk.npe_avg_m,
+        npe_terminal_m=trk.npe_terminal_m,
+        npe_summary_m=trk.npe_summary_m,
+        rmse_m=trk.rmse_m,
         converge_threshold_m=converge_threshold_m,
-        time_to_converge_s=ttc,
-        live_npe_last_m=live_last, live_npe_avg_m=live_avg,
-        setpoints=len(sp),
-        setpoint_types=sp_types,
-        setpoint_rate_hz=rate,
-        setpoint_rate_log_hz=rate_log,
-        setpoint_max_gap_ms=max_gap,
-        setpoint_jitter_ms=jitter,
-        setpoint_interval_ms=interval,
-        setpoint_gaps=gaps,
-        latency_ms=latency,
-        step_latency_us=step_us,
-        solve_us=solve,
-        iterations=iters,
-        warm_start=ws,
-        qp_status=qp,
-        observer_rmse=observer,
-        clock_ratio=clock_ratio,
-        attitude_samples=len(att),
-        state_rate_hz=state_rate,
-        state_max_gap_ms=state_gap,
-        state_max_gap_log_ms=state_gap_log,
-        events=events,
+        time_to_converge_s=trk.time_to_converge_s,
+        live_npe_last_m=trk.live_npe_last_m,
+        live_npe_avg_m=trk.live_npe_avg_m,
+        setpoints=len(spt.t_us),
+        setpoint_types=spt.types,
+        setpoint_rate_hz=spt.rate_hz,
+        setpoint_rate_log_hz=spt.rate_log_hz,
+        setpoint_max_gap_ms=spt.max_gap_ms,
+        setpoint_jitter_ms=spt.jitter_ms,
+        setpoint_interval_ms=spt.interval_ms,
+        setpoint_gaps=spt.gaps,
+        latency_ms=lat.latency_ms,
+        step_latency_us=sol.step_latency_us,
+        solve_us=sol.solve_us,
+        iterations=sol.iterations,
+        warm_start=sol.warm_start,
+        qp_status=sol.qp_status,
+        observer_rmse=obs.observer_rmse,
+        clock_ratio=traj.clock_ratio,
+        attitude_samples=len(traj.att),
+        state_rate_hz=traj.state_rate_hz,
+        state_max_gap_ms=traj.state_max_gap_ms,
+        state_max_gap_log_ms=traj.state_max_gap_log_ms,
+        events=evs.events,
         unavailable=unavailable,
         notes=notes,
         series=series,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from typing import ClassVar
 
 import numpy as np
 
@@ -63,6 +64,24 @@ class Streams:
     statustext_dropped: int = 0
     other_dv: dict[str, int] = field(default_factory=dict)
     other_nvf: dict[str, int] = field(default_factory=dict)
+
+    WIDTHS: ClassVar[dict[str, int]] = {"lpn": 9, "odom": 9, "att": 9, "gpi": 7, "setpoints": 6,
+                                        "heartbeats": 7, "echo": 4}
+
+    @classmethod
+    def of(cls, dv=None, nvf=None, **arrays) -> Streams:
+        """Streams from the given arrays (lists of rows are fine), the rest empty: what the
+        readers of other formats and the tests build."""
+        kw = {k: np.zeros((0, w)) for k, w in cls.WIDTHS.items()}
+        for k, a in arrays.items():
+            if k in cls.WIDTHS:
+                a = np.asarray(a, float).reshape(-1, cls.WIDTHS[k])
+            kw[k] = a
+        dv = {n: np.asarray((dv or {}).get(n, np.zeros((0, 6))), float).reshape(-1, 6)
+              for n in dict.fromkeys([*DEBUG_VECT_NAMES, *(dv or {})])}
+        nvf = {n: np.asarray((nvf or {}).get(n, np.zeros((0, 4))), float).reshape(-1, 4)
+               for n in dict.fromkeys([*NVF_NAMES, *(nvf or {})])}
+        return cls(dv=dv, nvf=nvf, **kw)
 
 
 _NP = {"I": "<u4", "i": "<i4", "H": "<u2", "h": "<i2", "B": "u1", "b": "i1", "f": "<f4", "d": "<f8",
