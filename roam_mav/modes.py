@@ -193,3 +193,22 @@ def kind_of(mav_autopilot: int) -> str:
 # the mode the service asks for to fly in, and the hold it asks for when its state goes stale
 ENGAGE = {PX4: by_name(PX4, "OFFBOARD"), ARDUPILOT: by_name(ARDUPILOT, "GUIDED_NOGPS")}
 HOLD = {PX4: by_name(PX4, "AUTO.LOITER"), ARDUPILOT: by_name(ARDUPILOT, "BRAKE")}
+
+# PX4's vehicle_status.nav_state (what a ULog records) -> the mode a HEARTBEAT reports for it
+# (PX4 commander's get_px4_custom_mode: DESCEND is reported as AUTO.LAND, a nav_state it does
+# not name as MANUAL's main mode 0 is left out)
+PX4_NAV_STATES: dict[int, FlightMode] = {
+    nav: by_name(PX4, name)
+    for nav, name in (
+        (0, "MANUAL"), (1, "ALTCTL"), (2, "POSCTL"), (3, "AUTO.MISSION"), (4, "AUTO.LOITER"),
+        (5, "AUTO.RTL"), (10, "ACRO"), (12, "AUTO.LAND"), (13, "TERMINATION"), (14, "OFFBOARD"),
+        (15, "STABILIZED"), (17, "AUTO.TAKEOFF"), (18, "AUTO.LAND"), (19, "AUTO.FOLLOW_TARGET"),
+        (20, "AUTO.PRECLAND"), (21, "POSCTL.ORBIT"), (22, "AUTO.VTOL_TAKEOFF"),
+    )
+}
+
+
+def px4_custom_mode_of_nav_state(nav_state: int) -> int | None:
+    """HEARTBEAT.custom_mode PX4 reports for a vehicle_status.nav_state; None if unknown."""
+    m = PX4_NAV_STATES.get(int(nav_state))
+    return None if m is None else m.custom_mode

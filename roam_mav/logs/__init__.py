@@ -8,6 +8,10 @@
 * PX4 ULog (``ULog`` magic): pyulog;
 * ArduPilot DataFlash ``.BIN`` (0xA3 0x95): pymavlink's DFReader.
 
+Damage: what a reader could not decode is listed in ``skipped`` (offset, length, reason: the
+same :class:`~roam_mav.analyze.reader.Skip` as the tlog scanner's) and named in ``notes``; the
+libraries' own messages about it are caught, not printed.
+
 Every series is in MAVLink's frames (local NED, body FRD), angles in rad, on the vehicle's
 clock in seconds (the autopilot's own time stamps where the format has them). Rows are sorted
 by time with repeated time stamps dropped. A series the log does not have is an empty array
@@ -17,10 +21,16 @@ nothing of a vehicle, raises :class:`LogError` whose message names the file and 
 
 from __future__ import annotations
 
+import contextlib
+import io
 import os
+import sys
+import tempfile
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from roam_mav.analyze.reader import Skip
 
 ULOG_MAGIC = b"ULog\x01\x12\x35"
 DATAFLASH_MAGIC = b"\xa3\x95"
@@ -36,6 +46,8 @@ COLUMNS = {
     "accel": ("ax", "ay", "az"),                                  # m/s^2, kinematic, NED
     "airborne": ("airborne",),                                    # 1/0, step series
     "armed": ("armed",),                                          # 1/0, step series
+    "reference": ("x", "y", "z"),                                 # m (NED): the position reference
+    "mode": ("custom_mode",),                                     # HEARTBEAT.custom_mode, step series
 }
 
 
@@ -54,6 +66,10 @@ class FlightLog:
     missing: dict[str, str] = field(default_factory=dict)         # name -> why it is absent
     params: dict[str, float] = field(default_factory=dict)        # autopilot parameters
     notes: list[str] = field(default_factory=list)                # damage, choices made
+    messages: list[tuple[float, int, str]] = field(default_factory=list)  # t, MAV_SEVERITY, text
+    skipped: list[Skip] = field(default_factory=list)             # damaged spans of the file
+    file_bytes: int = 0
+    counts: dict[str, int] = field(default_factory=dict)          # records per message/topic
 
     def get(self, name: str) -> np.ndarray:
         a = self.series.get(name)
@@ -130,6 +146,47 @@ def read_log(path) -> FlightLog:
     return log
 
 
+@contextlib.contextmanager
+def caught_output(out: list):
+    """Run a log library quietly: what it prints (from Python, or from C on the file
+    descriptors 1 and 2, as pymavlink's fast DataFlash indexer does) is appended to ``out`` as
+    one string when the block ends, for the reader to turn into damage notes."""
+    buf = io.StringIO()
+    saved = []
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (AttributeError, ValueError):  # pragma: no cover - a closed or odd stream
+        pass
+    with tempfile.TemporaryFile() as tmp:
+        try:
+            for fd in (1, 2):
+                try:
+                    saved.append((fd, os.dup(fd)))
+                    os.dup2(tmp.fileno(), fd)
+                except OSError:  # no such descriptor (a daemon): nothing to catch there
+                    pass
+            with contextlib.redirect_stdout(buf), contextlib.redirect_stderr(buf):
+                yield
+        finally:
+            for fd, dup in saved:
+                os.dup2(dup, fd)
+                os.close(dup)
+            tmp.seek(0)
+            out.append(buf.getvalue() + tmp.read().decode("utf-8", "replace"))
+
+
+def merge_offsets(offsets, reason: str) -> list[Skip]:
+    """Byte offsets (each one bad byte) as spans of consecutive bytes."""
+    out: list[Skip] = []
+    for o in sorted(set(int(x) for x in offsets)):
+        if out and o == out[-1].offset + out[-1].length:
+            out[-1].length += 1
+        else:
+            out.append(Skip(o, 1, reason))
+    return out
+
+
 def step_lookup(series: np.ndarray, t, default=np.nan, col: int = 1) -> np.ndarray:
     """The value of a step series (held from each row's time until the next) at times ``t``."""
     t = np.asarray(t, float)
@@ -158,4 +215,5 @@ def world_accel(att: np.ndarray, t, f_body: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ = ["COLUMNS", "FlightLog", "LogError", "read_log", "sniff", "step_lookup", "world_accel"]
+__all__ = ["COLUMNS", "FlightLog", "LogError", "caught_output", "merge_offsets", "read_log", "sniff",
+           "step_lookup", "world_accel"]

@@ -7,16 +7,29 @@ vehicle_rates_setpoint, the thrust command (vehicle_thrust_setpoint xyz[2], else
 actuator_controls_0 control[3], else the rates or attitude setpoint's thrust),
 vehicle_local_position (x..vz, and ax/ay/az, the estimator's kinematic acceleration; else
 sensor_combined rotated by the attitude), vehicle_land_detected (landed), actuator_armed /
-vehicle_status (armed, vehicle type) and the parameters. Times: the topics' own timestamps.
+vehicle_status (armed, vehicle type; nav_state as the mode a HEARTBEAT would report), the
+position reference (our own DEBUG_VECT REF_NED as PX4 logs it, debug_vect, else
+trajectory_setpoint x, y, z), the logged messages and the parameters. Times: the topics' own
+timestamps.
+
+Damage: a ULog has no checksums, so bytes overwritten inside a message are not seen; what is
+seen is a message framing that breaks (an unknown message type: the span up to the next sync
+marker, or to the end of the file, where pyulog stops too), a last message cut off by the end
+of the file, and pyulog's own corruption flag; each is a :class:`Skip` in ``skipped``.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from roam_mav import frames
+from roam_mav import frames, modes
+from roam_mav.analyze.reader import Skip
 
-from . import FlightLog, LogError, world_accel
+from . import FlightLog, LogError, caught_output, world_accel
+
+HEADER_BYTES = 16
+MESSAGE_TYPES = frozenset(b"BFIMPQARDLCSO")  # ULog's message types (ulog file format)
+SYNC_MAGIC = bytes((0x2F, 0x73, 0x13, 0x20, 0x25, 0x0C, 0xBB, 0x12))
 
 # vehicle_status.vehicle_type: 0 unknown, 1 rotary wing, 2 fixed wing, 3 rover, 4 airship (v1.13+)
 VEHICLE_TYPES = {1: "multirotor", 2: "fixed-wing", 3: "rover", 4: "airship"}
@@ -27,15 +40,27 @@ def read_ulog(path) -> FlightLog:
         from pyulog import ULog
     except ImportError:  # pragma: no cover - a dependency
         raise LogError(f"{path}: a PX4 ULog, but pyulog is not installed (pip install pyulog)") from None
+    said: list[str] = []
     try:
-        u = ULog(str(path))
+        with caught_output(said):
+            u = ULog(str(path))
     except Exception as e:  # pyulog raises anything on a damaged file
         raise LogError(f"{path}: a PX4 ULog that pyulog cannot parse ({type(e).__name__}: {e})") from None
     log = FlightLog(path=str(path), kind="ulog", autopilot="px4")
+    with open(path, "rb") as f:
+        raw = f.read()
+    log.file_bytes = len(raw)
+    log.skipped = framing_damage(raw)
+    if u.file_corruption and not log.skipped:
+        log.skipped.append(Skip(HEADER_BYTES, 0, "pyulog found corrupt data (offset not known)"))
+    if log.skipped:
+        log.notes.append(f"damaged: {len(log.skipped)} region(s), {sum(k.length for k in log.skipped)} "
+                         f"bytes skipped (first at offset {log.skipped[0].offset}: {log.skipped[0].reason})")
     topics = {}
     for d in u.data_list:
         if d.multi_id == 0 or d.name not in topics:
             topics[d.name] = d.data
+        log.counts[d.name] = log.counts.get(d.name, 0) + len(d.data["timestamp"])
     if getattr(u, "dropouts", None):
         log.notes.append(f"{len(u.dropouts)} logging dropout(s), "
                          f"{sum(d.duration for d in u.dropouts)} ms in all")
@@ -117,9 +142,67 @@ def read_ulog(path) -> FlightLog:
         log.set("armed", ts(aa), [aa["armed"].astype(float)], "actuator_armed")
     elif vs is not None and "arming_state" in vs:
         log.set("armed", ts(vs), [(vs["arming_state"] == 2).astype(float)], "vehicle_status arming_state")
+    if vs is not None and "nav_state" in vs:
+        cm = np.array([modes.px4_custom_mode_of_nav_state(n) or np.nan for n in vs["nav_state"]], float)
+        log.set("mode", ts(vs), [cm], "vehicle_status nav_state")
+    _reference(log, u, topics, ts)
+    for m in u.logged_messages:
+        lv = int(m.log_level)
+        log.messages.append((m.timestamp * 1e-6, lv - 48 if 48 <= lv <= 55 else min(lv, 7), str(m.message)))
     if vs is not None:
         if "vehicle_type" in vs and len(vs["vehicle_type"]):
             log.vehicle = VEHICLE_TYPES.get(int(vs["vehicle_type"][-1]), "unknown")
         elif "is_rotary_wing" in vs and len(vs["is_rotary_wing"]):
             log.vehicle = "multirotor" if vs["is_rotary_wing"][-1] else "fixed-wing"
     return log
+
+
+def _reference(log: FlightLog, u, topics, ts) -> None:
+    """The position reference: our REF_NED (DEBUG_VECT, logged by PX4 as debug_vect), else
+    trajectory_setpoint's position (NaN where the setpoint is a velocity: dropped)."""
+    from roam_mav import telemetry as tm
+
+    for d in u.data_list:
+        if d.name != "debug_vect" or "name[0]" not in d.data:
+            continue
+        chars = np.column_stack([d.data[f"name[{i}]"] for i in range(10) if f"name[{i}]" in d.data])
+        names = np.array([bytes(int(c) & 0xFF for c in row).split(b"\0", 1)[0].decode("ascii", "replace")
+                          for row in chars])
+        sel = names == tm.REF_NED
+        if sel.any():
+            log.set("reference", ts(d.data)[sel], [d.data[k][sel] for k in ("x", "y", "z")],
+                    f"debug_vect {tm.REF_NED} (the service's reference)")
+            return
+    tsp = topics.get("trajectory_setpoint")
+    if tsp is not None:
+        keys = ("x", "y", "z") if "x" in tsp else ("position[0]", "position[1]", "position[2]")
+        if all(k in tsp for k in keys):
+            log.set("reference", ts(tsp), [tsp[k] for k in keys], "trajectory_setpoint position")
+            if log.has("reference"):
+                return
+            log.missing["reference"] = "trajectory_setpoint holds no position (velocity setpoints only)"
+            return
+    log.missing["reference"] = "no debug_vect REF_NED and no trajectory_setpoint topic"
+
+
+def framing_damage(raw: bytes) -> list[Skip]:
+    """Where the ULog's message framing breaks: (offset, length, reason) of each span."""
+    out: list[Skip] = []
+    i, n = HEADER_BYTES, len(raw)
+    while i < n:
+        if n - i < 3:
+            out.append(Skip(i, n - i, "the last message is cut off (the file ends inside its header)"))
+            break
+        size = raw[i] | (raw[i + 1] << 8)
+        if raw[i + 2] not in MESSAGE_TYPES:
+            j = raw.find(SYNC_MAGIC, i + 3)
+            end = n if j < 0 else j - 3
+            then = "resumed at the next sync marker" if j >= 0 else "no sync marker after it"
+            out.append(Skip(i, end - i, f"no ULog message here (unknown type); {then}"))
+            i = end if j >= 0 else n
+            continue
+        if i + 3 + size > n:
+            out.append(Skip(i, n - i, f"the last message is cut off ({i + 3 + size - n} bytes missing)"))
+            break
+        i += 3 + size
+    return out
