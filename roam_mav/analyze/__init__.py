@@ -1,10 +1,14 @@
-"""Flight analysis from tlogs (``roam-mav analyze``). The definitions of the figures are in
-:mod:`roam_mav.analyze.core`; the damage-tolerant reader in :mod:`roam_mav.analyze.reader`.
+"""Flight analysis from tlogs, PX4 ULogs and ArduPilot DataFlash logs (``roam-mav analyze``). The
+definitions of the figures are in :mod:`roam_mav.analyze.core`; the damage-tolerant tlog reader
+in :mod:`roam_mav.analyze.reader`; ULog and DataFlash through :mod:`roam_mav.logs`
+(:mod:`roam_mav.analyze.fromlog`).
 
 Library API::
 
     from roam_mav.analyze import analyze_tlog, npe_from_samples, main
     fa = analyze_tlog("flight.tlog")        # -> FlightAnalysis (dataclass); TlogError if not a tlog
+    fa = analyze_file("flight.ulg")         # tlog, PX4 ULog or DataFlash .BIN (roam_mav.logs reads
+                                            # the last two; LogError if it cannot)
     fa.npe_avg_m, fa.npe_terminal_m, fa.setpoint_rate_hz, fa.events, fa.unavailable
     fa.to_dict(), fa.to_json()              # JSON: null for what the log cannot tell
     fa.series                               # numpy arrays behind the plots (FlightSeries)
@@ -20,6 +24,7 @@ Benchmark: ``python -m roam_mav.analyze.bench`` (one hour at 50 Hz; ``--tlog PAT
 from __future__ import annotations
 
 from .core import FlightAnalysis, FlightSeries, NpeResult, analyze_tlog, npe_from_samples
+from .fromlog import analyze_file, analyze_log
 from .reader import ScanReport, Skip, TlogError
 
 
@@ -36,6 +41,8 @@ __all__ = [
     "ScanReport",
     "Skip",
     "TlogError",
+    "analyze_file",
+    "analyze_log",
     "analyze_tlog",
     "main",
     "npe_from_samples",

@@ -1,4 +1,5 @@
-"""``roam-mav analyze FLIGHT.tlog [--out DIR] [--json PATH] [--compare OTHER.tlog ...]``."""
+"""``roam-mav analyze FLIGHT [--out DIR] [--json PATH] [--compare OTHER ...]``: FLIGHT a tlog, a PX4
+ULog or an ArduPilot DataFlash .BIN (told by its first bytes)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,10 @@ import stat
 import sys
 from pathlib import Path
 
-from .core import DEFAULT_CONVERGE_M, FlightAnalysis, analyze_tlog
+from roam_mav.logs import LogError
+
+from .core import DEFAULT_CONVERGE_M, FlightAnalysis
+from .fromlog import analyze_file
 from .reader import TlogError
 
 
@@ -69,7 +73,7 @@ def summary_text(fa: FlightAnalysis, max_events: int = 40) -> str:
         L.append(
             f"  tracking: NPE avg {fa.npe_avg_m:.4f} m, terminal {fa.npe_terminal_m:.4f} m, "
             f"median {s['median']:.4f}, p99 {s['p99']:.4f}, max {s['max']:.4f} m "
-            f"(reference: {fa.reference_points} REF_NED points)"
+            f"(reference: {fa.reference_points} {fa.reference_source} points)"
         )
         r = fa.rmse_m
         L.append(
@@ -223,18 +227,19 @@ def write_report(flights, figs: dict, out_dir: Path) -> tuple[Path, Path]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="roam-mav analyze",
-        description="Analyse a flight tlog: tracking error, setpoint timing, "
-        "solver and observer statistics, events.",
+        description="Analyse a flight log (tlog, PX4 ULog or ArduPilot DataFlash .BIN): tracking "
+        "error, setpoint timing, solver and observer statistics, events.",
     )
-    p.add_argument("tlog", help="the flight's tlog (8-byte big-endian timestamp + raw MAVLink packet)")
+    p.add_argument("tlog", metavar="LOG", help="the flight's log: a tlog (8-byte big-endian timestamp + raw "
+                   "MAVLink packet), a PX4 ULog (.ulg) or an ArduPilot DataFlash log (.BIN)")
     p.add_argument("--out", metavar="DIR", help="write PNG figures and report.md / report.html here")
     p.add_argument("--json", metavar="PATH", help="write the figures as JSON ('-' for stdout)")
     p.add_argument(
         "--compare",
-        metavar="OTHER.tlog",
+        metavar="OTHER",
         nargs="+",
         default=[],
-        help="further tlogs to put side by side (table, overlaid plots)",
+        help="further logs to put side by side (table, overlaid plots)",
     )
     p.add_argument(
         "--converge-threshold",
@@ -302,13 +307,13 @@ def main(argv=None) -> int:
             return _err(f"{p}: {problem}")
         try:
             flights.append(
-                analyze_tlog(
+                analyze_file(
                     p,
                     converge_threshold_m=args.converge_threshold,
                     progress=False if args.no_progress else None,
                 )
             )
-        except TlogError as e:
+        except (TlogError, LogError) as e:
             print(f"roam-mav analyze: error: {e}", file=sys.stderr)
             return 2
         except OSError as e:

@@ -248,6 +248,8 @@ class FlightAnalysis:
     events: list
     unavailable: dict
     notes: list = field(default_factory=list)
+    log_format: str = "tlog"               # "tlog", "ulog" or "dataflash"
+    reference_source: str | None = None    # what the reference points are (REF_NED, trajectory_setpoint...)
     series: FlightSeries | None = field(default=None, repr=False)
 
     def to_dict(self) -> dict:
@@ -960,9 +962,11 @@ def read_section(rep: ScanReport, clock: Clock) -> ReadSection:
         notes.append(f"message ids unknown to the dialect: {sorted(rep.unknown_ids)}")
     start = (
         _dt.datetime.fromtimestamp(t0 * US, _dt.UTC).isoformat().replace("+00:00", "Z")
-        if 0 <= t0 * US < 4e9
+        if 0 <= t0 * US < 4e9 and not rep.boot_clock
         else None
     )
+    if rep.boot_clock:
+        unavailable["start_utc"] = "the log's times are the autopilot's boot clock, not UTC"
     duration_s = float(clock.rel(float(rep.last_t_us)))
     duration_s = duration_s if duration_s >= 0 else None
     duration_log_s = float((rep.last_t_us - rep.first_t_us) * US)
@@ -976,9 +980,12 @@ def read_section(rep: ScanReport, clock: Clock) -> ReadSection:
 
 
 def analyze_streams(
-    s: Streams, rep: ScanReport, converge_threshold_m: float = DEFAULT_CONVERGE_M, keep_series: bool = True
+    s: Streams, rep: ScanReport, converge_threshold_m: float = DEFAULT_CONVERGE_M, keep_series: bool = True,
+    absent: dict[str, str] | None = None,
 ) -> FlightAnalysis:
-    """The report of decoded streams: the sections in order, their notes and reasons joined."""
+    """The report of decoded streams: the sections in order, their notes and reasons joined.
+    ``absent``: reasons that replace the sections' own (worded for tlogs) for what a log of
+    another format cannot hold at all."""
     veh = vehicle_section(s)
     traj = trajectory_section(s, veh, rep.first_t_us)
     clock = traj.clock
@@ -995,6 +1002,9 @@ def analyze_streams(
     for sec in (veh, traj, eng, trk, spt, lat, sol, obs, evs, red):
         notes += sec.notes
         unavailable.update(sec.unavailable)
+    for k, why in (absent or {}).items():
+        if k in unavailable:
+            unavailable[k] = why
     series = None
     if keep_series:
         series = FlightSeries(
@@ -1068,5 +1078,6 @@ def analyze_streams(
         events=evs.events,
         unavailable=unavailable,
         notes=notes,
+        reference_source=tm.REF_NED if len(trk.ref) else None,
         series=series,
     )

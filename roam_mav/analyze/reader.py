@@ -74,8 +74,12 @@ class ScanReport:
     first_t_us: int | None = None
     collected: dict = field(default_factory=dict)   # msgid -> Collected
     last_t_us: int | None = None
+    named_counts: dict[str, int] = field(default_factory=dict)  # other formats: topic/message -> n
+    boot_clock: bool = False  # times on the vehicle's boot clock (ULog, DataFlash), not the epoch
 
     def message_counts(self) -> dict[str, int]:
+        if self.named_counts:
+            return dict(sorted(self.named_counts.items()))
         out = {}
         for mid, n in sorted(self.counts.items()):
             cls = _ml.mavlink_map.get(mid)
