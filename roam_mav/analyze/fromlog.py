@@ -130,6 +130,8 @@ def analyze_log(log: FlightLog, converge_threshold_m: float = DEFAULT_CONVERGE_M
         absent["npe"] = absent["rmse"] = "no local position in the log"
     fa = analyze_streams(s, rep, converge_threshold_m, keep_series, absent=absent)
     fa.log_format = log.kind
+    # the service shows in such a log only as its own reference (REF_NED reaching the autopilot)
+    fa.service_present = log.sources.get("reference", "").startswith("debug_vect")
     fa.reference_source = log.sources.get("reference") if len(s.dv[tm.REF_NED]) else None
     if log.has("position"):
         fa.position_source = log.sources["position"]
