@@ -17,7 +17,7 @@ COMMANDS = {
     "train": ("roam_mav.warmstart.train", "train the RL warm-start policy"),
     "run": ("roam_mav.service.run", "the companion service: fly a vehicle over MAVLink"),
     "demo": ("roam_mav.service.demo", "SITL + service over loopback UDP, the paper's path"),
-    "analyze": ("roam_mav.analyze", "flight analysis from a tlog"),
+    "analyze": ("roam_mav.analyze", "flight analysis from a tlog, PX4 ULog or DataFlash log"),
     "config": ("roam_mav.configcmd", "config show [PRESET|FILE]: a configuration, each value's file"),
     "identify": ("roam_mav.identify.cli", "fit the vehicle model to flight logs (tlog, ULog, .BIN)"),
 }

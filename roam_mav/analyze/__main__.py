@@ -1,4 +1,4 @@
-"""``python -m roam_mav.analyze FLIGHT.tlog ...`` - the same as ``roam-mav analyze``."""
+"""``python -m roam_mav.analyze FLIGHT ...`` - the same as ``roam-mav analyze``."""
 
 import sys
 

@@ -259,7 +259,7 @@ def _err(msg: str) -> int:
 
 
 def _input_problem(p: str) -> str | None:
-    """Why ``p`` cannot be read as a tlog without even opening it, or None."""
+    """Why ``p`` cannot be read as a flight log without even opening it, or None."""
     try:
         st = os.stat(p)
     except FileNotFoundError:
@@ -267,9 +267,9 @@ def _input_problem(p: str) -> str | None:
     except OSError as e:
         return f"cannot read it: {e.strerror}"
     if stat.S_ISDIR(st.st_mode):
-        return "is a directory, not a tlog"
+        return "is a directory, not a flight log"
     if not stat.S_ISREG(st.st_mode):
-        return "is not a regular file (a FIFO, device or socket), not a tlog"
+        return "is not a regular file (a FIFO, device or socket), not a flight log"
     return None
 
 
