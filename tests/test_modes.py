@@ -95,3 +95,14 @@ def test_analyze_names_other_ardupilot_vehicles_by_their_own_table():
     assert analyze_core._is_engaged_mode(15, apm, ml.MAV_TYPE_FIXED_WING)
     assert not analyze_core._is_engaged_mode(20, apm, ml.MAV_TYPE_FIXED_WING)
     assert analyze_core.mode_name(20, apm, ml.MAV_TYPE_HEXAROTOR) == "GUIDED_NOGPS"
+
+
+def test_px4_nav_states_map_to_the_modes_px4_reports():
+    """A ULog records vehicle_status.nav_state; analyze names it as the HEARTBEAT would
+    (PX4 commander's get_px4_custom_mode)."""
+    cm = modes.px4_custom_mode_of_nav_state
+    name = {n: modes.mode_name(modes.PX4, cm(n)) for n in (0, 2, 4, 12, 14, 18)}
+    assert name == {0: "MANUAL", 2: "POSCTL", 4: "AUTO.LOITER", 12: "AUTO.LAND", 14: "OFFBOARD",
+                    18: "AUTO.LAND"}
+    assert modes.is_engaged(modes.PX4, modes.px4_custom_mode_of_nav_state(14))
+    assert modes.px4_custom_mode_of_nav_state(99) is None

@@ -141,8 +141,10 @@ def read_log(path) -> FlightLog:
     log = reader(path)
     if not (log.has("attitude") or log.has("position")):
         name = {"ulog": "PX4 ULog", "dataflash": "ArduPilot DataFlash log"}.get(kind, kind)
+        damage = next((f"; {n}" for n in log.notes if n.startswith("damaged:")), "")
         raise LogError(f"{path}: a {name} with neither attitude nor position of a vehicle "
-                       f"({'; '.join(f'{k}: {v}' for k, v in log.missing.items()) or 'nothing usable'})")
+                       f"({'; '.join(f'{k}: {v}' for k, v in log.missing.items()) or 'nothing usable'})"
+                       f"{damage}")
     return log
 
 

@@ -63,7 +63,7 @@ def read_tlog(path) -> FlightLog:
         raise LogError(str(e)) from None
     except OSError as e:
         raise LogError(f"{path}: cannot read it: {e.strerror or e}") from None
-    log = FlightLog(path=str(path), kind="tlog")
+    log = FlightLog(path=str(path), kind="tlog", file_bytes=rep.file_bytes, skipped=list(rep.skipped))
     if rep.skipped_regions:
         log.notes.append(f"damaged: {rep.skipped_regions} region(s), {rep.skipped_bytes} bytes "
                          f"skipped (first at offset {rep.skipped[0].offset}: {rep.skipped[0].reason})")

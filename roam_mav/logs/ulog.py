@@ -143,7 +143,8 @@ def read_ulog(path) -> FlightLog:
     elif vs is not None and "arming_state" in vs:
         log.set("armed", ts(vs), [(vs["arming_state"] == 2).astype(float)], "vehicle_status arming_state")
     if vs is not None and "nav_state" in vs:
-        cm = np.array([modes.px4_custom_mode_of_nav_state(n) or np.nan for n in vs["nav_state"]], float)
+        # a nav_state the table does not name: custom_mode 0 (named MAIN0, not flown in)
+        cm = np.array([modes.px4_custom_mode_of_nav_state(n) or 0 for n in vs["nav_state"]], float)
         log.set("mode", ts(vs), [cm], "vehicle_status nav_state")
     _reference(log, u, topics, ts)
     for m in u.logged_messages:
