@@ -7,15 +7,17 @@ import numpy as np
 import pytest
 from logwriters import DataFlashWriter, ULogWriter
 
+from roam_mav import telemetry as tm
 from roam_mav.analyze import analyze_file, main, npe_from_samples
 from roam_mav.logs import read_log
 from roam_mav.metrics import PathDistance
 
 N, T0, DT = 100, 1_000_000, 100_000  # samples, first time stamp (us), 10 Hz
 ENGAGED = range(20, 80)              # OFFBOARD / GUIDED from 2 s to 8 s after the first record
+FS = tm.FAILSAFE_CODES
 
 
-def ulog(path, offset=0.2, debug_ref=False):
+def ulog(path, offset=0.2, debug_ref=False, internals=False):
     u = ULogWriter()
     u.topic("vehicle_local_position", [("float", k) for k in ("x", "y", "z", "vx", "vy", "vz")])
     u.topic("vehicle_attitude", [("float[4]", "q")])
@@ -23,6 +25,8 @@ def ulog(path, offset=0.2, debug_ref=False):
     u.topic("trajectory_setpoint", [("float", "x"), ("float", "y"), ("float", "z")])
     if debug_ref:
         u.topic("debug_vect", [("char[10]", "name"), ("float", "x"), ("float", "y"), ("float", "z")])
+    if internals:
+        u.topic("debug_key_value", [("char[10]", "key"), ("float", "value")])
     for k in range(N):
         t = T0 + DT * k
         if k % 10 == 0:
@@ -32,6 +36,10 @@ def ulog(path, offset=0.2, debug_ref=False):
         u.data("trajectory_setpoint", t + 5, 0.05 * k, 5.0 if debug_ref else 0.0, -2.0)
         if debug_ref:
             u.data("debug_vect", t + 6, b"REF_NED", 0.05 * k, 0.0, -2.0)
+        if internals:  # the service engaged from 3 s only (the autopilot in OFFBOARD from 2 s)
+            fs = FS["engaged" if 30 <= k < 80 else "priming"]
+            u.data("debug_key_value", t + 15, tm.FAILSAFE.encode(), fs)
+            u.data("debug_key_value", t + 16, tm.SOLVE_US.encode(), 800.0 + k)
     u.log(T0 + 20 * DT, 4, "Offboard engaged")
     u.write(path)
     return path
@@ -108,6 +116,17 @@ def test_our_own_reference_wins_over_trajectory_setpoint(tmp_path):
     fa = analyze_file(ulog(tmp_path / "d.ulg", debug_ref=True))
     assert fa.reference_source.startswith("debug_vect REF_NED") and fa.service_present
     assert fa.npe_avg_m == pytest.approx(0.2, abs=1e-6)  # trajectory_setpoint is 5 m off: not used
+
+
+def test_our_own_values_in_a_ulog_feed_the_service_sections(tmp_path):
+    """RM_FS and RM_SOLVEUS sent to PX4 as NAMED_VALUE_FLOAT, logged as debug_key_value."""
+    fa = analyze_file(ulog(tmp_path / "i.ulg", debug_ref=True, internals=True))
+    assert fa.engaged_source == "RM_FS == engaged" and fa.engaged_samples == 50
+    assert fa.solve_us["n"] == N and fa.solve_us["median"] == pytest.approx(849.5)
+    assert "solve_time" not in fa.unavailable and fa.unavailable["iterations"] == "no RM_ITERS in the log"
+    assert [e["text"] for e in fa.events if e["type"] == "service"] == ["service: priming",
+                                                                      "service: priming -> engaged",
+                                                                      "service: engaged -> priming"]
 
 
 def test_guip_in_cm_z_up_position_targets_only(tmp_path):

@@ -5,12 +5,14 @@ figures are the same definitions as for a tlog.
 
 What goes where: the vehicle's position (``vehicle_local_position``; XKF1/NKF1) is the local
 position stream, its attitude the ATTITUDE stream, the position reference (our own REF_NED as
-PX4 logs it, else ``trajectory_setpoint``; GUIP, else PSCN/PSCE/PSCD) the REF_NED stream, the
+PX4 logs it, else ``trajectory_setpoint``; GUIP, else PSCN/PSCE/PSCD) the REF_NED stream, our
+other DEBUG_VECT and NAMED_VALUE_FLOAT values as PX4 logs them (debug_vect, debug_key_value:
+RM_FS, RM_SOLVEUS, DHAT_LIN...) the service's streams, the
 autopilot's mode (``vehicle_status.nav_state`` as the custom_mode PX4 reports for it; MODE)
 and arming the autopilot's heartbeats, its logged messages (MSG, ERR) the STATUSTEXTs. All on
 the autopilot's boot clock (times since the first record, ``start_utc`` null). A log of the
 autopilot holds no MAVLink setpoints a companion sent nor the service's internals: those
-figures are null with that reason.
+figures are null with that reason (the internals: unless the companion's values reached the log).
 """
 
 from __future__ import annotations
@@ -23,13 +25,14 @@ import numpy as np
 from roam_mav import telemetry as tm
 
 from .core import DEFAULT_CONVERGE_M, FlightAnalysis, analyze_streams, analyze_tlog
-from .extract import MAX_EVENTS_TEXT, Streams
+from .extract import DEBUG_VECT_NAMES, MAX_EVENTS_TEXT, NVF_NAMES, Streams
 from .reader import ScanReport
 
 if TYPE_CHECKING:  # roam_mav.logs imports this package's reader: imported where used
     from roam_mav.logs import FlightLog
 
 AP = 0x0101  # the source the autopilot's records take (system 1, component 1)
+SVC = 0x01BF  # and the service's own values (component 191, as it sends them)
 MAV_AUTOPILOT = {"px4": 12, "ardupilot": 3}
 MAV_TYPE = {"multirotor": 2, "fixed-wing": 1, "rover": 10, "Rover": 10, "Sub": 12, "airship": 7}
 FORMAT_NAME = {"ulog": "PX4 ULog", "dataflash": "ArduPilot DataFlash log"}
@@ -87,9 +90,16 @@ def streams_from_log(log: FlightLog) -> tuple[Streams, ScanReport]:
     dv_ref[:, 1] = AP
     dv_ref[:, 2] = dv_ref[:, 0]
     dv_ref[:, 3:] = ref[:, 1:4]
+    dv = {tm.REF_NED: dv_ref}
+    for name in DEBUG_VECT_NAMES:
+        v = log.named_vectors.get(name)
+        if name != tm.REF_NED and v is not None and len(v):
+            dv[name] = np.column_stack([_us(v[:, 0]), np.full(len(v), SVC), _us(v[:, 0]), v[:, 1:4]])
+    nvf = {name: np.column_stack([_us(v[:, 0]), np.full(len(v), SVC), v[:, 0] * 1e3, v[:, 1]])
+           for name, v in log.named_values.items() if name in NVF_NAMES and len(v)}
     texts = [(float(_us(t)), AP, int(sev), text) for t, sev, text in log.messages]
     s = Streams.of(lpn=_rows(log.get("position"), 6), att=_rows(log.get("attitude"), 6),
-                   heartbeats=_heartbeats(log, vtype), dv={tm.REF_NED: dv_ref},
+                   heartbeats=_heartbeats(log, vtype), dv=dv, nvf=nvf,
                    statustext=texts[:MAX_EVENTS_TEXT],
                    statustext_dropped=max(0, len(texts) - MAX_EVENTS_TEXT))
     times = [a[[0, -1], 0] for a in log.series.values() if len(a)]
@@ -118,10 +128,12 @@ def analyze_log(log: FlightLog, converge_threshold_m: float = DEFAULT_CONVERGE_M
     absent = {
         "setpoint_rate": f"{companion} (no setpoint messages)",
         "latency": f"{companion} (no setpoint messages)",
-        "live_npe": service, "step_latency": service, "solve_time": service, "iterations": service,
-        "warm_start": service, "qp_status": service,
-        "observer_rmse": f"no disturbance estimate or SITL truth in {a_fmt}",
     }
+    if not any(len(v) for v in s.nvf.values()):
+        absent.update(dict.fromkeys(("live_npe", "step_latency", "solve_time", "iterations", "warm_start",
+                                     "qp_status"), service))
+    if not (len(s.dv[tm.DHAT_LIN]) or len(s.dv[tm.DHAT_ANG])):
+        absent["observer_rmse"] = f"no disturbance estimate (DHAT_*, debug_vect) in {a_fmt}"
     if not len(s.dv[tm.REF_NED]):
         why = log.missing.get("reference", "no position reference in the log")
         absent.update(npe=why, rmse=why, time_to_converge="no NPE")
@@ -130,8 +142,9 @@ def analyze_log(log: FlightLog, converge_threshold_m: float = DEFAULT_CONVERGE_M
         absent["npe"] = absent["rmse"] = "no local position in the log"
     fa = analyze_streams(s, rep, converge_threshold_m, keep_series, absent=absent)
     fa.log_format = log.kind
-    # the service shows in such a log only as its own reference (REF_NED reaching the autopilot)
-    fa.service_present = log.sources.get("reference", "").startswith("debug_vect")
+    # the service shows in such a log only as its own values reaching the autopilot
+    fa.service_present = bool(log.sources.get("reference", "").startswith("debug_vect")
+                              or any(len(v) for v in s.nvf.values()))
     fa.reference_source = log.sources.get("reference") if len(s.dv[tm.REF_NED]) else None
     if log.has("position"):
         fa.position_source = log.sources["position"]

@@ -70,6 +70,10 @@ class FlightLog:
     skipped: list[Skip] = field(default_factory=list)             # damaged spans of the file
     file_bytes: int = 0
     counts: dict[str, int] = field(default_factory=dict)          # records per message/topic
+    # the companion's own DEBUG_VECT / NAMED_VALUE_FLOAT as the autopilot logged them (PX4:
+    # debug_vect, debug_key_value): name -> rows (t, x, y, z) / (t, value), in time order
+    named_vectors: dict[str, np.ndarray] = field(default_factory=dict)
+    named_values: dict[str, np.ndarray] = field(default_factory=dict)
 
     def get(self, name: str) -> np.ndarray:
         a = self.series.get(name)

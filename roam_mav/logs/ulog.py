@@ -9,7 +9,8 @@ vehicle_local_position (x..vz, and ax/ay/az, the estimator's kinematic accelerat
 sensor_combined rotated by the attitude), vehicle_land_detected (landed), actuator_armed /
 vehicle_status (armed, vehicle type; nav_state as the mode a HEARTBEAT would report), the
 position reference (our own DEBUG_VECT REF_NED as PX4 logs it, debug_vect, else
-trajectory_setpoint x, y, z), the logged messages and the parameters. Times: the topics' own
+trajectory_setpoint x, y, z), every debug_vect and debug_key_value by name (a companion's
+DEBUG_VECT and NAMED_VALUE_FLOAT), the logged messages and the parameters. Times: the topics' own
 timestamps.
 
 Damage: a ULog has no checksums, so bytes overwritten inside a message are not seen; what is
@@ -146,7 +147,8 @@ def read_ulog(path) -> FlightLog:
         # a nav_state the table does not name: custom_mode 0 (named MAIN0, not flown in)
         cm = np.array([modes.px4_custom_mode_of_nav_state(n) or 0 for n in vs["nav_state"]], float)
         log.set("mode", ts(vs), [cm], "vehicle_status nav_state")
-    _reference(log, u, topics, ts)
+    _debug_topics(log, u, ts)
+    _reference(log, topics, ts)
     for m in u.logged_messages:
         lv = int(m.log_level)
         log.messages.append((m.timestamp * 1e-6, lv - 48 if 48 <= lv <= 55 else min(lv, 7), str(m.message)))
@@ -158,21 +160,39 @@ def read_ulog(path) -> FlightLog:
     return log
 
 
-def _reference(log: FlightLog, u, topics, ts) -> None:
+def _names(d, field: str) -> np.ndarray:
+    """A char[10] field of every row (pyulog: ``field[0]`` ... ``field[9]``) as strings."""
+    chars = np.column_stack([d[f"{field}[{i}]"] for i in range(10) if f"{field}[{i}]" in d])
+    return np.array([bytes(int(c) & 0xFF for c in row).split(b"\0", 1)[0].decode("ascii", "replace")
+                     for row in chars])
+
+
+def _debug_topics(log: FlightLog, u, ts) -> None:
+    """The DEBUG_VECT and NAMED_VALUE_FLOAT a companion sent, as PX4 logs them (debug_vect,
+    debug_key_value), by name; every instance."""
+    for topic, field, cols, out in (("debug_vect", "name", ("x", "y", "z"), log.named_vectors),
+                                    ("debug_key_value", "key", ("value",), log.named_values)):
+        for d in (x.data for x in u.data_list if x.name == topic):
+            if f"{field}[0]" not in d or not all(c in d for c in cols):
+                continue
+            names = _names(d, field)
+            for n in np.unique(names):
+                sel = names == n
+                rows = np.column_stack([ts(d)[sel], *[d[c][sel].astype(float) for c in cols]])
+                if n in out:
+                    rows = np.vstack([out[n], rows])
+                out[str(n)] = rows[np.argsort(rows[:, 0], kind="stable")]
+
+
+def _reference(log: FlightLog, topics, ts) -> None:
     """The position reference: our REF_NED (DEBUG_VECT, logged by PX4 as debug_vect), else
     trajectory_setpoint's position (NaN where the setpoint is a velocity: dropped)."""
     from roam_mav import telemetry as tm
 
-    for d in u.data_list:
-        if d.name != "debug_vect" or "name[0]" not in d.data:
-            continue
-        chars = np.column_stack([d.data[f"name[{i}]"] for i in range(10) if f"name[{i}]" in d.data])
-        names = np.array([bytes(int(c) & 0xFF for c in row).split(b"\0", 1)[0].decode("ascii", "replace")
-                          for row in chars])
-        sel = names == tm.REF_NED
-        if sel.any():
-            log.set("reference", ts(d.data)[sel], [d.data[k][sel] for k in ("x", "y", "z")],
-                    f"debug_vect {tm.REF_NED} (the service's reference)")
+    ref = log.named_vectors.get(tm.REF_NED)
+    if ref is not None and len(ref):
+        log.set("reference", ref[:, 0], ref[:, 1:4].T, f"debug_vect {tm.REF_NED} (the service's reference)")
+        if log.has("reference"):
             return
     tsp = topics.get("trajectory_setpoint")
     if tsp is not None:
