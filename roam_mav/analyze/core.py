@@ -1,4 +1,13 @@
-"""Flight analysis of a tlog: the metrics, as a library call.
+"""Flight analysis of a tlog (or of a ULog or DataFlash log, :mod:`roam_mav.analyze.fromlog`):
+the metrics, as a library call.
+
+The report is a sequence of sections, each a function of the decoded streams
+(:class:`~roam_mav.analyze.extract.Streams`) and of the sections before it, each returning its
+figures with its own notes and reasons for what the log cannot tell: ``vehicle_section``,
+``trajectory_section`` (positions, the time base, attitude, the state stream),
+``engagement_section``, ``tracking_section``, ``setpoints_section``, ``latency_section``,
+``solver_section``, ``observer_section``, ``events_section``, ``read_section``;
+:func:`analyze_streams` joins them into a :class:`FlightAnalysis`.
 
 Definitions (the service's live figure uses the same distance, ``roam_mav.metrics.PathDistance``,
 against the reference it flew from 3 s before to 1 s after the sample):
