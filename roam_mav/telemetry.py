@@ -9,6 +9,9 @@ DEBUG_VECT (name <= 10 chars, time_usec = vehicle/sim time in us, x, y, z):
   DHAT_ANG   disturbance estimate, angular channels p, q, r (rad/s^2, body FLU)
   DTRU_LIN   SIMULATION ONLY (roam-sitl): true disturbance, linear channels (ENU)
   DTRU_ANG   SIMULATION ONLY (roam-sitl): true disturbance, angular channels (FLU)
+  RM_HOVER   online hover-thrust estimate (roam_mav.service.hover): x = the estimate, y = the
+             value the thrust map uses (the configured one while the estimate is out of its
+             bounds), z = the estimate's standard deviation; all normalized thrust
 NAMED_VALUE_FLOAT (time_boot_ms = vehicle/sim time in ms, value):
   RM_SOLVEUS  QP solve time of the step (us)
   RM_ITERS    QP iterations of the step
@@ -33,6 +36,7 @@ DHAT_LIN = "DHAT_LIN"
 DHAT_ANG = "DHAT_ANG"
 DTRU_LIN = "DTRU_LIN"
 DTRU_ANG = "DTRU_ANG"
+HOVER = "RM_HOVER"
 
 SOLVE_US = "RM_SOLVEUS"
 ITERS = "RM_ITERS"

@@ -34,7 +34,8 @@ from roam_mav.controller import Controller
 from roam_mav.metrics import PathDistance
 from roam_mav.paths import make_path
 from roam_mav.service.bridge import SetpointBridge
-from roam_mav.service.config import SetpointConfig
+from roam_mav.service.config import HoverThrustConfig, SetpointConfig
+from roam_mav.service.hover import HoverThrustEstimator
 
 from .config import SitlConfig, load_sitl_config
 from .env import QuadrotorEnv
@@ -49,12 +50,15 @@ class Flight:
     sent: np.ndarray         # (N,) setpoints that reached the vehicle in each period
     clamped: int             # setpoints at a clamp of the setpoint builder
     npe_avg_m: float         # nearest-point error after SETTLE_S
+    hover: np.ndarray | None = None  # (N,) the thrust map's hover thrust each period (estimator)
+    hover_estimate: np.ndarray | None = None  # (N,) the estimator's own estimate
 
 
 def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None,
         duration_s: float = 30.0, state_delay: int = 0, command_delay: int = 0,
         told_periods: float | None = None, seed: int = 0,
-        setpoint: SetpointConfig | None = None) -> Flight:
+        setpoint: SetpointConfig | None = None,
+        hover_thrust: HoverThrustConfig | None = None) -> Flight:
     if cfg.mpc.input_model != "attitude":
         raise ValueError("fly() sends attitude setpoints: it needs an attitude-input preset "
                          f"(mpc.input_model = \"attitude\"), not {cfg.mpc.input_model!r}")
@@ -72,6 +76,13 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
     ctrl = Controller(cfg, which, path)
     bridge = SetpointBridge(cfg, setpoint or SetpointConfig(), ctrl)  # the service's bridge
     told = (state_delay + command_delay) if told_periods is None else told_periods
+    # the service's online hover-thrust estimate, fed as the service feeds it: each setpoint
+    # takes effect the loop delay and the rotors' lag after the state it answers
+    spc = bridge.spc
+    est = (HoverThrustEstimator(hover_thrust, bridge.hover_norm, cfg.vehicle.gravity_m_s2,
+                                (spc.thrust_min, spc.thrust_max))
+           if hover_thrust is not None and hover_thrust.enabled else None)
+    lead_s = (state_delay + command_delay) * ts + ctrl.input_model.rotor_lag_s
     n = int(round(duration_s / ts))
 
     def state(o):
@@ -83,6 +94,8 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
     X = np.zeros((n, 12))
     sent = np.zeros(n, dtype=int)
     clamped = 0
+    H = np.full(n, np.nan) if est is not None else None
+    HE = np.full(n, np.nan) if est is not None else None
     for k in range(n):
         x = state(obs)
         x[:3] -= anchor
@@ -90,8 +103,14 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
         states.append((k + state_delay, k, x))
         while states and states[0][0] <= k:
             _, ks, xk = states.popleft()
+            if est is not None:
+                est.on_state(ks * ts, float(xk[5]), float(xk[9]), float(xk[10]))
+                bridge.set_hover_norm(est.used)
+                H[k], HE[k] = est.used, est.estimate
             out = ctrl.step(ks * ts, xk, told * ts)
             sp = bridge.setpoint(out.solution.U, out.x_start, out)
+            if est is not None:
+                est.on_setpoint(ks * ts + lead_s, sp.thrust)
             clamped += sp.clamped
             commands.append((ks + state_delay + command_delay, sp))
         while commands and commands[0][0] <= k:
@@ -104,4 +123,4 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
     verts = path.sample(duration_s + 5.0, cfg.metrics.path_resolution_s)
     k0 = int(round(SETTLE_S / ts))
     npe = float(np.mean(PathDistance(verts)(X[k0:, :3])))
-    return Flight(t, X, sent, clamped, npe)
+    return Flight(t, X, sent, clamped, npe, H, HE)

@@ -71,6 +71,15 @@ class SetpointBridge:
     def reset(self) -> None:
         self.x_model = None
 
+    @property
+    def hover_norm(self) -> float:
+        """The normalized thrust the thrust map gives the model's hover thrust."""
+        return self.builder.thrust.hover_norm
+
+    def set_hover_norm(self, h: float) -> None:
+        """The thrust map's hover thrust (the online estimate); a bad value: the configured."""
+        self.builder.thrust.set_hover_norm(h)
+
     def neutral(self, yaw_enu: float) -> Setpoint:
         return self.builder.neutral(yaw_enu)
 

@@ -188,6 +188,40 @@ class DelayConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class HoverThrustConfig:
+    """The online hover-thrust estimate (``roam_mav.service.hover``): a one-state Kalman filter
+    on the vertical acceleration against the thrust commanded, used in the thrust map."""
+    enabled: bool = field(False, doc="estimate the hover thrust in flight and use it in the "
+                          "newton-to-normalized thrust map (false: the configured map only)")
+    initial: float = field(0.0, doc="the estimate's start, normalized thrust (0: the configured "
+                           "hover thrust, vehicle.hover_thrust_n through setpoint.thrust_model)",
+                           min=0.0, max=1.0)
+    initial_std: float = field(0.1, doc="its standard deviation at the start (normalized); also "
+                               "what the filter opens up to after recover_s of rejections",
+                               positive=True, max=1.0)
+    process_noise: float = field(0.005, doc="random walk of the hover thrust, normalized per "
+                                 "sqrt(s) (battery sag; larger follows faster, wobbles more)",
+                                 positive=True, max=1.0)
+    accel_noise_m_s2: float = field(1.0, doc="standard deviation of one window's vertical "
+                                    "acceleration about the model (sensor noise, the unmodelled "
+                                    "disturbance)", positive=True)
+    gate_sigma: float = field(3.0, doc="innovation gate: a window further than this many "
+                              "standard deviations from the model is not fused", positive=True)
+    recover_s: float = field(1.0, doc="rejected by the gate for this long in a row, the filter "
+                             "opens up again (its variance back to initial_std^2)", positive=True)
+    window_s: float = field(0.1, doc="the acceleration is the velocity change over this much "
+                            "vehicle time (time_boot_ms), the thrust its mean over it",
+                            positive=True, max=2.0)
+    max_gap_s: float = field(0.1, doc="states further apart than this (vehicle time) restart "
+                             "the window: nothing is fused across a gap", positive=True)
+    max_accel_m_s2: float = field(20.0, doc="a window's vertical acceleration over this is absurd "
+                                  "and dropped", positive=True)
+    max_deviation: float = field(0.5, doc="the estimate is plausible within this fraction of the "
+                                 "configured hover thrust; outside, the configured one is used "
+                                 "and a STATUSTEXT says so", positive=True, max=0.95)
+
+
+@dataclass(frozen=True, kw_only=True)
 class MissionConfig:
     kind: str = field("preset", doc="reference: preset (the controller preset's [reference]), "
                       "paper, hover, figure8 or waypoints; anchored at the engage position",
@@ -252,6 +286,8 @@ class ServiceConfig:
     engage: EngageConfig = field(EngageConfig, doc="engagement")
     mission: MissionConfig = field(MissionConfig, doc="the reference flown")
     delay: DelayConfig = field(DelayConfig, doc="loop delay: measured, compensated, limited")
+    hover_thrust: HoverThrustConfig = field(HoverThrustConfig, doc="online hover-thrust "
+                                            "estimate in the thrust map")
     signing: SigningConfig = field(SigningConfig, doc="MAVLink 2 signing")
     logging: LoggingConfig = field(LoggingConfig, doc="tlogs and log lines")
     source: str = field("", doc="the file this was loaded from")

@@ -10,7 +10,9 @@ Each step: REF_NED (the reference now, local NED), the disturbance estimate (RM_
 the step's latency, QP solve time and iterations, the warm-start source, the QP outcome and the
 phase. Every NPE_EVERY-th step also: the loop delay (RM_DELAYMS, -1 unmeasured) and the live
 nearest-point error (RM_NPE: ``roam_mav.metrics.PathDistance`` against the reference flown from
-3 s before to 1 s after now, the definition ``reproduce`` and ``analyze`` use).
+3 s before to 1 s after now, the definition ``reproduce`` and ``analyze`` use), and with the
+online hover-thrust estimate (``hover``) RM_HOVER: estimate, the value the thrust map uses,
+its standard deviation.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ B_REF, B_DLIN, B_DANG = tm.REF_NED.encode(), tm.DHAT_LIN.encode(), tm.DHAT_ANG.e
 B_STEP, B_SOLVE, B_ITERS = tm.STEP_US.encode(), tm.SOLVE_US.encode(), tm.ITERS.encode()
 B_WS, B_QP, B_FS, B_NPE = (tm.WARM_START.encode(), tm.QP_STATUS.encode(), tm.FAILSAFE.encode(),
                            tm.NPE.encode())
-B_DELAY = tm.DELAY.encode()
+B_DELAY, B_HOVER = tm.DELAY.encode(), tm.HOVER.encode()
 
 
 class Internals:
@@ -48,7 +50,7 @@ class Internals:
         self.ref_hist.clear()
 
     def send(self, out, source: str, x: np.ndarray, t: float, t_s: float, *, latency_us: float,
-             phase, loop_delay_s: float | None, path, nv, dv) -> None:
+             phase, loop_delay_s: float | None, path, nv, dv, hover=None) -> None:
         t_us = int(t_s * 1e6)
         t_ms = int(t_s * 1000) & 0xFFFFFFFF
         ref_enu = out.reference_now[:3]
@@ -72,6 +74,8 @@ class Internals:
         if self.npe_k >= NPE_EVERY:
             self.npe_k = 0
             nv(t_ms, B_DELAY, float(loop_delay_s * 1000.0) if loop_delay_s is not None else -1.0)
+            if hover is not None:  # roam_mav.service.hover.HoverThrustEstimator
+                dv(B_HOVER, t_us, float(hover.estimate), float(hover.used), float(hover.std))
             ahead = path.eval(t + self._ahead)[0]
             verts = np.vstack([np.array(self.ref_hist), ahead])
             self.last_npe = float(PathDistance(verts)(x[:3])[0])

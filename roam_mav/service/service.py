@@ -38,6 +38,7 @@ from .bridge import SetpointBridge
 from .config import ServiceConfig
 from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
+from .hover import HoverThrustEstimator
 from .internals import Internals
 from .link import Link, load_signing_key, mavlink
 from .mission import anchored, make_mission
@@ -140,6 +141,11 @@ class Service:
         # the controller's output -> the autopilot's setpoint (bridge.py, without sockets)
         self.bridge = SetpointBridge(cfg, scfg.setpoint, self.ctrl, src)
         self.attitude_input = self.bridge.attitude_input
+        # the online hover-thrust estimate in the bridge's thrust map (hover.py), if enabled
+        hc, spc = scfg.hover_thrust, scfg.setpoint
+        self.hover = (HoverThrustEstimator(hc, self.bridge.hover_norm, cfg.vehicle.gravity_m_s2,
+                                           (spc.thrust_min, spc.thrust_max))
+                      if hc.enabled else None)
         self._warm = None  # the QP warm-up generator, created once the state input exists
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
@@ -281,6 +287,8 @@ class Service:
                 self.ctrl.reset()
                 self.delay.reset()
                 self.last_ctrl_wall = None
+                if self.hover is not None:
+                    self.hover.restart()
         while eng.requests:
             req = eng.requests.pop(0)
             if req == "arm" and not self.commands.pending("arm"):
@@ -320,6 +328,8 @@ class Service:
         self.delay.reset()
         self.bridge.reset()
         self.internals.reset()
+        if self.hover is not None:
+            self.hover.restart()
         self.consecutive_errors = 0
         self.engaged_since = t_s
         self.last_ctrl_wall = None
@@ -419,6 +429,8 @@ class Service:
             return
         if act != CONTROL:
             return
+        if self.hover is not None:
+            self.hover_step(x, t_s)
         k_before = self.ctrl.k
         try:
             self.control_step(x, t_s, t_rx)
@@ -440,6 +452,28 @@ class Service:
             if self.consecutive_errors >= self.scfg.engage.max_consecutive_errors:
                 self.eng.fault(t_rx, f"{self.consecutive_errors} step errors, setpoints stopped")
                 self.announce()
+
+    def hover_step(self, x: np.ndarray, t_s: float) -> None:
+        """The hover-thrust estimate from this state (before the step: its setpoint uses it)."""
+        hv = self.hover
+        try:
+            hv.on_state(t_s, float(x[5]), float(x[9]), float(x[10]))
+        except Exception as e:  # never fails a step: the map keeps what it has
+            self.counters["hover_errors"] += 1
+            log.debug("hover estimate: %s", e)
+        self.bridge.set_hover_norm(hv.used)
+        while hv.events:
+            text, warn = hv.events.pop(0)
+            (log.warning if warn else log.info)("%s", text)
+            self.statustext(text, mavlink.MAV_SEVERITY_WARNING if warn else mavlink.MAV_SEVERITY_INFO)
+
+    def hover_lead_s(self) -> float:
+        """From a state's sample time to the thrust of its setpoint in effect at the rotors:
+        the loop delay (measured, else the configured one and a period) and the rotors' lag."""
+        loop = self.delay.loop_s
+        if loop is None:
+            loop = self.delay_s() + self.ts
+        return loop + self.ctrl.input_model.rotor_lag_s
 
     def control_step(self, x: np.ndarray, t_s: float, t_rx: float) -> None:
         ctrl = self.ctrl
@@ -468,6 +502,8 @@ class Service:
         sp = self.bridge.setpoint(U, out.x_start, out)
         self.send_setpoint(sp, t_rx, t_s)
         self.delay.on_sent(t_s, sp.thrust)
+        if self.hover is not None:
+            self.hover.on_setpoint(t_s + self.hover_lead_s(), sp.thrust)
         self.last_ctrl_wall = t_rx
         self.last_ctrl_t = t
         self.coasted = 0
@@ -529,7 +565,10 @@ class Service:
             return
         if sp is None:
             return
-        self.send_setpoint(sp, now, None, self.state.t_s + self.coasted * self.ts)
+        t_period = self.state.t_s + self.coasted * self.ts
+        self.send_setpoint(sp, now, None, t_period)
+        if self.hover is not None:
+            self.hover.on_setpoint(t_period + self.hover_lead_s(), sp.thrust)
         self.counters["coasted"] += 1
 
     def send_setpoint(self, sp, t_rx: float, t_s, t_period: float | None = None) -> None:
@@ -571,7 +610,7 @@ class Service:
             dv = link.mav.debug_vect_send
         self.internals.send(out, source, x, t, t_s, latency_us=self.last_latency_us,
                             phase=self.phase, loop_delay_s=self.delay.loop_s, path=self.ctrl.path,
-                            nv=nv, dv=dv)
+                            nv=nv, dv=dv, hover=self.hover)
 
     # -- periodic ----------------------------------------------------------------------------
     def tick(self, now: float) -> None:
@@ -737,6 +776,7 @@ class Service:
             "counters": dict(self.counters), "link": dict(self.link.counters),
             "state": dict(self.state.counters),
             "controller_gaps": {"gaps": self.ctrl.gaps, "resyncs": self.ctrl.resyncs},
+            "hover_thrust": None if self.hover is None else self.hover.summary(),
         }
 
 

@@ -8,7 +8,9 @@
   :mod:`roam_mav.frames`.
 * Thrust: the MPC's total thrust T (N) through the configured thrust model,
   linear ``T / thrust_max_n`` (what the PX4-like SITL does: normalized 1.0 = thrust_max_n) or
-  hover ``hover_throttle * T / (m g)`` (a vehicle with a known hover throttle).
+  hover ``hover_throttle * T / (m g)`` (a vehicle with a known hover throttle); with the online
+  hover-thrust estimate (``hover_thrust.enabled``, :mod:`roam_mav.service.hover`) either
+  becomes ``h_est * T / (m g)``.
 * Clamps: the tilt of the attitude (roll and pitch scaled down together), each body rate, the
   normalized thrust. Anything non-finite raises :class:`NonFiniteSetpoint`: it is never sent.
 
@@ -47,10 +49,25 @@ class Setpoint:
 
 
 class ThrustModel:
+    """Newtons -> normalized thrust, a scale either way: ``hover_norm`` (the normalized thrust
+    of ``hover_thrust_n``) is the configured one until :meth:`set_hover_norm` gives another (the
+    online estimate, ``roam_mav.service.hover``)."""
+
     def __init__(self, cfg: SetpointConfig, thrust_max_n: float, hover_thrust_n: float):
         self.kind = cfg.thrust_model
+        self.hover_thrust_n = hover_thrust_n
         self.scale = (1.0 / thrust_max_n if self.kind == "linear"
                       else cfg.hover_throttle / hover_thrust_n)
+        self.hover_norm_configured = hover_thrust_n * self.scale
+        self.hover_norm = self.hover_norm_configured
+
+    def set_hover_norm(self, h: float) -> None:
+        """The normalized thrust that hovers is ``h`` now (a finite value in 0..1, else the
+        configured one: the map never makes a NaN)."""
+        if not (math.isfinite(h) and 0.0 < h <= 1.0):
+            h = self.hover_norm_configured
+        self.hover_norm = h
+        self.scale = h / self.hover_thrust_n
 
     def normalized(self, thrust_n: float) -> float:
         return thrust_n * self.scale
@@ -66,7 +83,6 @@ class SetpointBuilder:
             self.type_mask = IGNORE_ATTITUDE
         else:
             self.type_mask = 0 if cfg.send_rates else IGNORE_RATES
-        self.hover_norm = self.thrust.normalized(hover_thrust_n)
 
     def clamp_attitude(self, roll: float, pitch: float) -> tuple[float, float, bool]:
         tilt = frames.tilt_of(roll, pitch)
@@ -119,5 +135,5 @@ class SetpointBuilder:
         """Level attitude at the given yaw, zero rates, hover thrust: what we stream while not
         engaged (PX4 ignores it outside OFFBOARD; it holds the vehicle roughly if applied)."""
         quat, rates = frames.attitude_setpoint_to_ned(0.0, 0.0, yaw_enu, 0.0, 0.0, 0.0)
-        t = min(max(self.hover_norm, self.cfg.thrust_min), self.cfg.thrust_max)
+        t = min(max(self.thrust.hover_norm, self.cfg.thrust_min), self.cfg.thrust_max)
         return Setpoint(quat, rates, t, self.type_mask & ~IGNORE_ATTITUDE, False)
