@@ -180,11 +180,12 @@ class HoverThrustEstimator:
         self.in_bounds = inside
         lo, hi = self.h0 * (1 - self.cfg.max_deviation), self.h0 * (1 + self.cfg.max_deviation)
         if inside:
-            self.events.append((f"roam-mav: hover est {h:.3f} back in {lo:.2f}..{hi:.2f}", False))
+            self.events.append((f"roam-mav: hover {h:.3f} back in {lo:.2f}..{hi:.2f}", False))
         else:
             self.counters["out_of_bounds"] += 1
-            self.events.append((f"roam-mav: hover est {h:.3f} out of {lo:.2f}..{hi:.2f}, "
-                                f"using {self.h0:.3f}", True))
+            # a STATUSTEXT holds 50 characters: this is 50
+            self.events.append((f"roam-mav: hover {h:.3f} out of {lo:.2f}..{hi:.2f}, "
+                                f"use {self.h0:.3f}", True))
 
     @property
     def estimate(self) -> float:
