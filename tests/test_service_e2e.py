@@ -8,6 +8,7 @@ import json
 import os
 import signal
 import time
+from pathlib import Path
 
 import pytest
 
@@ -180,3 +181,41 @@ def test_short_dropout_after_a_pilot_engage_never_flies_open_loop(tmp_path, sitl
     assert "command set mode hold (failsafe): accepted" in log
     after = log[log.index("engaged -> stale_state"):]
     assert "-> priming" not in after.split("stale_state -> idle")[0]
+
+
+@pytest.mark.parametrize("controller", ["roam", "baseline"])
+def test_hover_thrust_estimate_converges_on_an_airframe_30_percent_off(tmp_path, controller):
+    """Issue 12, deliverable 3: the SITL's rotors give 1/1.3 of the thrust commanded, so its
+    hover throttle is 0.650 where the controller's config says 0.500. With the estimate on,
+    the thrust map's hover thrust is within 3 % of the truth within 5 s of the engagement
+    (from the configured, 30 % wrong, start) and the vehicle hovers without a steady altitude
+    error: also the baseline, which has no disturbance observer to absorb the error (without
+    the estimate it hovers 11.7 cm low; the roam controller's observer absorbs it either way)."""
+    import numpy as np
+    from hover_flights import altitude_and_hover_from_tlog, converged_at, true_hover
+
+    factor = 1.3
+    calm = ROOT / "configs" / "sitl_calm.toml"
+    h_true = true_hover(calm, factor)
+    cfg = tmp_path / "service.toml"
+    cfg.write_text('base = "service_demo"\n\n[mission]\nkind = "hover"\n\n'
+                   '[hover_thrust]\nenabled = true\n')
+    r = fly(controller, 12.0, tmp_path, service_config=str(cfg), sitl_config=str(calm),
+            extra_sitl=["--set", f"thrust_scale.initial={1.0 / factor}"], quiet=True)
+    alt, hov = altitude_and_hover_from_tlog(r["tlog"])
+    assert len(hov) > 50, "no RM_HOVER in the tlog"
+    used = hov[:, 2]
+    assert used[0] == pytest.approx(0.5, abs=0.03)  # it starts from the configured value
+    t_conv = converged_at(hov, h_true)
+    late = alt[alt[:, 0] > 8.0, 1]
+    print(f"{controller}: hover thrust {used[-1]:.4f} (truth {h_true:.4f}), within 3 % from "
+          f"{t_conv:.2f} s after the engagement; altitude error 8-12 s mean "
+          f"{late.mean() * 100:+.2f} cm, max {np.abs(late).max() * 100:.2f} cm")
+    assert t_conv < 5.0, t_conv
+    assert abs(late.mean()) < 0.01 and np.abs(late).max() < 0.02
+    summary = json.loads(Path(r["tlog"]).with_suffix(".summary.json").read_text())
+    hs = summary["hover_thrust"]
+    assert hs["in_bounds"] and hs["used"] == pytest.approx(h_true, rel=0.03)
+    assert hs["counters"]["fused"] > 50
+    c = r["service_counters"]
+    assert c.get("step_errors", 0) == 0 and c.get("hover_errors", 0) == 0
