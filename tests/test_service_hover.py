@@ -160,3 +160,32 @@ def test_config_keys_are_checked_by_name(tmp_path):
         load_service_config(p)
     p.write_text('base = "service"\n[hover_thrust]\nenabled = true\ninitial = 0.65\n')
     assert load_service_config(p).hover_thrust.initial == 0.65
+
+
+def test_the_service_says_so_by_statustext_and_a_failing_estimate_never_fails_the_step():
+    from collections import Counter
+    from types import SimpleNamespace
+
+    from roam_mav.service.link import mavlink
+    from roam_mav.service.service import Service
+
+    texts, maps = [], []
+    est = HoverThrustEstimator(HoverThrustConfig(enabled=True, max_deviation=0.2), H0, G)
+    svc = SimpleNamespace(hover=est, counters=Counter(),
+                          bridge=SimpleNamespace(set_hover_norm=maps.append),
+                          statustext=lambda text, sev: texts.append((text, sev)))
+    track = vertical_flight(est, 0.7, 8.0)
+    x = np.zeros(12)
+    Service.hover_step(svc, x, float(track[-1, 0]) + 0.02)
+    assert maps == [H0]  # out of bounds: the configured hover thrust in the map
+    assert len(texts) == 1 and texts[0][1] == mavlink.MAV_SEVERITY_WARNING and "out of" in texts[0][0]
+    assert not est.events
+    est.on_state = None  # not callable: the estimate fails, the step goes on with the map
+    Service.hover_step(svc, x, 100.0)
+    assert svc.counters["hover_errors"] == 1 and maps[-1] == H0
+
+
+def test_an_initial_value_outside_the_bounds_is_never_used_and_said():
+    est = HoverThrustEstimator(HoverThrustConfig(enabled=True, initial=0.9), H0, G)
+    assert est.used == H0 and not est.in_bounds
+    assert len(est.events) == 1 and "out of" in est.events[0][0]

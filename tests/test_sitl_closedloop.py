@@ -78,3 +78,30 @@ def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(c
     print(f"2 periods: linear {lin_d:.4f} m, all six {six_d:.4f} m; clean {lin_c:.4f} / {six_c:.4f} m")
     assert lin_d < six_d
     assert lin_c < six_c
+
+
+def test_the_hover_thrust_estimate_flies_in_process_on_an_airframe_30_percent_off():
+    """The service's estimator fed as the service feeds it (sitl.closedloop.fly's
+    ``hover_thrust``), the baseline (no observer) hovering on the SITL's plant in calm air with
+    rotors that give 1/1.3 of the thrust commanded: without the estimate it hovers low, with
+    it the map's hover thrust is within 3 % of the truth within 5 s and the altitude holds."""
+    import dataclasses
+
+    from roam_mav.service.config import HoverThrustConfig
+
+    cfg = load_config("attitude")
+    cfg = dataclasses.replace(cfg, reference=dataclasses.replace(cfg.reference, kind="hover"))
+    sitl = load_sitl_config("sitl_calm", {"thrust_scale": {"initial": 1 / 1.3}})
+    h_true = sitl.vehicle.hover_thrust_norm * 1.3
+    z_ref = cfg.reference.center_m[2]
+    errs = {}
+    for on in (False, True):
+        f = fly(cfg, "baseline", sitl, duration_s=10.0, hover_thrust=HoverThrustConfig(enabled=on))
+        errs[on] = float(np.mean(f.x[f.t > 7.0, 2]) - z_ref)
+        if on:
+            off = np.flatnonzero(np.abs(f.hover / h_true - 1.0) > 0.03)
+            t_conv = f.t[off[-1] + 1] if len(off) else 0.0
+    print(f"baseline altitude error 7-10 s: {errs[False] * 100:+.2f} cm without the estimate, "
+          f"{errs[True] * 100:+.2f} cm with (within 3 % from {t_conv:.2f} s)")
+    assert errs[False] < -0.05            # hovers low on the configured map
+    assert abs(errs[True]) < 0.005 and t_conv < 5.0

@@ -104,6 +104,9 @@ class HoverThrustEstimator:
         self.counters: Counter = Counter()
         self.events: list[tuple[str, bool]] = []  # (STATUSTEXT line, is a warning)
         self.in_bounds = self._plausible(self.kf.h)
+        if not self.in_bounds:  # hover_thrust.initial outside the bounds: never used
+            self.in_bounds = True
+            self._check_bounds()
         self.restart()
 
     # -- inputs ------------------------------------------------------------------------------
