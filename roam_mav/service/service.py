@@ -664,6 +664,7 @@ class Service:
         return (f"status {self.phase} mode {self.ap_mode} {'armed' if self.ap_armed else 'disarmed'} "
                 f"setpoints {self.counters['setpoints']} {lat_s} npe {self.internals.last_npe:.3f} m "
                 f"delay {'-' if loop is None else f'{loop * 1000:.0f} ms'} "
+                f"{'' if self.hover is None else f'hover {self.hover.used:.3f} '}"
                 f"coasted {self.counters['coasted']} foreign {c['foreign']} "
                 f"bad {c['bad_data']} unsigned {c['unsigned_dropped']} "
                 f"rejected {sc['implausible'] + sc['gated']} "
