@@ -183,10 +183,10 @@ def test_short_dropout_after_a_pilot_engage_never_flies_open_loop(tmp_path, sitl
     assert "-> priming" not in after.split("stale_state -> idle")[0]
 
 
-@pytest.mark.parametrize("controller", ["roam", "baseline"])
-def test_hover_thrust_estimate_converges_on_an_airframe_30_percent_off(tmp_path, controller):
-    """Issue 12, deliverable 3: the SITL's rotors give 1/1.3 of the thrust commanded, so its
-    hover throttle is 0.650 where the controller's config says 0.500. With the estimate on,
+@pytest.mark.parametrize("controller, factor", [("roam", 1.3), ("baseline", 1.3), ("baseline", 0.7)])
+def test_hover_thrust_estimate_converges_on_an_airframe_30_percent_off(tmp_path, controller, factor):
+    """Issue 12, deliverable 3: the SITL's rotors give 1/factor of the thrust commanded, so its
+    hover throttle is 0.650 (or 0.350) where the controller's config says 0.500. With the estimate on,
     the thrust map's hover thrust is within 3 % of the truth within 5 s of the engagement
     (from the configured, 30 % wrong, start) and the vehicle hovers without a steady altitude
     error: also the baseline, which has no disturbance observer to absorb the error (without
@@ -194,7 +194,6 @@ def test_hover_thrust_estimate_converges_on_an_airframe_30_percent_off(tmp_path,
     import numpy as np
     from hover_flights import altitude_and_hover_from_tlog, converged_at, true_hover
 
-    factor = 1.3
     calm = ROOT / "configs" / "sitl_calm.toml"
     h_true = true_hover(calm, factor)
     cfg = tmp_path / "service.toml"
