@@ -18,7 +18,10 @@ tells) without gaps over 3 sample periods, at least ``MIN_SEGMENT_S`` long.
 * **Attitude loop** per axis, the form of ``roam_mav.model.attitude_loop_torques``: rate
   setpoint = attitude_p (angle setpoint - angle), the rate following it to first order with
   rate_tau_s, through the rotors' lag (the thrust fit's, else fitted here): angular
-  acceleration alpha' = ((attitude_p (sp - angle) - rate) / rate_tau_s - alpha) / rotor_lag.
+  acceleration alpha' = ((e + k_i z) / rate_tau_s - alpha) / rotor_lag, with the rate error
+  e = attitude_p (sp - angle) - rate and its integral z (z' = e, 0 at trim): PX4's rate loop
+  has an integrator, whose ratio k_i to its proportional gain is fitted as a nuisance
+  parameter (the MPC's model has none; left out, it reads as a stiffer attitude loop).
   Output error: the model is simulated from the logged setpoint (held between samples) from
   each segment's measured angle and rate, and (attitude_p, rate_tau_s) fitted to the measured
   angle and rate by nonlinear least squares (scipy). Yaw the same, on the yaw angle (the
@@ -312,40 +315,54 @@ def fit_thrust(s: Samples, excluded: list) -> dict:
 
 
 # ---------------------------------------------------------------------------------------------
-def _discrete(kp: float, tau: float, lag: float, dt: float):
+def _discrete(kp: float, tau: float, lag: float, dt: float, ki: float = 0.0):
+    """The attitude-input model per axis, states (angle, rate, angular acceleration, rate-error
+    integral z), zero-order hold over dt: rate error e = kp (sp - angle) - rate, the rate
+    following (e + ki z) / rate_tau through the rotors' lag, z' = e (``ki``: the rate loop's
+    integral-to-proportional ratio, 1/s; 0 is the MPC's model exactly)."""
     if lag > 1e-4:
-        A = np.array([[0, 1, 0], [0, 0, 1], [-kp / (tau * lag), -1 / (tau * lag), -1 / lag]])
-        B = np.array([0, 0, kp / (tau * lag)])
+        c = 1.0 / (tau * lag)
+        A = np.array([[0, 1, 0, 0], [0, 0, 1, 0], [-kp * c, -c, -1 / lag, ki * c],
+                      [-kp, -1, 0, 0]])
+        B = np.array([0, 0, kp * c, kp])
     else:
-        A = np.array([[0, 1, 0], [-kp / tau, -1 / tau, 0], [0, 0, 0]])
-        B = np.array([0, kp / tau, 0])
-    M = np.zeros((4, 4))
-    M[:3, :3], M[:3, 3] = A * dt, B * dt
+        A = np.array([[0, 1, 0, 0], [-kp / tau, -1 / tau, 0, ki / tau], [0, 0, 0, 0],
+                      [-kp, -1, 0, 0]])
+        B = np.array([0, kp / tau, 0, kp])
+    M = np.zeros((5, 5))
+    M[:4, :4], M[:4, 4] = A * dt, B * dt
     E = expm(M)
-    return E[:3, :3], E[:3, 3]
+    return E[:4, :4], E[:4, 4]
 
 
 def _simulate(Ad, Bd, sp, theta, omega, starts):
-    """Angle and rate of the model driven by sp, restarted at each segment start."""
+    """Angle and rate of the model driven by sp, restarted at each segment start (from the
+    measured angle and rate, no angular acceleration, the integral at its trim)."""
     n = len(sp)
     out = np.empty((n, 2))
     start = np.zeros(n, bool)
     start[starts] = True
-    a00, a01, a02, a10, a11, a12, a20, a21, a22 = Ad.reshape(-1)
-    b0, b1, b2 = Bd
-    x0 = x1 = x2 = 0.0
+    (a00, a01, a02, a03, a10, a11, a12, a13, a20, a21, a22, a23,
+     a30, a31, a32, a33) = Ad.reshape(-1).tolist()
+    b0, b1, b2, b3 = Bd.tolist()
+    x0 = x1 = x2 = x3 = 0.0
     for k in range(n):
         if start[k]:
-            x0, x1, x2 = theta[k], omega[k], 0.0
+            x0, x1, x2, x3 = float(theta[k]), float(omega[k]), 0.0, 0.0
         out[k, 0], out[k, 1] = x0, x1
-        u = sp[k]
-        x0, x1, x2 = (a00 * x0 + a01 * x1 + a02 * x2 + b0 * u,
-                      a10 * x0 + a11 * x1 + a12 * x2 + b1 * u,
-                      a20 * x0 + a21 * x1 + a22 * x2 + b2 * u)
+        u = float(sp[k])
+        x0, x1, x2, x3 = (a00 * x0 + a01 * x1 + a02 * x2 + a03 * x3 + b0 * u,
+                          a10 * x0 + a11 * x1 + a12 * x2 + a13 * x3 + b1 * u,
+                          a20 * x0 + a21 * x1 + a22 * x2 + a23 * x3 + b2 * u,
+                          a30 * x0 + a31 * x1 + a32 * x2 + a33 * x3 + b3 * u)
     return out
 
 
 RATE_WEIGHT_S = 0.05  # rate residuals count as angle residuals times this
+# the rate loop's integral / proportional ratio (1/s) is fitted beside attitude_p and
+# rate_tau_s: left out, an autopilot's rate integrator reads as a stiffer attitude loop (the
+# SITL's slow-loop airframe, rate I / P = 1.1 /s, came out +17 % in attitude P without it)
+RATE_I_RATIO_MAX = 5.0
 
 
 def fit_attitude(s: Samples, lag: float | None, excluded: list, max_samples: int = 15000) -> dict:
@@ -401,17 +418,18 @@ def fit_attitude(s: Samples, lag: float | None, excluded: list, max_samples: int
         free_lag = lag is None
 
         def resid(p, sp=sp, th=th, om=om, starts=starts, free_lag=free_lag):
-            kp, tau = p[0], p[1]
-            lg = p[2] if free_lag else lag
-            Ad, Bd = _discrete(kp, tau, lg, s.dt)
+            kp, tau, ki = p[0], p[1], p[2]
+            lg = p[3] if free_lag else lag
+            Ad, Bd = _discrete(kp, tau, lg, s.dt, ki)
             y = _simulate(Ad, Bd, sp, th, om, starts)
             return np.r_[y[:, 0] - th, RATE_WEIGHT_S * (y[:, 1] - om)]
 
-        p0 = [5.0, 0.08] + ([0.02] if free_lag else [])
-        lo = [0.2, 0.005] + ([0.0] if free_lag else [])
-        hi = [40.0, 1.0] + ([0.15] if free_lag else [])
+        p0 = [5.0, 0.08, 0.5] + ([0.02] if free_lag else [])
+        lo = [0.2, 0.005, 0.0] + ([0.0] if free_lag else [])
+        hi = [40.0, 1.0, RATE_I_RATIO_MAX] + ([0.15] if free_lag else [])
         try:
-            r = least_squares(resid, p0, bounds=(lo, hi), x_scale=[1.0, 0.05] + ([0.02] if free_lag else []))
+            r = least_squares(resid, p0, bounds=(lo, hi),
+                              x_scale=[1.0, 0.05, 0.5] + ([0.02] if free_lag else []))
         except (ValueError, np.linalg.LinAlgError) as e:
             why = f"the fit failed ({e})"
             out[name] = {"attitude_p": Param(None, None, {"reason": why}),
@@ -433,15 +451,16 @@ def fit_attitude(s: Samples, lag: float | None, excluded: list, max_samples: int
         nrmse = float(np.sqrt(np.mean(e ** 2)) / np.std(th)) if np.std(th) > 0 else float("nan")
         at_bound = [bool(abs(r.x[i] - lo[i]) < 1e-6 or abs(r.x[i] - hi[i]) < 1e-6) for i in range(len(r.x))]
         fitd = {"r2": round(r2, 5), "nrmse": round(nrmse, 5), "n": int(n), "stretches": len(chosen),
-                "rotor_lag_s": float(r.x[2]) if free_lag else lag,
+                "rotor_lag_s": float(r.x[3]) if free_lag else lag,
+                "rate_i_ratio_per_s": round(float(r.x[2]), 4),
                 "rotor_lag_from": "fitted here" if free_lag else "the thrust fit",
                 "method": "output error: the attitude-input model simulated from the setpoint",
                 "at_bound": any(at_bound)}
         out[name] = {"attitude_p": Param(float(r.x[0]), float(std[0]), fitd),
                      "rate_tau_s": Param(float(r.x[1]), float(std[1]), fitd)}
         if free_lag:
-            out[name]["rotor_lag"] = Param(float(r.x[2]), float(std[2]), fitd)
-        Ad, Bd = _discrete(r.x[0], r.x[1], r.x[2] if free_lag else lag, s.dt)
+            out[name]["rotor_lag"] = Param(float(r.x[3]), float(std[3]), fitd)
+        Ad, Bd = _discrete(r.x[0], r.x[1], r.x[3] if free_lag else lag, s.dt, r.x[2])
         out[name]["_series"] = {"t": s.t[idx], "sp": sp, "meas": th,
                                 "pred": _simulate(Ad, Bd, sp, th, om, starts)[:, 0]}
     return out
