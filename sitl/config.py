@@ -13,6 +13,7 @@ Unknown keys, wrong types and out-of-range values raise :class:`ConfigError` nam
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 
@@ -34,6 +35,9 @@ class SitlVehicleConfig:
     thrust_min_n: float = field(0.4, doc="least total thrust of the 4 rotors (idle)", min=0.0)
     thrust_max_n: float = field(12.75, doc="most total thrust of the 4 rotors; the normalized "
                                 "thrust 1.0 of SET_ATTITUDE_TARGET", positive=True)
+    thrust_curve_factor: float = field(0.0, doc="thrust curve (PX4 THR_MDL_FAC form): total thrust "
+                                       "= thrust_max_n (F t^2 + (1 - F) t) of the normalized thrust "
+                                       "t; 0 = linear", min=0.0, max=1.0)
     arm_length_m: float = field(0.12, doc="rotor distance from the centre (X: 45 deg to the axes)",
                                 positive=True)
     yaw_moment_n_m_per_n: float = field(0.016, doc="rotor drag torque per newton of thrust",
@@ -53,10 +57,24 @@ class SitlVehicleConfig:
     def hover_thrust_n(self) -> float:
         return self.mass_kg * self.gravity_m_s2
 
+    def thrust_n(self, t: float) -> float:
+        """Total thrust (N) of the normalized thrust t (0..1): the thrust curve."""
+        F = self.thrust_curve_factor
+        return self.thrust_max_n * (F * t * t + (1.0 - F) * t)
+
+    def thrust_norm(self, thrust_n: float) -> float:
+        """The normalized thrust (0..1, clipped) that gives ``thrust_n``: the curve's inverse."""
+        y = min(max(thrust_n / self.thrust_max_n, 0.0), 1.0)
+        F = self.thrust_curve_factor
+        if F < 1e-9:
+            return y
+        b = 1.0 - F
+        return (-b + math.sqrt(b * b + 4.0 * F * y)) / (2.0 * F)
+
     @property
     def hover_thrust_norm(self) -> float:
-        """The normalized SET_ATTITUDE_TARGET thrust that hovers: m g / thrust_max_n."""
-        return self.hover_thrust_n / self.thrust_max_n
+        """The normalized SET_ATTITUDE_TARGET thrust that hovers (m g / thrust_max_n when linear)."""
+        return self.thrust_norm(self.hover_thrust_n)
 
 
 @dataclass(frozen=True, kw_only=True)

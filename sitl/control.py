@@ -4,14 +4,15 @@ Inner loop (as PX4's mc_att_control + mc_rate_control + control allocator):
   attitude P on the quaternion error,  e = 2 sign(qe_w) qe_xyz with qe = q^-1 (x) q_sp (body FRD),
   rate_sp = attitude_p * e, limited to rate_max;
   rate PID: alpha = rate_p (rate_sp - omega) + I - rate_d d(omega)/dt, torque = J alpha;
-  thrust: normalized 0..1 -> total thrust = thrust * thrust_max_n (linear; see sitl/README.md);
+  thrust: normalized 0..1 -> total thrust through the curve ``vehicle.thrust_n`` (linear
+  thrust * thrust_max_n unless vehicle.thrust_curve_factor; see sitl/README.md);
   mixing and saturation: :meth:`sitl.plant.Airframe.mix`.
 The rate integrator is held at zero while landed (PX4 resets it on the ground).
 
 Position loop (POSCTL, HOLD, takeoff, LAND and the failsafe):
   v_sp = pos_p (p_sp - p) (+ feed-forward), limited; a_sp = vel_p (v_sp - v) + I;
   thrust vector F = m (a_sp - g e3) in NED, tilt-limited; body z = -F/|F|, heading from yaw_sp;
-  thrust = |F| / thrust_max_n.
+  thrust = the curve's inverse of |F| (|F| / thrust_max_n when linear).
 """
 
 from __future__ import annotations
@@ -53,7 +54,7 @@ class InnerLoop:
         self.cfg = c
         self.frame = frame
         self.J = tuple(cfg.vehicle.inertia_kg_m2)
-        self.thrust_max = cfg.vehicle.thrust_max_n
+        self.thrust_n = cfg.vehicle.thrust_n  # normalized -> N: the thrust curve
         self._att_p, self._rmax = tuple(c.attitude_p), tuple(c.rate_max_rad_s)
         self._kp, self._ki, self._kd = tuple(c.rate_p), tuple(c.rate_i), tuple(c.rate_d)
         self._ilim = tuple(c.rate_i_limit)
@@ -101,7 +102,7 @@ class InnerLoop:
                 alpha -= self._kd[i] * (w[i] - wp[i]) / dt
             tau[i] = self.J[i] * alpha
         self.torque = (tau[0], tau[1], tau[2])
-        T = (0.0 if thrust_norm < 0.0 else (1.0 if thrust_norm > 1.0 else thrust_norm)) * self.thrust_max
+        T = self.thrust_n(0.0 if thrust_norm < 0.0 else (1.0 if thrust_norm > 1.0 else thrust_norm))
         return self.frame.mix(T, tau[0], tau[1], tau[2])
 
 
@@ -112,7 +113,7 @@ class PositionLoop:
         self.cfg = cfg.position_loop
         self.m = cfg.vehicle.mass_kg
         self.g = cfg.vehicle.gravity_m_s2
-        self.thrust_max = cfg.vehicle.thrust_max_n
+        self.thrust_norm = cfg.vehicle.thrust_norm  # N -> normalized: the curve's inverse
         self.reset()
 
     def reset(self) -> None:
@@ -153,4 +154,4 @@ class PositionLoop:
         yb = (yb[0] / ny, yb[1] / ny, yb[2] / ny)
         xb = (yb[1] * zb[2] - yb[2] * zb[1], yb[2] * zb[0] - yb[0] * zb[2], yb[0] * zb[1] - yb[1] * zb[0])
         R = ((xb[0], yb[0], zb[0]), (xb[1], yb[1], zb[1]), (xb[2], yb[2], zb[2]))
-        return quat_from_rot(R), min(n / self.thrust_max, 1.0)
+        return quat_from_rot(R), self.thrust_norm(n)

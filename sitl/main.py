@@ -47,6 +47,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--loss", type=float, help="packet-loss probability on every link")
     ap.add_argument("--delay", type=float, help="extra link latency in seconds")
     ap.add_argument("--bench", action="store_true", help="run the speed benchmark (python -m sitl.bench)")
+    ap.add_argument("--print-airframe", nargs="?", const="toml", choices=("toml", "json"),
+                    help="print the airframe's true values (mass, thrust range and curve, motor "
+                    "lag, attitude and rate loop gains, and the derived hover throttle, thrust "
+                    "scale and rate time constants) of the config with --config/--set, and exit")
     return ap
 
 
@@ -70,6 +74,14 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as e:
         print(f"roam-sitl: config error: {e}", file=sys.stderr)
         return 2
+    if args.print_airframe:
+        from .airframe import toml_text, truth
+        if args.print_airframe == "json":
+            import json
+            print(json.dumps(truth(cfg), indent=2))
+        else:
+            print(toml_text(cfg), end="")
+        return 0
     if not (args.speed > 0 and args.speed < 1e6):
         print(f"roam-sitl: --speed must be > 0, got {args.speed}", file=sys.stderr)
         return 2

@@ -33,8 +33,10 @@ PARAMS = {
     "MC_PITCH_P": ("inner_loop", "attitude_p[1]", REAL32, None, None),
     "MC_YAW_P": ("inner_loop", "attitude_p[2]", REAL32, None, None),
     "MPC_THR_HOVER": ("vehicle", "hover_thrust_norm", REAL32, None, None),
+    "THR_MDL_FAC": ("vehicle", "thrust_curve_factor", REAL32, None, None),
 }
-READ_ONLY = {"MAV_SYS_ID", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MPC_THR_HOVER"}
+# the airframe (sitl/airframe.py) is read-only here: the plant and inner loop take it at start
+READ_ONLY = {"MAV_SYS_ID", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MPC_THR_HOVER", "THR_MDL_FAC"}
 NAMES = list(PARAMS)
 
 

@@ -297,8 +297,13 @@ class SitlServer:
                 f"{c.timing.lockstep_timeout_s} s wall" if self.lockstep else f"real time x{self.speed}")
         self.log(f"roam-sitl: system {self.sysid} component {self.compid}, {mode}, physics "
                  f"{c.timing.physics_rate_hz:g} Hz, seed {self.seed}, config {c.source or '(defaults)'}")
-        self.log(f"roam-sitl: hover thrust {c.vehicle.hover_thrust_norm:.4f} (normalized = "
-                 f"thrust / {c.vehicle.thrust_max_n} N)")
+        v = c.vehicle
+        curve = (f"thrust / {v.thrust_max_n} N" if v.thrust_curve_factor == 0 else
+                 f"thrust curve THR_MDL_FAC {v.thrust_curve_factor:g} of {v.thrust_max_n} N")
+        self.log(f"roam-sitl: airframe {v.mass_kg:g} kg, hover thrust {v.hover_thrust_norm:.4f} "
+                 f"(normalized = {curve}), motor lag {v.motor_tau_s:g} s, attitude P "
+                 f"{list(c.inner_loop.attitude_p)}, rate P {list(c.inner_loop.rate_p)} "
+                 "(all: roam-sitl --print-airframe)")
         for link in self.links:
             self.log(f"roam-sitl: link {link.index}: {link.url}")
         if c.signing.key_file or c.signing.passphrase:

@@ -10,42 +10,28 @@ the attitude setpoint + thrust sent, each setpoint stamped with the state it ans
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
 
 from roam_mav.logs import FlightLog
-from sitl.config import load_sitl_config
+from sitl import airframe as sitl_airframe
 from sitl.env import QuadrotorEnv
 
 
 def airframe(kind: str = "default"):
-    """The SITL config of an altered airframe: default, mass+30, thrust-20, slow-loops."""
-    cfg = load_sitl_config()
-    # calm air: drag is identified from still-air accelerations
-    cfg = dataclasses.replace(cfg, disturbance=dataclasses.replace(
-        cfg.disturbance, amplitude=(0.0,) * 6, noise_std=(0.0,) * 6))
-    v, il = cfg.vehicle, cfg.inner_loop
-    if kind == "mass+30":
-        v = dataclasses.replace(v, mass_kg=v.mass_kg * 1.3)
-    elif kind == "thrust-20":
-        v = dataclasses.replace(v, thrust_max_n=v.thrust_max_n * 0.8)
-    elif kind == "slow-loops":
-        il = dataclasses.replace(il, attitude_p=tuple(x / 2 for x in il.attitude_p),
-                                 rate_p=tuple(x / 2 for x in il.rate_p))
-    elif kind != "default":
-        raise ValueError(kind)
-    return dataclasses.replace(cfg, vehicle=v, inner_loop=il)
+    """The SITL config of an altered airframe (sitl/airframe.py: default, mass+30, thrust-20,
+    slow-loops), in calm air: drag is identified from still-air accelerations."""
+    return sitl_airframe.config(kind, "sitl_calm")
 
 
 def truth(cfg) -> dict:
-    v, il = cfg.vehicle, cfg.inner_loop
-    return {"hover_thrust": v.mass_kg * v.gravity_m_s2 / v.thrust_max_n,
-            "thrust_accel": v.thrust_max_n / v.mass_kg,
-            "attitude_p": list(il.attitude_p),
-            "rate_tau_s": [(1 + il.rate_d[i]) / il.rate_p[i] for i in range(3)],
-            "rotor_lag_s": v.motor_tau_s, "drag_per_mass": [k / v.mass_kg for k in v.drag_n_s_m]}
+    """The figures the identification should recover (sitl.airframe.truth, the one place)."""
+    tr = sitl_airframe.truth(cfg)
+    d, v, il = tr["derived"], tr["vehicle"], tr["inner_loop"]
+    return {"hover_thrust": d["hover_thrust"], "thrust_accel": d["thrust_accel_m_s2"],
+            "attitude_p": il["attitude_p"], "rate_tau_s": d["rate_tau_s"],
+            "rotor_lag_s": v["motor_tau_s"], "drag_per_mass": d["drag_per_mass"]}
 
 
 def manoeuvre(t: float) -> tuple[float, float, float, float]:

@@ -374,12 +374,13 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     values = {}
     c.handlers["PARAM_VALUE"] = lambda m: values.__setitem__(m.param_id, m)
     c.mav.param_request_list_send(1, 1)
-    c.wait(lambda: len(values) == 11, 3, "11 PARAM_VALUEs")
+    c.wait(lambda: len(values) == 12, 3, "12 PARAM_VALUEs")
     assert values["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
     # the true inner loop and hover thrust, read-only (issue 12: compared with the models)
     assert values["MC_ROLL_P"].param_value == pytest.approx(6.5)
     assert values["MC_YAW_P"].param_value == pytest.approx(2.8)
     assert values["MPC_THR_HOVER"].param_value == pytest.approx(0.65 * 9.81 / 12.75, rel=1e-6)
+    assert values["THR_MDL_FAC"].param_value == 0.0
     as_int = struct.unpack("<i", struct.pack("<f", values["COM_OBL_RC_ACT"].param_value))[0]
     assert as_int == 5 and values["COM_OBL_RC_ACT"].param_type == 6      # Hold, INT32 byte-wise
     values.clear()
