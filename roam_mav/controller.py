@@ -310,6 +310,17 @@ class Controller:
             self.inputs.clear()
             self.u_prev = np.zeros(NU)
 
+    def excite(self, du: np.ndarray) -> None:
+        """The last step's input was sent with ``du`` added (an identification manoeuvre's
+        doublet, ``roam_mav.service.manoeuvre``): the observer and the prediction across the
+        loop delay take the input that acted, so the doublet is not read as a disturbance.
+        The MPC's own previous input (its rate bounds, the warm start) stays the planned one."""
+        du = np.asarray(du, float)
+        if not self.inputs or du.shape != (NU,) or not all_finite(du):
+            raise ValueError(f"excite: no step to add {du!r} to, or not {NU} finite values")
+        t_on, u = self.inputs[-1]
+        self.inputs[-1] = (t_on, u + du)
+
     def coast(self, t: float, delay_s: float = 0.0) -> np.ndarray | None:
         """The input for a period whose state did not come (``t``: when it was due): the last
         plan's input for that period, recorded like a step's (it takes effect ``delay_s``

@@ -56,7 +56,10 @@ MIN_VZ_STD = 0.1            # m/s: below it the vertical drag is not told
 MIN_V_STD = 0.3             # m/s: below it the horizontal drag is not told
 MIN_SP_STD = 0.02           # rad: a segment whose setpoint moves less is not excitation
 SETPOINT_STALE_S = 0.5      # a setpoint older than this is not in force
-MAX_STRETCH_S = 10.0        # the attitude fit's stretches are cut to this length
+# the attitude fit's stretches are cut to this length; each restarts the model with the rate
+# integral at trim, wrong in the middle of a manoeuvre: cut at 10 s, the service's identify
+# manoeuvre came out +17 % in attitude P on the slow-loop airframe, -1 to -2 % at 30 s
+MAX_STRETCH_S = 30.0
 AXES = ("roll", "pitch", "yaw")
 
 

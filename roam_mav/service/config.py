@@ -188,10 +188,53 @@ class DelayConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class IdentifyConfig:
+    """``mission.kind = "identify"``: hold the engage point and, once settled, add small
+    doublets to the roll, pitch and yaw-rate setpoints and thrust steps to the thrust
+    (``roam_mav.service.manoeuvre``), for ``roam-mav identify``. Refused (hold only) unless
+    the vehicle starts inside the margins; aborted back to the hold when it leaves them."""
+    settle_s: float = field(3.0, doc="hold before the first doublet (the move onto the hold "
+                            "point and its yaw)", min=0.0)
+    tilt_deg: float = field(8.0, doc="roll and pitch doublet amplitude added to the setpoint",
+                            positive=True, max=20.0)
+    yaw_rate_deg_s: float = field(20.0, doc="yaw-rate doublet amplitude added to the yaw-rate "
+                                  "setpoint (the yaw setpoint leads the yaw by it / MC_YAW_P); "
+                                  "more saturates the yaw torque of a small quad", positive=True,
+                                  max=90.0)
+    thrust_fraction: float = field(0.12, doc="thrust step amplitude, a fraction of the hover "
+                                   "thrust", positive=True, max=0.3)
+    doublet_s: tuple[float, ...] = field((0.4, 0.25), doc="half-widths of the roll and pitch "
+                                         "doublets, one doublet per entry and axis", positive=True,
+                                         max=2.0)
+    yaw_doublet_s: tuple[float, ...] = field((0.6,), doc="half-widths of the yaw-rate doublets",
+                                             positive=True, max=2.0)
+    thrust_doublet_s: tuple[float, ...] = field((0.5, 0.3), doc="half-widths of the thrust "
+                                                "doublets (up, then down)", positive=True, max=2.0)
+    gap_s: float = field(1.5, doc="hold between two doublets", positive=True)
+    min_altitude_m: float = field(1.5, doc="aborted below this height over the local origin",
+                                  positive=True)
+    altitude_margin_m: float = field(0.5, doc="refused unless the vehicle is at least this "
+                                     "much above min_altitude_m when it would start", min=0.0)
+    max_tilt_deg: float = field(25.0, doc="aborted when the measured tilt exceeds this; refused "
+                                "unless the tilt is under max_tilt_deg - tilt_deg at the start",
+                                positive=True, max=60.0)
+    max_offset_m: float = field(1.5, doc="aborted when the vehicle is this far from the hold "
+                                "point", positive=True)
+
+    def __post_init__(self):
+        if self.tilt_deg >= self.max_tilt_deg:
+            raise ConfigError("tilt_deg", f"{self.tilt_deg:g} deg leaves no margin under "
+                              f"max_tilt_deg {self.max_tilt_deg:g} deg")
+
+
+@dataclass(frozen=True, kw_only=True)
 class MissionConfig:
     kind: str = field("preset", doc="reference: preset (the controller preset's [reference]), "
-                      "paper, hover, figure8 or waypoints; anchored at the engage position",
-                      choices=("preset", "paper", "hover", "figure8", "waypoints"))
+                      "paper, hover, figure8, waypoints, or identify (hold with an excitation "
+                      "manoeuvre: [mission.identify]); anchored at the engage position",
+                      choices=("preset", "paper", "hover", "figure8", "waypoints", "identify"))
+    identify: IdentifyConfig = field(IdentifyConfig, doc="kind = identify: the excitation "
+                                     "manoeuvre and its margins")
     waypoint_file: str = field("", doc="waypoints: TOML file (frame, speed_m_s, points), relative "
                                "to this config file")
     duration_s: float = field(0.0, doc="after this long engaged, hold the reference's end point "

@@ -1,5 +1,7 @@
-"""The reference the service flies: the preset's path, hover, figure-eight or a waypoint file,
-anchored at the position where control is engaged (world ENU, like every controller path).
+"""The reference the service flies: the preset's path, hover, figure-eight, a waypoint file, or
+the identification manoeuvre's hold (``identify``: the doublets themselves are added to the
+setpoint by :mod:`roam_mav.service.manoeuvre`), anchored at the position where control is
+engaged (world ENU, like every controller path).
 
 Waypoint file (TOML)::
 
@@ -23,7 +25,7 @@ import numpy as np
 from ..config import RoamConfig
 from ..configio import ConfigError, read_toml
 from ..frames import ned_to_enu
-from ..paths import OffsetPath, Path, make_path
+from ..paths import HoverPath, OffsetPath, Path, make_path
 from .config import ServiceConfig
 
 
@@ -127,6 +129,8 @@ def make_mission(scfg: ServiceConfig, cfg: RoamConfig) -> Path:
                               scfg.source or None)
         path: Path = load_waypoints(scfg.resolve(scfg.mission.waypoint_file),
                                     math.radians(cfg.reference.yaw_deg))
+    elif kind == "identify":  # hold the engage point; the manoeuvre is added to the setpoint
+        path = HoverPath((0.0, 0.0, 0.0), math.radians(cfg.reference.yaw_deg))
     else:
         ref = cfg.reference if kind == "preset" else dataclasses.replace(cfg.reference, kind=kind)
         path = make_path(ref)

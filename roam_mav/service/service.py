@@ -40,6 +40,7 @@ from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
 from .internals import Internals
 from .link import Link, load_signing_key, mavlink
+from .manoeuvre import Manoeuvre
 from .mission import anchored, make_mission
 from .sdnotify import Notifier
 from .setpoint import NonFiniteSetpoint
@@ -140,6 +141,15 @@ class Service:
         # the controller's output -> the autopilot's setpoint (bridge.py, without sockets)
         self.bridge = SetpointBridge(cfg, scfg.setpoint, self.ctrl, src)
         self.attitude_input = self.bridge.attitude_input
+        # mission.kind = "identify": the excitation manoeuvre added to the hold (manoeuvre.py)
+        self.manoeuvre = None
+        if scfg.mission.kind == "identify":
+            if not self.attitude_input:
+                raise ConfigError("mission.kind", "identify adds its doublets to an attitude "
+                                  "setpoint: it needs an attitude-input controller preset "
+                                  "(mpc.input_model = \"attitude\")", src)
+            self.manoeuvre = Manoeuvre(scfg.mission.identify, cfg.vehicle.hover_thrust_n,
+                                       self.bridge.builder, src)
         self._warm = None  # the QP warm-up generator, created once the state input exists
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
@@ -274,6 +284,12 @@ class Service:
             self.counters[f"phase_{tr.phase.value}"] += 1
             if tr.phase == Phase.STALE:
                 self.counters["stale_events"] += 1
+            if old == Phase.ENGAGED and tr.phase != Phase.ENGAGED and self.manoeuvre is not None:
+                msg = self.manoeuvre.interrupt(tr.why)
+                if msg:
+                    self.counters["identify_aborted"] += 1
+                    log.warning("%s", msg)
+                    self.statustext(msg, mavlink.MAV_SEVERITY_WARNING)
             self.statustext(f"roam-mav: {tr.phase.value}: {tr.why}", tr.severity)
             self.send_fs()
             self.notifier.status(f"{tr.phase.value}: {tr.why}")
@@ -316,6 +332,8 @@ class Service:
         if kind != "continue" or self.engage_anchor is None:
             self.engage_anchor = x[:3].copy()
             self.ctrl.path = anchored(self.mission, self.engage_anchor)
+        if self.manoeuvre is not None and kind == "start":  # once a flight, never resumed
+            self.manoeuvre.start(self.engage_anchor)
         self.ctrl.reset(x)
         self.delay.reset()
         self.bridge.reset()
@@ -465,6 +483,8 @@ class Service:
         U = sol.U
         if time.perf_counter() - t_rx > spc.deadline_s:
             self.counters["deadline_miss"] += 1  # over even so (sent all the same: the freshest)
+        if self.manoeuvre is not None:
+            U = self.excite(U, t, x)
         sp = self.bridge.setpoint(U, out.x_start, out)
         self.send_setpoint(sp, t_rx, t_s)
         self.delay.on_sent(t_s, sp.thrust)
@@ -487,6 +507,23 @@ class Service:
                 log.debug("internals: %s", e)
             finally:
                 link.end_batch()
+
+    def excite(self, U: np.ndarray, t: float, x: np.ndarray) -> np.ndarray:
+        """The identification manoeuvre's doublet at mission time ``t`` added to the whole plan
+        (the feed-forward rates, differences of the plan, stay the plan's), and the controller
+        told; its start, end, refusal or abort said in a STATUSTEXT."""
+        du, msg = self.manoeuvre.step(t, x)
+        if msg:
+            bad = "refused" in msg or "aborted" in msg
+            if bad:
+                self.counters["identify_" + ("refused" if "refused" in msg else "aborted")] += 1
+            log.log(logging.WARNING if bad else logging.INFO, "%s", msg)
+            self.statustext(msg, mavlink.MAV_SEVERITY_WARNING if bad else mavlink.MAV_SEVERITY_NOTICE)
+        if du is None:
+            return U
+        self.counters["identify_setpoints"] += 1
+        self.ctrl.excite(du)
+        return U + np.tile(du, len(U) // len(du))
 
     def delay_s(self) -> float:
         """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one.
