@@ -109,7 +109,7 @@ class Manoeuvre:
         if not tilt <= tmax:
             return f"tilt {tilt:.0f}>{tmax:.0f} deg"
         if not off <= c.max_offset_m:
-            return f"offset {off:.1f}>{c.max_offset_m:.1f} m"
+            return f"offset {off:.2f}>{c.max_offset_m:.2f} m"
         return ""
 
     def excitation(self, tau: float) -> np.ndarray:
