@@ -113,10 +113,17 @@ def test_config_errors_name_the_key(tmp_path):
                                    "link": link})
     with pytest.raises(ConfigError, match="mission.identify.max_tilt_deg"):
         Service(s, load_config("attitude"), log_dir=tmp_path, env={})
-    s = load_service_config(None, {"mission": {"kind": "identify", "identify": {"thrust_fraction": 0.3}},
-                                   "setpoint": {"thrust_max": 0.6}, "link": link})
-    with pytest.raises(ConfigError, match="thrust"):
-        Service(s, load_config("attitude"), log_dir=tmp_path, env={})
+    # the setpoint clamps must hold the thrust steps (the bridge makes them hold the MPC's
+    # range, wider than the steps with the shipped presets: checked here on a builder)
+    from roam_mav.service.config import SetpointConfig
+    from roam_mav.service.setpoint import SetpointBuilder
+
+    for spc, lim in ((SetpointConfig(thrust_max=0.6), "setpoint.thrust_max"),
+                     (SetpointConfig(thrust_min=0.4), "setpoint.thrust_min")):
+        b = SetpointBuilder(spc, 12.75, HOVER_N)
+        with pytest.raises(ConfigError, match=f"mission.identify.thrust_fraction.*{lim}"):
+            Manoeuvre(IdentifyConfig(thrust_fraction=0.3), HOVER_N, b)
+    Manoeuvre(IdentifyConfig(thrust_fraction=0.1), HOVER_N, SetpointBuilder(SetpointConfig(), 12.75, HOVER_N))
 
 
 def test_service_adds_it_to_the_plan_and_tells_the_controller(tmp_path):

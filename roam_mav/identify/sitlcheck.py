@@ -91,14 +91,16 @@ def rows(r: dict) -> list[tuple]:
            ("thrust scale (m/s^2)", d["thrust_accel_m_s2"], P["identified.thrust_accel_m_s2"]["value"],
             BOUNDS["thrust_accel"]),
            ("rotor lag (s)", tr["vehicle"]["motor_tau_s"], P["mpc.attitude_loop.rotor_lag_s"]["value"],
-            None)]
+            None),
+           ("thrust curve factor", tr["vehicle"]["thrust_curve_factor"],
+            P["identified.thrust_curve_factor"]["value"], None)]
     for i, ax in enumerate(("roll", "pitch", "yaw")):
         out.append((f"attitude P {ax}", il["attitude_p"][i],
                     P["mpc.attitude_loop.attitude_p"]["value"][i], BOUNDS["attitude_p"]))
     for i, ax in enumerate(("roll", "pitch", "yaw")):
         out.append((f"rate tau {ax} (s)", d["rate_tau_s"][i],
                     P["mpc.attitude_loop.rate_tau_s"]["value"][i], BOUNDS["rate_tau_s"]))
-    return [(n, t, v, None if v is None else (v - t) / t, b) for n, t, v, b in out]
+    return [(n, t, v, None if v is None or t == 0 else (v - t) / t, b) for n, t, v, b in out]
 
 
 def within(r: dict) -> bool:
@@ -156,7 +158,7 @@ def table(results: list[dict]) -> str:
         for n, t, v, e, b in rows(r):
             L.append(f"{r['airframe']:11s} {n:22s} {t:9.4g} "
                      f"{'n/a' if v is None else f'{v:.4g}':>10s} "
-                     f"{'n/a' if e is None else f'{100 * e:+.1f}%':>8s} "
+                     f"{('n/a' if v is None or t else '') if e is None else f'{100 * e:+.1f}%':>8s} "
                      f"{'' if b is None else f'{100 * b:.0f}%':>6s}")
         if "npe" in r:
             n = r["npe"]

@@ -54,10 +54,13 @@ class Manoeuvre:
                                   f"the setpoint tilt clamp setpoint.tilt_max_deg {tilt_clamp:g} deg",
                                   src)
             hi = builder.hover_norm * (1.0 + c.thrust_fraction)
-            if hi > builder.cfg.thrust_max:
-                raise ConfigError("mission.identify.thrust_fraction", f"hover thrust + "
-                                  f"{c.thrust_fraction:g} of it is {hi:.3f} normalized, over the "
-                                  f"clamp setpoint.thrust_max {builder.cfg.thrust_max:g}", src)
+            lo = builder.hover_norm * (1.0 - c.thrust_fraction)
+            if hi > builder.cfg.thrust_max or lo < builder.cfg.thrust_min:
+                side, lim = (("+", "thrust_max") if hi > builder.cfg.thrust_max else ("-", "thrust_min"))
+                raise ConfigError("mission.identify.thrust_fraction", f"hover thrust {side} "
+                                  f"{c.thrust_fraction:g} of it is {hi if side == '+' else lo:.3f} "
+                                  f"normalized, outside the clamp setpoint.{lim} "
+                                  f"{getattr(builder.cfg, lim):g}", src)
         amp = (c.thrust_fraction * hover_thrust_n, math.radians(c.tilt_deg),
                math.radians(c.tilt_deg), math.radians(c.yaw_rate_deg_s))
         # (start s after settle, half-width s, input index, amplitude)
