@@ -49,18 +49,31 @@ def test_sitl_truth_recovered(flights, kind):
     assert _rel(P["identified.hover_thrust"]["value"], tr["hover_thrust"]) < 0.01
     assert _rel(P["vehicle.thrust_max_n"]["value"], cfg.vehicle.thrust_max_n) < 0.02
     assert P["identified.hover_thrust"]["fit"]["r2"] > 0.95
-    for i in (0, 1):  # roll, pitch: the attitude-input model's form
-        assert _rel(P["mpc.attitude_loop.rate_tau_s"]["value"][i], tr["rate_tau_s"][i]) < 0.15
-        assert _rel(P["mpc.attitude_loop.attitude_p"]["value"][i], tr["attitude_p"][i]) < 0.25
+    for i in (0, 1):  # roll, pitch: the attitude-input model's form (measured: within 2 %)
+        assert _rel(P["mpc.attitude_loop.rate_tau_s"]["value"][i], tr["rate_tau_s"][i]) < 0.05
+        assert _rel(P["mpc.attitude_loop.attitude_p"]["value"][i], tr["attitude_p"][i]) < 0.05
         assert P["mpc.attitude_loop.rate_tau_s"]["fit"][i]["r2"] > 0.99
-    # yaw (measured: tau within 6.3 %, P within 20 %)
-    assert _rel(P["mpc.attitude_loop.rate_tau_s"]["value"][2], tr["rate_tau_s"][2]) < 0.15
-    assert _rel(P["mpc.attitude_loop.attitude_p"]["value"][2], tr["attitude_p"][2]) < 0.25
+    # yaw (measured: tau within 4.2 %, P within 1 %)
+    assert _rel(P["mpc.attitude_loop.rate_tau_s"]["value"][2], tr["rate_tau_s"][2]) < 0.08
+    assert _rel(P["mpc.attitude_loop.attitude_p"]["value"][2], tr["attitude_p"][2]) < 0.05
     lag = P["mpc.attitude_loop.rotor_lag_s"]["value"]
     assert 0.0 < lag <= 0.03
     # the manoeuvre holds position: too little speed for the drag, and it says so
     assert P["vehicle.drag_n_s_m"]["value"][0] is None
     assert "too little x speed" in P["vehicle.drag_n_s_m"]["fit"][0]["reason"]
+
+
+@pytest.mark.parametrize("F", [0.3, 0.6])
+def test_thrust_curve_truth_recovered(F):
+    """The SITL's thrust curve (vehicle.thrust_curve_factor, THR_MDL_FAC form) against the fit
+    of the same form (measured: 0.283 and 0.583; -0.02 on the linear airframe)."""
+    from sitl.config import load_sitl_config
+
+    cfg = load_sitl_config("sitl_calm", {"vehicle": {"thrust_curve_factor": F}})
+    log, _ = fly_manoeuvre(cfg)
+    P = identify([log], mass_kg=cfg.vehicle.mass_kg).params
+    assert abs(P["identified.thrust_curve_factor"]["value"] - F) < 0.04
+    assert _rel(P["identified.hover_thrust"]["value"], cfg.vehicle.hover_thrust_norm) < 0.01
 
 
 def test_slow_loops_are_told_apart(flights):
@@ -273,7 +286,7 @@ def test_cli_subprocess_one_line(tmp_path):
 def test_identified_preset_flies_like_the_truth(flights, tmp_path):
     """The paper's path on the slow-loop airframe (under the SITL's disturbance) with the preset
     identified from the manoeuvre: NPE within 1.3x of the same flight with the true parameters,
-    and far below the shipped preset's (measured 0.0073 / 0.0076 / 0.128 m)."""
+    and far below the shipped preset's (measured 0.0071 / 0.0076 / 0.128 m)."""
     import dataclasses
 
     from sitl.closedloop import fly
