@@ -40,7 +40,7 @@ from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
 from .internals import Internals
 from .link import Link, load_signing_key, mavlink
-from .manoeuvre import Manoeuvre
+from .manoeuvre import ABORTED, REFUSED, Manoeuvre
 from .mission import anchored, make_mission
 from .sdnotify import Notifier
 from .setpoint import NonFiniteSetpoint
@@ -514,9 +514,9 @@ class Service:
         told; its start, end, refusal or abort said in a STATUSTEXT."""
         du, msg = self.manoeuvre.step(t, x)
         if msg:
-            bad = "refused" in msg or "aborted" in msg
+            bad = self.manoeuvre.state in (REFUSED, ABORTED)
             if bad:
-                self.counters["identify_" + ("refused" if "refused" in msg else "aborted")] += 1
+                self.counters[f"identify_{self.manoeuvre.state}"] += 1
             log.log(logging.WARNING if bad else logging.INFO, "%s", msg)
             self.statustext(msg, mavlink.MAV_SEVERITY_WARNING if bad else mavlink.MAV_SEVERITY_NOTICE)
         if du is None:
