@@ -92,6 +92,11 @@ class AttitudeLoopConfig:
     rotor_lag_s: float = field(0.0, doc="first-order lag of the rotors' thrust and torques "
                                "(ESC and motor), compensated as rotor_model says; the in-process "
                                "simulation flies it", min=0.0, max=0.2)
+    rate_i: tuple[float, ...] = field((0.0, 0.0, 0.0), doc="the rate loop's integral gain roll, "
+                                      "pitch, yaw: angular acceleration per rad/s of rate error "
+                                      "and second (PX4's rate PID I, the SITL's inner_loop.rate_i), "
+                                      "modelled as three more states of the MPC's model (0: no "
+                                      "integrator modelled)", length=3, min=0.0)
     rotor_model: str = field("delay", doc="how the controller compensates rotor_lag_s: delay, "
                              "as that much more loop delay (a first-order lag delays a slow "
                              "signal by its time constant); state, as four more states of the "
@@ -280,10 +285,12 @@ class RoamConfig:
         if self.mpc.input_model == "torque":  # the attitude loop's keys leave this QP be
             skip += ("input_model", "attitude_loop")
         mpc = {k: v for k, v in to_dict(self.mpc).items() if k not in skip}
-        if "attitude_loop" in mpc and mpc["attitude_loop"]["rotor_model"] == "delay":
-            # the rotors' lag is then compensated as delay, not in the QP
-            mpc["attitude_loop"] = {k: v for k, v in mpc["attitude_loop"].items()
-                                    if k not in ("rotor_lag_s", "rotor_model")}
+        if "attitude_loop" in mpc:
+            loop = mpc["attitude_loop"]
+            # keys that leave the QP be: the rotors' lag compensated as delay, no integrator
+            out = ("rotor_lag_s", "rotor_model") if loop["rotor_model"] == "delay" else ()
+            out += ("rate_i",) if not any(loop["rate_i"]) else ()
+            mpc["attitude_loop"] = {k: v for k, v in loop.items() if k not in out}
         blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": mpc}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:16]
 

@@ -120,7 +120,7 @@ class Controller:
         self.feed_linear_only = ccfg.disturbance_feed == "linear"
         self.input_model = self.mpc.input_model  # roam_mav.inputs: what the inputs are
         # the rotors' lag compensated as more loop delay (attitude input, mpc.attitude_loop:
-        # rotor_model = "delay"; with "state" the model has rotor states instead, rotors_now)
+        # rotor_model = "delay"; with "state" the model has rotor states instead, inner_now)
         self.rotor_lag_s = self.input_model.lag_as_delay_s
         self.warm_mode = warm_start or ccfg.warm_start
         if self.warm_mode not in WARM_SOURCES:
@@ -161,8 +161,8 @@ class Controller:
         self.delay_frac = 0.0
         self.gaps = 0           # steps that followed more than one period
         self.resyncs = 0        # gaps too long to predict across
-        # a model with rotor states: their estimate at the last step's sample time (t_prev)
-        # and the state measured then
+        # a model with inner-loop states (rotors, rate integrators): their estimate at the
+        # last step's sample time (t_prev) and the state measured then
         self.w: np.ndarray | None = None
         self._x_last: np.ndarray | None = None
 
@@ -203,7 +203,7 @@ class Controller:
         if self.t_prev is None:
             return obs.update(x, self.u_prev, model)
         ts = self.ts
-        w = self.w if model.rotor_states else None  # the rotor states at t_prev
+        w = self.w if model.inner_states else None  # the inner-loop states at t_prev
         n = int(round((t - self.t_prev) / ts))
         if n <= 1:
             if w is None:
@@ -220,16 +220,19 @@ class Controller:
             return obs.update(x, self.acting(t0 + (n - 1) * ts), model, gap)
         return obs.update(x, self.acting(t0 + (n - 1) * ts), model, gap, w)
 
-    def rotors_now(self, t: float, x: np.ndarray, model, d) -> np.ndarray:
-        """The rotor states (4, deviations from trim) at ``t``: the previous step's estimate
+    def inner_now(self, t: float, x: np.ndarray, model, d) -> np.ndarray:
+        """The inner-loop states (``LinearModel.n_inner``: the rotors' thrust and torques as
+        deviations from trim, then the rate integrators) at ``t``: the previous step's estimate
         carried across the periods since with the inputs that acted and the state measured
-        then (the rotors' command is the attitude loop's, state feedback); at the first step
-        and after a gap too long to predict across, settled on the command now. They are never
-        measured: the model's rotor lag is all there is to them."""
+        then (the rotors' command and the integrators' input are the attitude loop's, state
+        feedback); at the first step and after a gap too long to predict across, settled on
+        the command now, the integrators empty. They are never measured: the model is all
+        there is to them (the integrators, like the autopilot's, integrate the rate errors of
+        the measured states)."""
         tp = self.t_prev
         n = 0 if tp is None or self.w is None else max(1, int(round((t - tp) / self.ts)))
         if not 1 <= n <= self.max_gap_periods:
-            return model.rotor_command(x, self.acting(t))
+            return model.inner_settled(x, self.acting(t))
         z = np.concatenate([self._x_last, self.w])
         Ed = model.Ea @ d if d is not None else 0.0
         for j in range(n):
@@ -400,17 +403,17 @@ class Controller:
             d_fed[3:] = 0.0
         m = prob.model
         Wq = W  # the reference the QP is given
-        if m.rotor_states:  # (across the periods since, with the delay's split of then)
-            w = self.rotors_now(t, x, m, d_fed)
+        if m.inner_states:  # (across the periods since, with the delay's split of then)
+            w = self.inner_now(t, x, m, d_fed)
             if not all_finite(w):
-                raise ValueError(f"the rotor states estimated are not finite: {w!r}")
+                raise ValueError(f"the inner-loop states estimated are not finite: {w!r}")
             self.w, self._x_last = w, x
         self.delay_frac = frac
         self._obs_model = m
         self.t_prev = t
         xs = x
-        if m.rotor_states:
-            # the 16 states carried across the delay, as below for the 12
+        if m.inner_states:
+            # the 12 and the inner-loop states carried across the delay, as below for the 12
             Ed = m.Ea @ d_fed if d_fed is not None else 0.0
             z = np.concatenate([x, w])
             for j in range(nd):
@@ -421,7 +424,7 @@ class Controller:
             if not all_finite(z):
                 raise ValueError(f"the state predicted across the delay is not finite: {z!r}")
             xs = z[:NX]
-            Wq = prob.reference_for_rotors(W, z[NX:])
+            Wq = prob.reference_for_inner(W, z[NX:])
         elif lead:
             # the state when this step's input takes effect: x propagated with the inputs
             # that act until then (already sent) and the disturbance estimate; the last

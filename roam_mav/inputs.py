@@ -23,7 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 
 from .configio import ConfigError
-from .model import LinearModel, Params, attitude_loop_torques, linearize
+from .model import (
+    LinearModel,
+    Params,
+    attitude_loop_rate_error,
+    attitude_loop_torques,
+    linearize,
+)
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,10 +70,19 @@ class InputModel:
         raise NotImplementedError
 
     def plant_wrench(self, x: np.ndarray, u: np.ndarray, params: Params, lo: np.ndarray,
-                     hi: np.ndarray) -> np.ndarray:
+                     hi: np.ndarray, integ: np.ndarray | None = None) -> np.ndarray:
         """The thrust and torques (4,) the in-process plant's rotors are asked for, within the
-        vehicle's limits ``lo``..``hi``, for the input ``u`` at the state ``x``."""
+        vehicle's limits ``lo``..``hi``, for the input ``u`` at the state ``x``; ``integ``: the
+        rate integrators' state (``integrate``), where there are any."""
         raise NotImplementedError
+
+    @property
+    def rate_i(self) -> tuple[float, float, float]:
+        """The modelled rate loop's integral gains (zeros: none)."""
+        return (0.0, 0.0, 0.0)
+
+    def integrate(self, integ: np.ndarray, x: np.ndarray, u: np.ndarray, dt: float) -> None:
+        """One step ``dt`` of the in-process plant's rate integrators (in place)."""
 
     def check_bounds(self, vehicle, bounds_on: str, source: str | None = None) -> None:
         """The MPC's bounds against the vehicle's limits: a bound the vehicle cannot give plans
@@ -98,7 +113,7 @@ class TorqueInput(InputModel):
     def linearize(self, params: Params, yaw: float) -> LinearModel:
         return linearize(params, yaw, self.ts)
 
-    def plant_wrench(self, x, u, params, lo, hi):
+    def plant_wrench(self, x, u, params, lo, hi, integ=None):
         return np.clip(u, lo, hi)
 
     def _check_rest(self, vehicle, lo, hi, source) -> None:
@@ -133,11 +148,21 @@ class AttitudeInput(InputModel):
         lag = self.loop.rotor_lag_s if self.loop.rotor_model == "state" else 0.0
         return linearize(params, yaw, self.ts, self.loop, lag)
 
-    def plant_wrench(self, x, u, params, lo, hi):
+    def plant_wrench(self, x, u, params, lo, hi, integ=None):
         out = np.empty(4)
         out[0] = min(max(u[0], lo[0]), hi[0])
-        out[1:] = np.clip(attitude_loop_torques(x, u, params, self.loop), lo[1:], hi[1:])
+        tau = attitude_loop_torques(x, u, params, self.loop)
+        if integ is not None:
+            tau += np.array([params.Ixx, params.Iyy, params.Izz]) * integ
+        out[1:] = np.clip(tau, lo[1:], hi[1:])
         return out
+
+    @property
+    def rate_i(self) -> tuple[float, float, float]:
+        return tuple(self.loop.rate_i)
+
+    def integrate(self, integ, x, u, dt):
+        integ += dt * np.asarray(self.loop.rate_i) * attitude_loop_rate_error(x, u, self.loop)
 
     def _check_rest(self, vehicle, lo, hi, source) -> None:
         for i, name in ((1, "roll"), (2, "pitch")):

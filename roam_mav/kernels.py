@@ -49,10 +49,10 @@ def all_finite(v):
 
 
 # AST-SMO workspace rows (observers.AstSmo): [A B E] on the acceleration rows, the
-# coefficients, the state; SMO_COLS columns: A (12), B (up to 8: the 4 inputs, then a model's
-# 4 rotor states, taken as inputs), E (6) from column SMO_E
+# coefficients, the state; SMO_COLS columns: A (12), B (up to 11: the 4 inputs, then a model's
+# up to 7 inner-loop states, taken as inputs), E (6) from column SMO_E
 SMO_ABE, SMO_COEF, SMO_D, SMO_XI, SMO_RES, SMO_S, SMO_XPREV, SMO_ROWS = 0, 6, 15, 16, 17, 18, 19, 20
-SMO_E, SMO_COLS = 20, 26
+SMO_E, SMO_COLS = 23, 29
 
 
 @_jit

@@ -127,17 +127,20 @@ def hover_point(p: Params, yaw: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
 
 
 NW = 4  # rotor states: thrust and the three torques, deviations from hover trim
+NI = 3  # rate-loop integrator states (roll, pitch, yaw), rad/s^2
 
 
 @dataclass(frozen=True)
 class LinearModel:
     """Continuous (Ac, Bc, Ec) and ZOH-discretized (A, B, E) model about hover at ``yaw``.
 
-    With rotor states (``Aa`` not None): the same 12 states plus the thrust and torques the
-    rotors give, w (4: N deviation from trim, N m), each following the command of the
-    (attitude-loop) input to first order; ``Aa`` (16 x 16), ``Ba`` (16 x 4), ``Ea`` (16 x 6)
-    discretize it. ``A``, ``B``, ``E`` stay the 12-state model with rotors that follow at
-    once (what the observer differences against)."""
+    With inner-loop states (``Aa`` not None): the same 12 states plus, with a rotor lag
+    modelled, the thrust and torques the rotors give, w (4: N deviation from trim, N m), each
+    following the command of the (attitude-loop) input to first order, and with a rate
+    integrator modelled its three states i (rad/s^2, added to the rate loop's angular
+    acceleration command); ``Aa`` (n x n, n = 15, 16 or 19), ``Ba`` (n x 4), ``Ea`` (n x 6)
+    discretize it. ``A``, ``B``, ``E`` stay the
+    12-state model with rotors that follow at once and no integrator."""
     Ac: np.ndarray
     Bc: np.ndarray
     Ec: np.ndarray
@@ -151,15 +154,26 @@ class LinearModel:
     Ba: np.ndarray | None = None
     Ea: np.ndarray | None = None
     Cx: np.ndarray | None = None  # (4 x 12) the rotors' command from the state ...
-    Cu: np.ndarray | None = None  # (4 x 4) ... and from the input: w_cmd = Cx x + Cu u
+    Cu: np.ndarray | None = None  # (4 x 4) ... and from the input: w_cmd = Cx x + Cu u (+ J i)
+    n_rotor: int = 0              # rotor states among the inner ones: 4 or 0 (rotors at once)
+    n_integ: int = 0              # rate-integrator states after them: 3 or 0
 
     @property
-    def rotor_states(self) -> bool:
+    def inner_states(self) -> bool:
         return self.Aa is not None
 
-    def rotor_command(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """The thrust and torques (4, deviations) the rotors are asked for: where w settles."""
-        return self.Cx @ x + self.Cu @ u
+    @property
+    def n_inner(self) -> int:
+        """The inner-loop states beyond the 12: rotors (4) and integrators (3), 0 to 7."""
+        return self.n_rotor + self.n_integ
+
+    def inner_settled(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The inner-loop states settled on the input ``u`` at the state ``x``, with the
+        integrators empty: the thrust and torques (deviations) the rotors are asked for."""
+        out = np.zeros(self.n_inner)
+        if self.n_rotor:
+            out[:NW] = self.Cx @ x + self.Cu @ u
+        return out
 
 
 def discretize(Ac: np.ndarray, Bc: np.ndarray, Ec: np.ndarray, ts: float):
@@ -185,6 +199,13 @@ def attitude_loop_torques(x: np.ndarray, u: np.ndarray, p: Params, loop) -> np.n
                      p.Izz * (u[3] - x[8]) / ty])
 
 
+def attitude_loop_rate_error(x: np.ndarray, u: np.ndarray, loop) -> np.ndarray:
+    """The rate error (3,) of the modelled attitude loop, rate setpoint - rate: what its
+    integrator (``loop.rate_i``, rad/s^2 per rad/s and second) integrates."""
+    kr, kp, _ = loop.attitude_p
+    return np.array([kr * (u[1] - x[9]) - x[6], kp * (u[2] - x[10]) - x[7], u[3] - x[8]])
+
+
 def attitude_loop_map(p: Params, loop) -> tuple[np.ndarray, np.ndarray]:
     """(Kx (3, 12), Ku (3, 3)): the torques of :func:`attitude_loop_torques`, which are linear,
     as Kx x + Ku [phi_sp, theta_sp, r_sp]."""
@@ -204,7 +225,8 @@ def linearize(p: Params, yaw: float, ts: float, attitude_loop=None,
     inputs are [T, phi_sp, theta_sp, r_sp] through that loop (chain rule: the torques of
     :func:`attitude_loop_map` substituted into Eq. (3)'s Jacobian). ``rotor_lag_s`` > 0 adds
     the rotor states (see LinearModel): dw/dt = (Cx x + Cu u - w) / rotor_lag_s, the 12 states
-    driven by w instead of by the command."""
+    driven by w instead of by the command; ``attitude_loop.rate_i`` not all 0 the rate
+    integrators, di/dt = rate_i (rate setpoint - rate), J i more torque asked of the rotors."""
     x0, u0 = hover_point(p, yaw)
     A0, B0 = jacobian(x0, u0, p)
     Ac, Bc = A0, B0
@@ -217,20 +239,44 @@ def linearize(p: Params, yaw: float, ts: float, attitude_loop=None,
         Cx[1:] = Kx
         Cu[1:, 1:] = Ku
     A, B, E = discretize(Ac, Bc, E_CONT, ts)
-    if not rotor_lag_s > 0:
+    ri = tuple(attitude_loop.rate_i) if attitude_loop is not None else (0.0,) * NI
+    nw = NW if rotor_lag_s > 0 else 0
+    ni = NI if any(ri) else 0
+    if not (nw or ni):
         return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0)
-    n = NX + NW
-    A16 = np.zeros((n, n))
-    A16[:NX, :NX] = A0
-    A16[:NX, NX:] = B0
-    A16[NX:, :NX] = Cx / rotor_lag_s
-    A16[NX:, NX:] = -np.eye(NW) / rotor_lag_s
-    B16 = np.zeros((n, NU))
-    B16[NX:] = Cu / rotor_lag_s
-    E16 = np.zeros((n, ND))
-    E16[:NX] = E_CONT
-    Aa, Ba, Ea = discretize(A16, B16, E16, ts)
-    return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0, Aa, Ba, Ea, Cx, Cu)
+    n = NX + nw + ni
+    Ab, Bb = np.zeros((n, n)), np.zeros((n, NU))
+    J = np.array([p.Ixx, p.Iyy, p.Izz])
+    I0 = NX + nw  # the integrators' first row
+    if nw:
+        # the 12 states driven by w, which follows the command to first order
+        W = slice(NX, NX + NW)
+        Ab[:NX, :NX] = A0
+        Ab[:NX, W] = B0
+        Ab[W, :NX] = Cx / rotor_lag_s
+        Ab[W, W] = -np.eye(NW) / rotor_lag_s
+        Bb[W] = Cu / rotor_lag_s
+        if ni:  # the rotors are asked for J i more torque
+            Ab[NX + 1:NX + NW, I0:] = np.diag(J) / rotor_lag_s
+    else:
+        # rotors that follow at once: the attitude-loop model, plus J i of torque
+        Ab[:NX, :NX] = Ac
+        Bb[:NX] = Bc
+        Ab[:NX, I0:] = B0[:, 1:4] @ np.diag(J)
+    if ni:
+        # i' = rate_i (rate setpoint - rate): the rate setpoint the attitude P's (roll, pitch)
+        # or the input itself (yaw), as attitude_loop_rate_error
+        kr, kp, _ = attitude_loop.attitude_p
+        for a in range(NI):
+            Ab[I0 + a, 6 + a] = -ri[a]
+        Ab[I0, 9], Bb[I0, 1] = -ri[0] * kr, ri[0] * kr
+        Ab[I0 + 1, 10], Bb[I0 + 1, 2] = -ri[1] * kp, ri[1] * kp
+        Bb[I0 + 2, 3] = ri[2]
+    Eb = np.zeros((n, ND))
+    Eb[:NX] = E_CONT
+    Aa, Ba, Ea = discretize(Ab, Bb, Eb, ts)
+    return LinearModel(Ac, Bc, E_CONT.copy(), A, B, E, ts, yaw, u0, Aa, Ba, Ea, Cx, Cu,
+                       nw, ni)
 
 
 def rk4_step(x: np.ndarray, u: np.ndarray, p: Params, d: np.ndarray | None, dt: float) -> np.ndarray:

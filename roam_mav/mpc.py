@@ -93,9 +93,9 @@ class MPCProblem:
     du: np.ndarray
     backend: QPBackend
     du_tiled: np.ndarray  # du repeated over the M inputs
-    # (12P x 4) the rotor states' part of the prediction, X = F x + Fw w + G U + Hd d (a model
-    # with rotor states; None: none). Its term goes into the reference the QP is given:
-    # reference_for_rotors
+    # (12P x n) the inner-loop states' part of the prediction, X = F x + Fw w + G U + Hd d (a model
+    # with them: rotors, rate integrators; None: none). Its term goes into the QP's reference:
+    # reference_for_inner
     Fw: np.ndarray | None = None
 
     def __post_init__(self):
@@ -135,7 +135,7 @@ class MPCProblem:
 
     def predict(self, x: np.ndarray, U: np.ndarray, d_hat: np.ndarray | None,
                 w: np.ndarray | None = None) -> np.ndarray:
-        """The predicted states (P, 12); ``w``: the rotor states now (a model with them)."""
+        """The predicted states (P, 12); ``w``: the inner-loop states now (a model with them)."""
         X = self.F @ x + self.G @ U
         if d_hat is not None:
             X += self.Hd @ d_hat
@@ -143,8 +143,8 @@ class MPCProblem:
             X += self.Fw @ w
         return X.reshape(self.P, NX)
 
-    def reference_for_rotors(self, W: np.ndarray, w: np.ndarray) -> np.ndarray:
-        """The reference (P, 12) to give the QP for the rotor states ``w`` now: W less their
+    def reference_for_inner(self, W: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """The reference (P, 12) to give the QP for the inner-loop states ``w`` now: W less their
         part of the prediction, so that the cost (F x + Fw w + G U + Hd d - W)' Q (...) is the
         QP's own, on x alone (a new array)."""
         return np.ascontiguousarray(W - (self.Fw @ w).reshape(self.P, NX))
@@ -154,8 +154,8 @@ def build_problem(model: LinearModel, cfg: MPCConfig, penalize: str, backend: st
                   ) -> MPCProblem:
     P, M = cfg.prediction_horizon, cfg.control_horizon
     Fw = None
-    if model.rotor_states:
-        # predicted with the rotor states; the cost and the QP on the 12 states' rows
+    if model.inner_states:
+        # predicted with the inner-loop states; the cost and the QP on the 12 states' rows
         Fa, G, Hd = prediction_matrices(model.Aa, model.Ba, model.Ea, P, M)
         n = model.Aa.shape[0]
         rows = (np.arange(P)[:, None] * n + np.arange(NX)[None, :]).ravel()

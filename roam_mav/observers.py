@@ -50,7 +50,7 @@ class Observer:
         update (lost or late states), the inputs applied over the earlier periods, oldest
         first; ``u_prev`` is the one applied over the last period. The observer then
         predicts across the whole gap with them and integrates over its real length.
-        ``w_prev``: with a model that has rotor states (``LinearModel.rotor_states``), their
+        ``w_prev``: with a model that has inner-loop states (``LinearModel.inner_states``), their
         estimate at the previous update, for an observer that predicts with them."""
         return None
 
@@ -114,21 +114,22 @@ class AstSmo(Observer):
     def update(self, x, u_prev, model, gap_inputs=(), w_prev=None):
         """``x`` must be finite (the controller checks it before calling). The estimate
         returned is a new array each step (the previous one is left as it was). ``w_prev``: a
-        model with rotor states, their estimate at the previous update; the prediction is then
-        the model's with them (else with rotors that follow at once)."""
+        model with inner-loop states (rotors, rate integrators), their estimate at the previous
+        update; the prediction is then the model's with them (else with rotors that follow at
+        once, no integrator)."""
         ws = self._ws
         if self.x_prev is None:
             self.x_prev = xp = ws[kernels.SMO_XPREV, :12]
             xp[:] = x
             return self.d_hat
-        rotors = w_prev is not None and model.rotor_states
+        rotors = w_prev is not None and model.inner_states
         if model is not self._model or rotors != self._rotors:
             self._model, self._rotors = model, rotors
             ws[:6] = 0.0
             if rotors:  # x(k-1) and the rotor states then, the model with them
                 ws[:6, :12] = model.Aa[ACC, :12]
                 ws[:6, 12:16] = model.Ba[ACC]
-                ws[:6, 16:20] = model.Aa[ACC, 12:]
+                ws[:6, 16:16 + model.n_inner] = model.Aa[ACC, 12:]
                 ws[:6, kernels.SMO_E:] = model.Ea[ACC]
             else:
                 ws[:6, :16] = np.hstack([model.A[ACC], model.B[ACC]])  # kernels.SMO_ABE

@@ -138,6 +138,8 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     lag = im.rotor_lag_s
     lag_a = 1.0 - math.exp(-h / lag) if lag > 0 else 0.0
     act = np.array([params.hover_thrust, 0.0, 0.0, 0.0])
+    # the attitude loop's rate integrators, where the input model has them (rate_i)
+    integ = np.zeros(3) if attitude and any(im.rate_i) else None
     ctrl.reset(x)
     stepped = np.ones(n, dtype=bool)
     if link is not None:
@@ -184,8 +186,10 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
             # what the rotors are asked for (the attitude loop's torques are state feedback:
             # each sub-step); the torque model's input is only clipped, once per input
             if attitude or i == 0 or u_now is not u_asked:
-                u = im.plant_wrench(x, u_now, params, u_lo, u_hi)
+                u = im.plant_wrench(x, u_now, params, u_lo, u_hi, integ)
                 u_asked = u_now
+            if integ is not None:
+                im.integrate(integ, x, u_now, h)
             if lag_a:  # the rotors follow the thrust and torques asked of them to first order
                 act += lag_a * (u - act)
                 x = rk4_step(x, act, params, dist(t + i * h), h)

@@ -12,6 +12,9 @@ import roam_mav  # noqa: F401  (sets MAVLINK20 before any test imports pymavlink
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+# the presets the package ships (roam_mav/presets/*.toml): the config tests and the wheel test
+PRESETS = ("attitude", "identify", "paper", "service", "service_demo", "sitl", "sitl_calm", "tuned")
+
 # the public flight logs nobody here wrote (../shared/logs beside the repository, or
 # $ROAM_MAV_PUBLIC_LOGS): every log reader is tested on them; never committed
 PUBLIC_LOGS = Path(os.environ.get("ROAM_MAV_PUBLIC_LOGS")

@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from conftest import PRESETS
 
 from roam_mav.cli import main as cli
 from roam_mav.config import load_config
@@ -16,7 +17,6 @@ from roam_mav.service.config import load_service_config
 from sitl.config import load_sitl_config
 
 REPO = Path(__file__).resolve().parent.parent
-PRESETS = ("attitude", "paper", "service", "service_demo", "sitl", "sitl_calm", "tuned")
 
 
 def test_presets_are_package_data():

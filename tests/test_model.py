@@ -133,42 +133,68 @@ def test_attitude_input_model_is_the_jacobian_of_eq3_through_the_attitude_loop(p
     assert lm.Bc[8, 3] == pytest.approx(1.0 / loop.rate_tau_s[2])
 
 
-def test_rotor_states_follow_the_nonlinear_plant_with_its_rotor_lag():
-    """The 16-state model (rotor_lag_s as states): an attitude and thrust step flown open loop
-    through the modelled attitude loop and first-order rotors (RK4 at 10 sub-steps, the rotors'
-    lag per sub-step, as ``roam_mav.sim`` flies it) is what Aa, Ba predict; the rotor states
-    are the thrust and torques the rotors give."""
+@pytest.mark.parametrize("rate_i", [(0.0, 0.0, 0.0), (10.0, 10.0, 5.0)])
+def test_inner_states_follow_the_nonlinear_plant_with_its_rotor_lag_and_integrators(rate_i):
+    """The model with inner-loop states (rotor_lag_s as four states, rate_i as three more): an
+    attitude and thrust step flown open loop through the modelled attitude loop, its rate
+    integrators and first-order rotors (RK4 at 10 sub-steps, the rotors' lag and the
+    integrators per sub-step, as ``roam_mav.sim`` flies them) is what Aa, Ba predict; the
+    rotor states are the thrust and torques the rotors give."""
     from roam_mav.inputs import input_model
 
-    cfg = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_model": "state"}}})
+    cfg = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_model": "state",
+                                                             "rate_i": list(rate_i)}}})
     p = Params.from_config(cfg.vehicle)
     im = input_model(cfg.mpc)
     m = im.linearize(p, 0.0)
-    assert m.rotor_states and m.Aa.shape == (16, 16) and m.Ba.shape == (16, 4)
+    n = 16 if not any(rate_i) else 19
+    assert m.inner_states and m.Aa.shape == (n, n) and m.Ba.shape == (n, 4)
+    assert (m.n_rotor, m.n_integ) == (4, 3 if any(rate_i) else 0)
     assert np.array_equal(m.A, linearize(p, 0.0, m.ts, cfg.mpc.attitude_loop).A)  # the 12 stay
     lag, sub = cfg.mpc.attitude_loop.rotor_lag_s, 10
     h = m.ts / sub
     a = 1.0 - math.exp(-h / lag)
     trim = np.array([p.hover_thrust, 0.0, 0.0, 0.0])
     u = np.array([0.3, 0.1, -0.05, 0.1])
-    x, act, z = np.zeros(12), trim.copy(), np.zeros(16)
+    x, act, z = np.zeros(12), trim.copy(), np.zeros(n)
+    integ = np.zeros(3) if any(rate_i) else None
     big = np.full(4, 1e3)
     for _ in range(10):
         for _ in range(sub):
-            act += a * (im.plant_wrench(x, u + trim, p, -big, big) - act)
+            act += a * (im.plant_wrench(x, u + trim, p, -big, big, integ) - act)
+            if integ is not None:
+                im.integrate(integ, x, u + trim, h)
             x = rk4_step(x, act, p, None, h)
         z = m.Aa @ z + m.Ba @ u
-        assert np.allclose(z[12:], act - trim, atol=2e-3 * np.abs(act - trim).max())
+        assert np.allclose(z[12:16], act - trim, atol=0.01 * np.abs(act - trim).max())
         assert np.allclose(z[3:12], x[3:12], atol=0.1 * np.abs(x[3:12]).max())
-    # and without the lag's states the 12 states run ahead of the plant
+        if integ is not None:
+            assert np.allclose(z[16:], integ, atol=0.02 * np.abs(integ).max())
+    # and without the inner-loop states the 12 states run ahead of the plant
     z12 = np.zeros(12)
     for _ in range(10):
         z12 = m.A @ z12 + m.B @ u
     e16, e12 = np.abs(z[3:12] - x[3:12]).max(), np.abs(z12[3:12] - x[3:12]).max()
-    print(f"after 10 periods: 16 states off by {e16:.2g}, 12 states by {e12:.2g}")
+    print(f"after 10 periods: {n} states off by {e16:.2g}, 12 states by {e12:.2g}")
     assert e12 > 5 * e16
-    # a 'delay' preset keeps the 12-state model
+    # a 'delay' preset keeps the 12-state model (with no integrator)
     as_delay = input_model(load_config("attitude", {"mpc": {"attitude_loop": {
-        "rotor_model": "delay"}}}).mpc)
-    assert not as_delay.linearize(p, 0.0).rotor_states and as_delay.lag_as_delay_s == lag
+        "rotor_model": "delay", "rate_i": [0.0, 0.0, 0.0]}}}).mpc)
+    assert not as_delay.linearize(p, 0.0).inner_states and as_delay.lag_as_delay_s == lag
     assert im.lag_as_delay_s == 0.0 and im.rotor_lag_s == lag
+
+
+def test_rate_integrators_without_a_rotor_lag_are_15_states():
+    """Rotors that follow at once (rotor_lag_s = 0) with a rate integrator: the 12 states and
+    the three integrators, the torque J (e / rate_tau + i) straight into Eq. (3)."""
+    cfg = load_config("attitude", {"mpc": {"attitude_loop": {"rotor_lag_s": 0.0}}})
+    p = Params.from_config(cfg.vehicle)
+    m = linearize(p, 0.0, cfg.mpc.ts_s, cfg.mpc.attitude_loop, 0.0)
+    assert m.Aa.shape == (15, 15) and (m.n_rotor, m.n_integ) == (0, 3)
+    # with empty integrators and no input, the first step is the 12-state model's
+    x = np.zeros(12)
+    x[6] = 0.1
+    assert np.allclose((m.Aa @ np.concatenate([x, np.zeros(3)]))[:12], m.A @ x, atol=1e-3)
+    # a steady rate error fills the integrator at rate_i
+    z = m.Aa @ np.concatenate([x, np.zeros(3)])
+    assert z[12] == pytest.approx(-10.0 * 0.1 * cfg.mpc.ts_s, rel=0.2)

@@ -71,11 +71,11 @@ def test_observer_reset_forgets():
 
 
 def test_ast_smo_with_rotor_states_converges_on_a_lagged_plant_where_the_12_state_model_errs():
-    """The attitude preset's model with rotor states as the plant (thrust and torques lagging
-    the attitude loop's command), a constant disturbance and changing setpoints: given the
-    rotor states, the observer predicts as the plant moves and converges to the disturbance;
-    with the 12-state model (rotors that follow at once) it reads each setpoint change as a
-    disturbance of its own."""
+    """The attitude preset's model with inner-loop states as the plant (thrust and torques
+    lagging the attitude loop's command, its rate integrators), a constant disturbance and
+    changing setpoints: given those states, the observer predicts as the plant moves and
+    converges to the disturbance; with the 12-state model (rotors that follow at once, no
+    integrator) it reads each setpoint change as a disturbance of its own."""
     from roam_mav.inputs import input_model
 
     cfg = load_config("attitude")
@@ -86,12 +86,12 @@ def test_ast_smo_with_rotor_states_converges_on_a_lagged_plant_where_the_12_stat
     errs = {}
     for rotors in (True, False):
         obs = AstSmo(cfg.observer.ast_smo, ts)
-        z = np.zeros(16)
+        z = np.zeros(m.Aa.shape[0])
         out = []
         for k in range(int(6.0 / ts)):
             u = np.array([0.2 * np.sin(0.5 * k * ts), 0.05 * np.sign(np.sin(2.0 * k * ts)),
                           -0.05 * np.sign(np.sin(1.5 * k * ts)), 0.0])
-            w_prev = z[12:].copy()
+            w_prev = z[12:].copy()  # the inner-loop states
             z = m.Aa @ z + m.Ba @ u + m.Ea @ d
             out.append(obs.update(z[:12], u, m, (), w_prev if rotors else None))
         errs[rotors] = np.abs(np.array(out)[150:] - d).max(axis=0)

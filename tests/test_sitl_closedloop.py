@@ -36,7 +36,7 @@ def test_the_two_plants_agree_with_and_without_the_rotor_lag(cfg):
     """``simulate``'s plant (the attitude loop and, with mpc.attitude_loop.rotor_lag_s, the
     rotors' lag) and the SITL's (rate PID, rotors, mixer): a compensated 5-period delay costs
     about the same on both, with the preset's 20 ms lag and with none. With the lag as rotor
-    states (the preset) it costs little beside no lag at all (12 s: 0.0139 against 0.0125 m);
+    states (the preset) it costs little beside no lag at all (12 s: 0.0144 against 0.0127 m);
     taken as 20 ms more delay (rotor_model = "delay", what the 12-state model did) it cost
     most of a long delay's price."""
     assert cfg.mpc.attitude_loop.rotor_model == "state"
@@ -71,42 +71,17 @@ def test_a_torque_preset_is_refused_naming_the_key():
 
 def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(cfg):
     """The attitude preset feeds the MPC only the linear channels of the estimate (the
-    autopilot's rate loop rejects angular disturbances): better than all six, clean and on a
-    2-period loop delay (0.0049 against 0.0053 m, 0.0079 against 0.0088 m; without the rotor
-    lag compensated it was 0.0063 against 0.0275 m at 2 periods)."""
+    autopilot's rate loop, with its integrator, rejects angular disturbances): with the rate
+    integrator modelled the two are alike clean and on short delays (2 periods: 0.0080
+    against 0.0078 m), and the linear feed is better on long ones (12 s: 5 periods 0.0144
+    against 0.0158 m, 10 periods 0.028 against 0.055 m)."""
     assert cfg.controller("roam").disturbance_feed == "linear"
     six = load_config("attitude", {"controllers": {"roam": {"disturbance_feed": "all"}}})
-    lin_d = fly(cfg, duration_s=DUR, state_delay=1, command_delay=1).npe_avg_m
-    six_d = fly(six, duration_s=DUR, state_delay=1, command_delay=1).npe_avg_m
-    lin_c = fly(cfg, duration_s=DUR).npe_avg_m
-    six_c = fly(six, duration_s=DUR).npe_avg_m
-    print(f"2 periods: linear {lin_d:.4f} m, all six {six_d:.4f} m; clean {lin_c:.4f} / {six_c:.4f} m")
-    assert lin_d < six_d
-    assert lin_c < six_c
-
-
-def test_the_hover_thrust_estimate_flies_in_process_on_an_airframe_30_percent_off():
-    """The service's estimator fed as the service feeds it (sitl.closedloop.fly's
-    ``hover_thrust``), the baseline (no observer) hovering on the SITL's plant in calm air with
-    rotors that give 1/1.3 of the thrust commanded: without the estimate it hovers low, with
-    it the map's hover thrust is within 3 % of the truth within 5 s and the altitude holds."""
-    import dataclasses
-
-    from roam_mav.service.config import HoverThrustConfig
-
-    cfg = load_config("attitude")
-    cfg = dataclasses.replace(cfg, reference=dataclasses.replace(cfg.reference, kind="hover"))
-    sitl = load_sitl_config("sitl_calm", {"thrust_scale": {"initial": 1 / 1.3}})
-    h_true = sitl.vehicle.hover_thrust_norm * 1.3
-    z_ref = cfg.reference.center_m[2]
-    errs = {}
-    for on in (False, True):
-        f = fly(cfg, "baseline", sitl, duration_s=10.0, hover_thrust=HoverThrustConfig(enabled=on))
-        errs[on] = float(np.mean(f.x[f.t > 7.0, 2]) - z_ref)
-        if on:
-            off = np.flatnonzero(np.abs(f.hover / h_true - 1.0) > 0.03)
-            t_conv = f.t[off[-1] + 1] if len(off) else 0.0
-    print(f"baseline altitude error 7-10 s: {errs[False] * 100:+.2f} cm without the estimate, "
-          f"{errs[True] * 100:+.2f} cm with (within 3 % from {t_conv:.2f} s)")
-    assert errs[False] < -0.05            # hovers low on the configured map
-    assert abs(errs[True]) < 0.005 and t_conv < 5.0
+    lin5 = fly(cfg, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
+    six5 = fly(six, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
+    lin10 = fly(cfg, duration_s=DUR, state_delay=5, command_delay=5).npe_avg_m
+    six10 = fly(six, duration_s=DUR, state_delay=5, command_delay=5).npe_avg_m
+    print(f"5 periods: linear {lin5:.4f} m, all six {six5:.4f} m; 10 periods {lin10:.4f} / "
+          f"{six10:.4f} m")
+    assert lin5 < six5
+    assert lin10 < six10

@@ -26,9 +26,9 @@ import zipfile
 from pathlib import Path
 
 import pytest
+from conftest import PRESETS
 
 REPO = Path(__file__).resolve().parent.parent
-PRESETS = ("attitude", "paper", "service", "service_demo", "sitl", "sitl_calm", "tuned")
 TIMES: dict[str, float] = {}
 
 

@@ -29,7 +29,10 @@ AIRFRAMES = ("mass+30", "thrust-20", "slow-loops")
 
 def service_config(run_dir: Path) -> Path:
     p = run_dir / "service_identify.toml"
-    p.write_text('base = "service_demo"\n\n[mission]\nkind = "identify"\n')
+    # the identification flight's controller: the attitude preset without its inner-loop
+    # states (roam_mav/presets/identify.toml says why)
+    p.write_text('base = "service_demo"\ncontroller_preset = "identify"\n\n'
+                 '[mission]\nkind = "identify"\n')
     return p
 
 

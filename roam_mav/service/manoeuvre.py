@@ -53,8 +53,9 @@ class Manoeuvre:
                 raise ConfigError("mission.identify.max_tilt_deg", f"{c.max_tilt_deg:g} deg is over "
                                   f"the setpoint tilt clamp setpoint.tilt_max_deg {tilt_clamp:g} deg",
                                   src)
-            hi = builder.hover_norm * (1.0 + c.thrust_fraction)
-            lo = builder.hover_norm * (1.0 - c.thrust_fraction)
+            hover = builder.thrust.hover_norm_configured  # the configured map's, at load
+            hi = hover * (1.0 + c.thrust_fraction)
+            lo = hover * (1.0 - c.thrust_fraction)
             if hi > builder.cfg.thrust_max or lo < builder.cfg.thrust_min:
                 side, lim = (("+", "thrust_max") if hi > builder.cfg.thrust_max else ("-", "thrust_min"))
                 raise ConfigError("mission.identify.thrust_fraction", f"hover thrust {side} "
