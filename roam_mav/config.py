@@ -97,6 +97,10 @@ class AttitudeLoopConfig:
                                       "and second (PX4's rate PID I, the SITL's inner_loop.rate_i), "
                                       "modelled as three more states of the MPC's model (0: no "
                                       "integrator modelled)", length=3, min=0.0)
+    from_autopilot: bool = field(False, doc="the service takes attitude_p from the autopilot's "
+                                 "own parameters (PX4 MC_ROLL_P, MC_PITCH_P, MC_YAW_P; ArduPilot "
+                                 "ATC_ANG_*_P) when they come, before it engages "
+                                 "(roam_mav/service/gains.py); the rest of this table stays")
     rotor_model: str = field("delay", doc="how the controller compensates rotor_lag_s: delay, "
                              "as that much more loop delay (a first-order lag delays a slow "
                              "signal by its time constant); state, as four more states of the "
@@ -288,7 +292,8 @@ class RoamConfig:
         if "attitude_loop" in mpc:
             loop = mpc["attitude_loop"]
             # keys that leave the QP be: the rotors' lag compensated as delay, no integrator
-            out = ("rotor_lag_s", "rotor_model") if loop["rotor_model"] == "delay" else ()
+            out = ("from_autopilot",)  # a service setting: the gains it takes are in the QP
+            out += ("rotor_lag_s", "rotor_model") if loop["rotor_model"] == "delay" else ()
             out += ("rate_i",) if not any(loop["rate_i"]) else ()
             mpc["attitude_loop"] = {k: v for k, v in loop.items() if k not in out}
         blob = json.dumps({"vehicle": to_dict(self.vehicle), "mpc": mpc}, sort_keys=True)

@@ -34,9 +34,14 @@ PARAMS = {
     "MC_YAW_P": ("inner_loop", "attitude_p[2]", REAL32, None, None),
     "MPC_THR_HOVER": ("vehicle", "hover_thrust_norm", REAL32, None, None),
     "THR_MDL_FAC": ("vehicle", "thrust_curve_factor", REAL32, None, None),
+    # the rate PID, in the SITL's own units (angular acceleration per rad/s; PX4's are
+    # normalized torque per rad/s, scaled by its airframe's torque authority)
+    **{f"MC_{ax}RATE_{g}": ("inner_loop", f"rate_{g.lower()}[{i}]", REAL32, None, None)
+       for i, ax in enumerate(("ROLL", "PITCH", "YAW")) for g in ("P", "I", "D")},
 }
 # the airframe (sitl/airframe.py) is read-only here: the plant and inner loop take it at start
-READ_ONLY = {"MAV_SYS_ID", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MPC_THR_HOVER", "THR_MDL_FAC"}
+READ_ONLY = {"MAV_SYS_ID", "MC_ROLL_P", "MC_PITCH_P", "MC_YAW_P", "MPC_THR_HOVER", "THR_MDL_FAC",
+             *(f"MC_{ax}RATE_{g}" for ax in ("ROLL", "PITCH", "YAW") for g in ("P", "I", "D"))}
 NAMES = list(PARAMS)
 
 

@@ -373,8 +373,11 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
     c, _p = start("--set", "autopilot.takeoff_alt_m=1.0", "--set", "timing.lockstep_timeout_s=0.005")
     values = {}
     c.handlers["PARAM_VALUE"] = lambda m: values.__setitem__(m.param_id, m)
+    from sitl.params import NAMES
     c.mav.param_request_list_send(1, 1)
-    c.wait(lambda: len(values) == 12, 3, "12 PARAM_VALUEs")
+    c.wait(lambda: len(values) == len(NAMES), 3, f"{len(NAMES)} PARAM_VALUEs")
+    assert set(values) == set(NAMES)
+    assert values["MC_PITCHRATE_I"].param_value == pytest.approx(10.0)  # the rate PID, read-only
     assert values["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
     # the true inner loop and hover thrust, read-only (issue 12: compared with the models)
     assert values["MC_ROLL_P"].param_value == pytest.approx(6.5)

@@ -55,6 +55,14 @@ class LinkConfig:
 class AutopilotConfig:
     kind: str = field("px4", doc="offboard semantics: px4 (OFFBOARD) or ardupilot (GUIDED_NOGPS, "
                       "GUID_OPTIONS bit 3 'thrust as thrust' required)", choices=("px4", "ardupilot"))
+    read_gains: bool = field(True, doc="read the autopilot's attitude and rate-loop gains and "
+                             "hover thrust at start (parameter protocol), log them and compare "
+                             "them with the controller's model (roam_mav/service/gains.py)")
+    gain_tolerance: float = field(0.2, doc="a model value further than this fraction from the "
+                                  "autopilot's is reported (STATUSTEXT and log line)",
+                                  positive=True, max=10.0)
+    params_timeout_s: float = field(5.0, doc="the gains not all answered this long after they "
+                                    "were asked for are reported as missing", positive=True)
 
 
 @dataclass(frozen=True, kw_only=True)

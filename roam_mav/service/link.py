@@ -55,8 +55,9 @@ log = logging.getLogger("roam_mav.service")
 SIGNING_EPOCH_S = mavsign.EPOCH_S
 
 
-# the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
-USED_IDS = frozenset((0, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
+# the messages the service acts on: HEARTBEAT, PARAM_VALUE (gains.py), ATTITUDE,
+# LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
+USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
 # what may make an address the autopilot's (with its ids; signed when signing is required)
 LOCK_IDS = frozenset((0, 30, 32, 331))
 LOCK_TYPES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"))

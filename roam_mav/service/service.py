@@ -15,6 +15,7 @@ the link (:meth:`Service.announce`).
 
 from __future__ import annotations
 
+import dataclasses
 import gc
 import json
 import logging
@@ -38,6 +39,7 @@ from .bridge import SetpointBridge
 from .config import ServiceConfig
 from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
+from .gains import AutopilotGains
 from .hover import HoverThrustEstimator
 from .internals import Internals
 from .link import Link, load_signing_key, mavlink
@@ -193,6 +195,12 @@ class Service:
         self.consecutive_errors = 0
         self.step_k = 0
         self.internals = Internals(self.ts)  # the step's telemetry (internals.py)
+        # the autopilot's own gains against the model (gains.py): asked for at its first
+        # HEARTBEAT; mpc.attitude_loop.from_autopilot takes its attitude P before engaging
+        self.gains = (AutopilotGains(scfg.autopilot.kind, tuple(cfg.mpc.attitude_loop.attitude_p),
+                                     self.bridge.hover_norm, scfg.autopilot.gain_tolerance)
+                      if scfg.autopilot.read_gains else None)
+        self.gains_pending = None  # attitude P to take once control is not running
         self.bridge.reset()
         self.last_latency_us = 0.0
         # control timing: the last control step (wall, state time s, mission time) and coasting
@@ -382,6 +390,9 @@ class Service:
             self.delay.on_echo(m.time_boot_ms / 1000.0, m.thrust)
         elif mt == "COMMAND_ACK":
             self.commands.on_ack(m, t_rx)
+        elif mt == "PARAM_VALUE" and self.gains is not None:
+            if not self.gains.on_param_value(m.param_id, m.param_value):
+                self.counters["other_msgs"] += 1
         else:
             self.counters["other_msgs"] += 1
 
@@ -397,6 +408,7 @@ class Service:
             log.info("autopilot %d/%d: type %d autopilot %d mode %s %s", *self.target, m.type,
                      m.autopilot, mode, "armed" if armed else "disarmed")
             self.request_streams()
+            self.request_gains(now)
         if armed and not self.ap_armed:
             if self.flown:  # a new flight: a new tlog
                 self._open_tlog()
@@ -426,6 +438,67 @@ class Service:
             mid = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET  # the loop delay's echo
             self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, 1e6 / self.scfg.delay.echo_hz),
                                f"SET_MESSAGE_INTERVAL ATTITUDE_TARGET {self.scfg.delay.echo_hz:.0f} Hz")
+
+    def request_gains(self, now: float) -> None:
+        """Ask for the autopilot's gains by name (PARAM_REQUEST_READ, one each)."""
+        g = self.gains
+        if g is None or g.t_request is not None:
+            return
+        for name in g.names:
+            self.link.mav.param_request_read_send(*self.target, name.encode(), -1)
+        g.requested(now)
+
+    def gains_due(self, now: float) -> None:
+        """The gains' figures once final: logged, compared with the model (each difference a
+        STATUSTEXT), and with from_autopilot the attitude P taken (now, or once control stops)."""
+        g = self.gains
+        if g is None or not g.due(now, self.scfg.autopilot.params_timeout_s):
+            return
+        g.final = True
+        log.info("%s", g.report())
+        for name, v, ref, what in g.differences():
+            self.counters["gain_differences"] += 1
+            log.warning("autopilot %s = %.4g, %s = %.4g: more than %.0f %% apart", name, v, what,
+                        ref, 100 * g.tolerance)
+            self.statustext(f"roam-mav: {name} {v:.3g} vs model {ref:.3g}"[:50],
+                            mavlink.MAV_SEVERITY_WARNING)
+        if g.missing():
+            self.statustext(f"roam-mav: {len(g.missing())} gains not answered"[:50],
+                            mavlink.MAV_SEVERITY_NOTICE)
+        if self.cfg.mpc.attitude_loop.from_autopilot:
+            p = g.attitude_p()
+            if p is None:
+                log.warning("mpc.attitude_loop.from_autopilot: the autopilot's attitude P did not "
+                            "all come or is implausible; the preset's %s kept",
+                            tuple(self.cfg.mpc.attitude_loop.attitude_p))
+                self.statustext("roam-mav: autopilot gains not taken",
+                                mavlink.MAV_SEVERITY_WARNING)
+            elif p != tuple(self.cfg.mpc.attitude_loop.attitude_p):
+                self.gains_pending = p
+        self.take_gains()
+
+    def take_gains(self) -> None:
+        """The autopilot's attitude P into the controller (a new one: its QPs depend on it),
+        while no control runs; else kept for when it stops."""
+        p = self.gains_pending
+        if p is None or self.eng.phase in (Phase.ENGAGED, Phase.PRIMING):
+            return
+        self.gains_pending = None
+        loop = dataclasses.replace(self.cfg.mpc.attitude_loop, attitude_p=p)
+        cfg = dataclasses.replace(self.cfg, mpc=dataclasses.replace(self.cfg.mpc, attitude_loop=loop))
+        self.cfg = cfg
+        self.ctrl = Controller(cfg, self.which, self.mission,
+                               max_gap_s=self.scfg.state.stale_periods * self.ts)
+        hover = self.bridge.hover_norm
+        self.bridge = SetpointBridge(cfg, self.scfg.setpoint, self.ctrl, self.scfg.source or None)
+        self.bridge.set_hover_norm(hover)
+        self.bridge.reset()
+        self._settle()
+        self._warm = self._warm_up()
+        self.counters["gains_taken"] += 1
+        log.info("mpc.attitude_loop.attitude_p = %s, the autopilot's", p)
+        self.statustext(f"roam-mav: attitude P {p[0]:.3g} {p[1]:.3g} {p[2]:.3g} taken"[:50],
+                        mavlink.MAV_SEVERITY_NOTICE)
 
     # -- control -----------------------------------------------------------------------------
     def _maybe_step(self, t_rx: float) -> None:
@@ -660,6 +733,8 @@ class Service:
                 self.send_fs()
         self.notifier.watchdog()
         self.commands.tick(now)
+        self.gains_due(now)
+        self.take_gains()
         self.warm_up_step()
         eng = self.eng
         if eng.phase == Phase.ENGAGED:
