@@ -16,6 +16,8 @@
     tuned preset, inexact iterates projected onto the constraints): the one setting in which
     a warm start changes tracking and not only speed (PAPER_NOTES 10); sources as above plus
     the two attribution ablations; ``anytime_info`` says which preset, backend and duration.
+``budget.<backend>.<budget>.<cold|shift>`` (``--budgets PRESET``, a preset without a policy,
+    e.g. ``attitude``): :func:`budget_bench`.
 ``checks``  the issue's must-hold figures computed from the above, with ``ok`` flags.
 ``host``  load average and CPU count when measured (timings are wall clock on a shared host).
 
@@ -138,6 +140,36 @@ def anytime_bench(preset="tuned", backend="osqp", budgets=BUDGETS_OSQP, duration
                  "budgets": list(budgets)}
 
 
+BUDGETS = {"daqp": (1, 2, 4, 8), "osqp": BUDGETS_OSQP}
+
+
+def budget_bench(preset: str = "attitude", backends=("daqp", "osqp"), duration: float = 10.0,
+                 budgets: dict | None = None) -> dict:
+    """A preset that has no policy (the attitude preset's inputs are no torques): its QP cut at
+    an iteration budget, per backend, cold against the shifted previous plan (DAQP's as an
+    initial active set), the inexact iterate projected onto the constraints; and with no
+    budget. ``<backend>.<budget or "none">.<cold|shift>``: ``npe_avg_m``, the QP iterations'
+    median and the solution sources (the steps not solved to tolerance)."""
+    from ..config import load_config
+
+    cfg = load_config(preset, {"mpc": {"daqp": {"active_set_warm_start": True}}})
+    out = {}
+    for be in backends:
+        rows = {}
+        for b in (*(budgets or BUDGETS)[be], None):
+            row = {}
+            for src, mode in (("cold", "none"), ("shift", "shift")):
+                m = _run(cfg, be, mode, None, duration, max_iter=b).metrics(cfg)
+                row[src] = {"npe_avg_m": m["npe_avg_m"],
+                            "qp_iterations_median": m["qp_iterations_median"],
+                            "solution_sources": m["solution_sources"]}
+            rows["none" if b is None else str(b)] = row
+        out[be] = rows
+    out["info"] = {"preset": preset, "duration_s": duration,
+                   "note": "npe_avg_m over the whole run, the move onto the path included"}
+    return out
+
+
 def checks(ws: dict) -> dict:
     out = {}
     t = ws.get("tuned", {}).get("osqp", {}).get("early")
@@ -186,8 +218,13 @@ def main(argv=None) -> int:
     ap.add_argument("--checkpoint", help="with --preset: the policy to measure (default: the "
                     "preset's shipped one)")
     ap.add_argument("--duration", type=float, help="with --preset: seconds per run")
+    ap.add_argument("--budgets", metavar="PRESET", help="only the iteration-budget table of a "
+                    "preset without a policy (budget_bench), both backends")
     a = ap.parse_args(argv)
-    if a.preset:
+    if a.budgets:
+        ws = {"budget": budget_bench(a.budgets, duration=a.duration or 10.0),
+              "host": {"loadavg": list(os.getloadavg()), "cpus": os.cpu_count()}}
+    elif a.preset:
         ws = {a.preset: preset_bench(a.preset, duration=a.duration, checkpoint=a.checkpoint)}
         ws["anytime"], ws["anytime_info"] = anytime_bench(a.preset, duration=a.duration,
                                                           checkpoint=a.checkpoint)
