@@ -9,6 +9,14 @@ With ``mpc.input_model = "attitude"`` the controller's input is [T, phi_sp, thet
 and an ideal autopilot attitude loop (``mpc.attitude_loop``, :func:`attitude_loop_torques`)
 turns it into torques at every sub-step, saturated at the vehicle's torque limits; the SITL
 plant (``sitl/``) is the realistic counterpart.
+
+The plant is the controller's own model unless told otherwise: ``plant`` (a config) gives the
+plant's vehicle (mass, inertia, drag, limits) and, for an attitude input, its attitude loop and
+rotor lag, where the controller keeps the model of ``cfg``; ``thrust_scale`` is the thrust the
+rotors give per newton asked (a weaker or stronger propulsion than the model's); ``sensor_noise``
+is the standard deviation of Gaussian noise on each of the 12 states the controller measures
+(the plant's state stays exact). A campaign's airframe mismatch and sensor noise
+(``roam_mav.campaign``) are these.
 """
 
 from __future__ import annotations
@@ -22,6 +30,7 @@ import numpy as np
 from .config import RoamConfig
 from .controller import Controller
 from .disturbance import Disturbance
+from .inputs import input_model
 from .metrics import PathDistance, percentile_summary, rmse, time_to_converge
 from .model import Params, rk4_step
 from .paths import make_path
@@ -72,6 +81,7 @@ class SimResult:
     path_vertices: np.ndarray
     mpc_stats: dict = field(default_factory=dict)
     wall_s: float = 0.0
+    saturated: np.ndarray | None = None  # (N,) the applied input at a bound (MPC's or vehicle's)
 
     def metrics(self, cfg: RoamConfig) -> dict:
         npe = PathDistance(self.path_vertices)(self.x[:, :3])
@@ -81,6 +91,8 @@ class SimResult:
             "npe_avg_m": float(np.mean(npe)),
             "npe_terminal_m": float(npe[-1]),
             "npe_max_m": float(np.max(npe)),
+            # time with any input at the MPC's bounds or the vehicle's limits
+            "saturation_s": None if self.saturated is None else float(np.sum(self.saturated) * ts),
             "rmse_m": dict(zip("xyz", map(float, rmse(self.x[:, :3], self.ref[:, :3])), strict=True)),
             "time_to_converge_s": time_to_converge(self.t, npe, cfg.metrics.converge_threshold_m),
             "solve_us": percentile_summary(self.solve_s, 1e6),
@@ -105,8 +117,15 @@ class SimResult:
 def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
              duration_s: float | None = None, seed: int | None = None,
              controller: Controller | None = None, warm_start: str | None = None,
-             policy=None, link: SimLink | None = None) -> SimResult:
-    params = Params.from_config(cfg.vehicle)
+             policy=None, link: SimLink | None = None, plant: RoamConfig | None = None,
+             thrust_scale: float = 1.0, sensor_noise=None) -> SimResult:
+    plant = cfg if plant is None else plant
+    if plant.mpc.input_model != cfg.mpc.input_model:
+        raise ValueError(f"the plant's input model {plant.mpc.input_model!r} is not the "
+                         f"controller's {cfg.mpc.input_model!r}")
+    if not thrust_scale > 0:
+        raise ValueError(f"thrust_scale must be > 0, got {thrust_scale!r}")
+    params = Params.from_config(plant.vehicle)
     ts = cfg.mpc.ts_s
     duration = cfg.sim.duration_s if duration_s is None else duration_s
     seed = cfg.sim.seed if seed is None else seed
@@ -117,7 +136,7 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     n = int(round(duration / ts))
     sub = cfg.sim.substeps
     h = ts / sub
-    v = cfg.vehicle
+    v = plant.vehicle
     u_lo = np.array([v.thrust_min_n, -v.torque_max_n_m[0], -v.torque_max_n_m[1], -v.torque_max_n_m[2]])
     u_hi = np.array([v.thrust_max_n, *v.torque_max_n_m])
 
@@ -131,7 +150,16 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
     iters = np.zeros(n, dtype=int)
     sources, warm_sources = [], []
     x = np.array(cfg.sim.initial_state, float)
-    im = ctrl.input_model  # roam_mav.inputs: what the rotors are asked for an input
+    im = ctrl.input_model if plant is cfg else input_model(plant.mpc)  # what the rotors are asked
+    # the MPC's bounds as absolute inputs, for the time the input spends at one
+    mpc_lo = np.array(cfg.mpc.u_min) + (ctrl.trim if cfg.mpc.bounds_on == "deviation" else 0.0)
+    mpc_hi = np.array(cfg.mpc.u_max) + (ctrl.trim if cfg.mpc.bounds_on == "deviation" else 0.0)
+    sat_tol = 1e-6 * np.maximum(1.0, mpc_hi - mpc_lo)
+    saturated = np.zeros(n, dtype=bool)
+    noise_std = None if sensor_noise is None else np.asarray(sensor_noise, float)
+    if noise_std is not None and (noise_std.shape != (12,) or np.any(noise_std < 0)):
+        raise ValueError(f"sensor_noise must be 12 standard deviations >= 0, got {sensor_noise!r}")
+    noise_rng = np.random.default_rng([seed, 11]) if noise_std is not None else None
     attitude = im.kind == "attitude"  # its torques are state feedback: every sub-step
     u_asked = None
     # the rotors' lag (attitude input: mpc.attitude_loop.rotor_lag_s; 0: they follow at once)
@@ -153,7 +181,8 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
         Dt[k] = dist(t)
         if link is None or rng.random() >= link.state_loss:
             t0 = time.perf_counter()
-            out = ctrl.step(t, x) if link is None else ctrl.step(t, x, delay_s)
+            xm = x if noise_rng is None else x + noise_std * noise_rng.standard_normal(12)
+            out = ctrl.step(t, xm) if link is None else ctrl.step(t, xm, delay_s)
             step_s[k] = time.perf_counter() - t0
             if out.d_hat is not None:
                 Dh[k] = out.d_hat
@@ -177,6 +206,9 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
                 u_cmd = pending.pop(0)[1]
             u_now = u_cmd
         U[k] = u_now if attitude else np.clip(u_now, u_lo, u_hi)
+        nv = 1 if attitude else 4  # the vehicle's limits apply to forces and torques only
+        saturated[k] = bool(np.any(u_now <= mpc_lo + sat_tol) or np.any(u_now >= mpc_hi - sat_tol)
+                            or np.any(u_now[:nv] <= u_lo[:nv]) or np.any(u_now[:nv] >= u_hi[:nv]))
         for i in range(sub):
             if link is not None and pending and pending[0][0] <= k + i / sub + 1e-9:
                 while pending and pending[0][0] <= k + i / sub + 1e-9:  # arrives mid-period
@@ -185,6 +217,9 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
             # each sub-step); the torque model's input is only clipped, once per input
             if attitude or i == 0 or u_now is not u_asked:
                 u = im.plant_wrench(x, u_now, params, u_lo, u_hi)
+                if thrust_scale != 1.0:  # the rotors give this much of the thrust asked
+                    u = u.copy()
+                    u[0] *= thrust_scale
                 u_asked = u_now
             if lag_a:  # the rotors follow the thrust and torques asked of them to first order
                 act += lag_a * (u - act)
@@ -212,4 +247,4 @@ def simulate(cfg: RoamConfig, which: str, *, backend: str | None = None,
              "fallback_shift": st.fallback_shift, "fallback_unconstrained": st.fallback_unconstrained,
              "status_counts": dict(st.status_counts)}
     return SimResult(which, tgrid, X, U, Dt, Dh, ref, solve_s, step_s, iters, sources, warm_sources,
-                     inf_s, verts, stats, wall)
+                     inf_s, verts, stats, wall, saturated)
