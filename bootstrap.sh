@@ -4,7 +4,8 @@
 #   ./bootstrap.sh test [ARGS...]     set up .venv if needed, then run the test suite
 #   ./bootstrap.sh CMD [ARGS...]      any command inside the venv (e.g. roam-mav bench)
 # Installs the package editable with every extra (train: torch, plots: matplotlib, kf:
-# filterpy) and the dev tools; the flight path needs none of the extras (pyproject.toml).
+# filterpy, campaign: ray, optuna, pyarrow) and the dev tools; the flight path needs none
+# of the extras (pyproject.toml).
 # torch is pinned to 2.13.0 first: that is the CPU build, where an unpinned torch pulls
 # a CUDA build of several GB.
 set -eu
@@ -21,7 +22,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     log="$venv/pip-install.log"
     # pip's output goes to a log, shown only if the install fails
     if ! { "$venv/bin/python" -m pip install "torch==2.13.0" &&
-           "$venv/bin/python" -m pip install -e "$here[dev,train,plots,kf]"; } > "$log" 2>&1; then
+           "$venv/bin/python" -m pip install -e "$here[dev,train,plots,kf,campaign]"; } > "$log" 2>&1; then
         cat "$log" >&2
         echo "bootstrap: pip install failed (log: $log)" >&2
         exit 1

@@ -20,6 +20,8 @@ COMMANDS = {
     "analyze": ("roam_mav.analyze", "flight analysis from a tlog, PX4 ULog or DataFlash log"),
     "config": ("roam_mav.configcmd", "config show [PRESET|FILE]: a configuration, each value's file"),
     "identify": ("roam_mav.identify.cli", "fit the vehicle model to flight logs (tlog, ULog, .BIN)"),
+    "sweep": ("roam_mav.campaign.sweep", "a campaign of episodes (factors x seeds) on Ray: table, summary"),
+    "tune": ("roam_mav.campaign.tune", "Optuna search of a preset's gains, trials on Ray"),
 }
 
 

@@ -11,6 +11,10 @@ torch      train     the policy warm start (a policy_checkpoint, or a backend th
                      takes the policy's plan: OSQP), ``roam-mav train``
 matplotlib plots     ``reproduce``'s figures, ``analyze --out`` (its figures)
 filterpy   kf        the Kalman-filter observer (``observer = "kf"``)
+ray        campaign  ``roam-mav sweep`` and ``tune`` on Ray (``sweep --serial``
+                     runs without it)
+pyarrow    campaign  the campaigns' Parquet table
+optuna     campaign  ``roam-mav tune``
 ========== ========= ==============================================================
 """
 
@@ -20,7 +24,8 @@ import importlib.util
 
 from .configio import ConfigError
 
-EXTRAS = {"torch": "train", "matplotlib": "plots", "filterpy": "kf"}
+EXTRAS = {"torch": "train", "matplotlib": "plots", "filterpy": "kf", "ray": "campaign",
+          "pyarrow": "campaign", "optuna": "campaign"}
 # torch is pinned to the CPU build: an unpinned torch pulls a CUDA build of several GB
 HINT = {"torch": "pip install torch==2.13.0 'roam-mav[train]'"}
 
