@@ -16,6 +16,8 @@ import math
 import time
 import traceback
 
+import numpy as np
+
 from ..config import RoamConfig, load_config
 from ..configio import ConfigError, config_path, load_raw, merge
 from .spec import EpisodeSpec
@@ -100,10 +102,18 @@ def world_overrides(spec: EpisodeSpec, cfg_raw: dict) -> dict:
 
 
 def controller_config(spec: EpisodeSpec) -> RoamConfig:
-    """The controller's configuration: the preset, its overrides, the path and disturbance."""
+    """The controller's configuration: the preset, its overrides, the path, the disturbance
+    and the start."""
     path = config_path(spec.preset)
     raw = merge(load_raw(path), spec.overrides)
-    return load_config(path, merge(spec.overrides, world_overrides(spec, raw)))
+    cfg = load_config(path, merge(spec.overrides, world_overrides(spec, raw)))
+    if spec.start == "on_path":
+        from ..paths import full_state_reference, make_path
+
+        x0 = full_state_reference(make_path(cfg.reference), np.zeros(1), cfg.vehicle.gravity_m_s2)[0]
+        cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, initial_state=tuple(
+            float(v) for v in x0)))
+    return cfg
 
 
 def plant_config(spec: EpisodeSpec, cfg: RoamConfig) -> RoamConfig:
@@ -157,8 +167,6 @@ def _run_sim(spec: EpisodeSpec, seed: int) -> dict:
 
 
 def _run_sitl(spec: EpisodeSpec, seed: int) -> dict:
-    import numpy as np
-
     from sitl.closedloop import fly
 
     from ..metrics import PathDistance

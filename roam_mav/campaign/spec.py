@@ -54,6 +54,10 @@ class EpisodeSpec:
                         "presets, whole-period delays, no mismatch or noise keys)",
                         choices=("sim", "sitl"))
     duration_s: float = field(12.0, doc="simulated time", positive=True)
+    start: str = field("preset", doc="the initial state: the preset's (sim.initial_state: at rest "
+                       "at the origin, off the paper's path); on_path, the reference's own at "
+                       "t = 0 (the NPE then measures tracking, not the approach)",
+                       choices=("preset", "on_path"))
     path: str = field("preset", doc="reference path: the preset's, or paper, hover, figure8",
                       choices=("preset", "paper", "hover", "figure8"))
     disturbance: str = field("preset", doc="disturbance: the preset's [disturbance]; none; "
@@ -131,10 +135,13 @@ def check_spec(spec: EpisodeSpec, key: str = "episode", file: str | None = None)
             if getattr(spec, k) != 1.0:
                 raise ConfigError(f"{key}.{k}", "engine sitl takes its vehicle from the SITL's "
                                   "config; mismatch keys are for engine sim", file)
+        default = EpisodeSpec()
         for k in ("noise_pos_m", "noise_vel_m_s", "noise_att_rad", "noise_rate_rad_s",
-                  "state_loss", "input_loss"):
-            if getattr(spec, k) != 0.0:
-                raise ConfigError(f"{key}.{k}", "is for engine sim", file)
+                  "state_loss", "input_loss", "disturbance", "disturbance_scale", "wind_m_s2",
+                  "gust_m_s2", "start"):
+            if getattr(spec, k) != getattr(default, k):
+                raise ConfigError(f"{key}.{k}", "is for engine sim (engine sitl flies the SITL's "
+                                  "own wind, sensors and start)", file)
         if spec.delay_steps != int(spec.delay_steps):
             raise ConfigError(f"{key}.delay_steps", "engine sitl takes whole periods", file)
 
