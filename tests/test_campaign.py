@@ -186,3 +186,53 @@ def toml(d: dict, prefix: str = "") -> str:
     from roam_mav.campaign.tomlout import dumps
 
     return dumps(d)
+
+
+STUDY = {"name": "t", "base": "attitude", "controller": "roam", "trials": 3, "parallel": 2,
+         "campaign": {"seeds": 1, "episode": {"duration_s": 1.0, "start": "on_path"},
+                      "grid": {"wind_m_s2": [0.0, 1.0]}},
+         "holdout": {"seeds": 1, "seed_start": 50},
+         "space": {"mpc.prediction_horizon": {"int": [20, 40]},
+                   "mpc.q_diag[0,1]": {"loguniform": [50.0, 500.0]}}}
+
+
+@pytest.mark.parametrize("patch, key", [
+    ({"objective": "npe.p90"}, "objective"),
+    ({"space": {"mpc.prediction_horizon": {"int": [40, 20]}}}, "space.mpc.prediction_horizon.int"),
+    ({"space": {"mpc.prediction_horizon": {"int": [0, 20]}}}, "space.mpc.prediction_horizon.int[0]"),
+    ({"space": {"wind_m_s2": {"uniform": [0, 1]}}}, "space.wind_m_s2"),
+    ({"campaign": {"controllers": ["roam"]}}, "campaign.controllers"),
+    ({"holdout": {"seeds": 0}}, "holdout.seeds"),
+    ({"trails": 3}, "trails"),
+])
+def test_study_errors_name_the_key(tmp_path, patch, key):
+    from roam_mav.campaign.tune import load_study
+
+    p = tmp_path / "s.toml"
+    p.write_text(toml({**STUDY, **patch}))
+    with pytest.raises(ConfigError) as e:
+        load_study(p)
+    assert e.value.key == key, str(e.value)
+
+
+def test_tune_writes_a_preset_that_loads(tmp_path):
+    import ray
+
+    from roam_mav.campaign.tune import main
+    from roam_mav.config import load_config
+
+    p = tmp_path / "s.toml"
+    p.write_text(toml(STUDY))
+    try:
+        assert main([str(p), "--workers", "2", "--out", str(tmp_path / "o"), "--no-plots"]) == 0
+    finally:
+        ray.shutdown()
+    best = load_config(tmp_path / "o" / "best.toml")
+    assert 20 <= best.mpc.prediction_horizon <= 40
+    assert best.mpc.q_diag[0] == best.mpc.q_diag[1] and 50 <= best.mpc.q_diag[0] <= 500
+    assert best.mpc.q_diag[2] == load_config("attitude").mpc.q_diag[2]  # the rest: the base's
+    hist = json.loads((tmp_path / "o" / "history.json").read_text())
+    assert len(hist) == 3 and all(h["state"] == "COMPLETE" for h in hist)
+    res = json.loads((tmp_path / "o" / "result.json").read_text())
+    assert set(res["holdout"]) == {"tuned", "attitude"}
+    assert res["best"]["value"] == min(h["value"] for h in hist)

@@ -185,7 +185,9 @@ def run_campaign(campaign: Campaign, out: Path, *, address: str | None = None,
     table = prepare(out, campaign, resume)
     episodes = campaign.episodes()
     done = table.done_ids() if resume else set()
-    pending = [e for e in episodes if e.id not in done]
+    # seed by seed (every controller and level of one seed, then the next): episodes of unlike
+    # cost mixed from the start, so the progress bar's ETA holds; the table is in index order
+    pending = sorted((e for e in episodes if e.id not in done), key=lambda e: (e.seed, e.index))
     flush_every = flush_every or (1 if serial else max(4, 2 * (workers or 2)))
     buf: list[dict] = []
     last = [time.monotonic()]
