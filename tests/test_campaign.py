@@ -21,7 +21,7 @@ from roam_mav.configio import ConfigError
 ROOT = Path(__file__).resolve().parent.parent
 
 TINY = {"name": "tiny", "controllers": ["baseline", "roam"], "seeds": 4,
-        "episode": {"preset": "attitude", "duration_s": 2.0, "noise_pos_m": 0.002},
+        "episode": {"preset": "attitude", "duration_s": 2.0, "noise_pos_m": 0.002, "start": "on_path"},
         "grid": {"wind_m_s2": [0.0, 1.5], "mass_scale": [1.0, 1.2]}}
 
 
@@ -236,3 +236,17 @@ def test_tune_writes_a_preset_that_loads(tmp_path):
     res = json.loads((tmp_path / "o" / "result.json").read_text())
     assert set(res["holdout"]) == {"tuned", "attitude"}
     assert res["best"]["value"] == min(h["value"] for h in hist)
+
+
+def test_sitl_engine_flies_the_sitl_plant():
+    spec = spec_from_table({"controller": "roam", "engine": "sitl", "duration_s": 3.0,
+                            "delay_steps": 2})
+    r = run_episode(spec, 0)
+    assert r["status"] == "ok", r["error"]
+    assert 0 < r["npe_avg_m"] < 0.5 and r["npe_max_m"] >= r["npe_terminal_m"]
+    with pytest.raises(ConfigError) as e:
+        spec_from_table({"controller": "roam", "engine": "sitl", "mass_scale": 1.2})
+    assert e.value.key == "episode.mass_scale"
+    with pytest.raises(ConfigError) as e:
+        spec_from_table({"controller": "roam", "engine": "sitl", "preset": "tuned"})
+    assert e.value.key == "episode.engine"

@@ -368,9 +368,9 @@ def _check_factor_name(key: str, name: str, file: str | None) -> None:
 def _check_level(base: dict, name: str, value: Any, key: str, file: str | None) -> None:
     try:
         spec_from_table(with_factor({**base, "controller": "roam"}, name, value))
-    except ConfigError as e:
-        raise ConfigError(key, e.message if e.key.endswith(name.split(".")[-1]) or "." in name
-                          else f"{e.key}: {e.message}", file) from None
+    except ConfigError as e:  # the level's own key, or what it made invalid
+        raise ConfigError(key, e.message if e.key == f"episode.{name}" else f"{e.key}: {e.message}",
+                          file) from None
 
 
 def load_campaign(path) -> Campaign:
