@@ -250,3 +250,28 @@ def test_sitl_engine_flies_the_sitl_plant():
     with pytest.raises(ConfigError) as e:
         spec_from_table({"controller": "roam", "engine": "sitl", "preset": "tuned"})
     assert e.value.key == "episode.engine"
+
+
+def test_missing_extra_is_one_line_naming_it(tmp_path, monkeypatch, capsys):
+    from roam_mav import cli, extras
+
+    camp = tmp_path / "c.toml"
+    camp.write_text(toml({"controllers": ["roam"], "seeds": 1, "episode": {"duration_s": 1.0}}))
+    real = extras.installed
+    monkeypatch.setattr(extras, "installed", lambda m: m != "ray" and real(m))
+    assert cli.main(["sweep", str(camp), "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1
+    assert "needs ray" in err and "roam-mav[campaign]" in err and "--serial" in err
+
+
+def test_shipped_campaigns_load():
+    from roam_mav.campaign.spec import load_campaign
+    from roam_mav.campaign.sweep import campaign_path
+    from roam_mav.campaign.tune import load_study
+
+    assert len(load_campaign(campaign_path("paper")).episodes()) == 2 * 2 * 100
+    assert len(load_campaign(campaign_path("robustness")).episodes()) == 2 * 4 * 3 * 3 * 10
+    study = load_study(campaign_path("tune-attitude"))
+    assert study.cfg.base == "attitude" and len(study.trial_campaign({}).episodes()) == 6
+    assert (ROOT / "configs" / "campaigns" / "paper.toml").is_file()  # configs/ links there
