@@ -275,3 +275,32 @@ def test_shipped_campaigns_load():
     study = load_study(campaign_path("tune-attitude"))
     assert study.cfg.base == "attitude" and len(study.trial_campaign({}).episodes()) == 6
     assert (ROOT / "configs" / "campaigns" / "paper.toml").is_file()  # configs/ links there
+
+
+def test_sweep_on_a_running_cluster_by_address(serial_table, tmp_path):
+    """The cluster path: another driver joins a running Ray instance by its address (here the
+    one this test starts, so that no other instance on the machine is touched)."""
+    import ray
+
+    _, serial = serial_table
+    camp = tmp_path / "tiny.toml"
+    camp.write_text(toml({**TINY, "seeds": 1}))
+    try:
+        runner.init_ray(None, 2)
+        address = ray.get_runtime_context().gcs_address
+        env = {**os.environ, "PYTHONPATH": str(ROOT)}
+        env.pop("RAY_ADDRESS", None)
+        r = subprocess.run([sys.executable, "-m", "roam_mav.cli", "sweep", str(camp), "--address",
+                            address, "--out", str(tmp_path / "o"), "--no-progress", "--no-plots"],
+                           env=env, capture_output=True, text=True, timeout=120)
+    finally:
+        ray.shutdown()
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert f"Ray at {address}" in r.stdout
+    import pyarrow.parquet as pq
+
+    t = pq.read_table(tmp_path / "o" / runner.TABLE)
+    assert t.num_rows == 8
+    # the same episodes as the serial run's seed 0 (their index in the smaller campaign differs)
+    seed0 = [{**row, "index": None} for row in deterministic(serial) if row["seed"] == 0]
+    assert [{**row, "index": None} for row in deterministic(t)] == seed0
