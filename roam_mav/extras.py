@@ -4,18 +4,19 @@ error where it is missing.
 The flight path (``roam-mav run`` with a preset whose QP backend takes no warm start, the
 SITL, ``analyze`` without plots) needs none of them:
 
-========== ========= ==============================================================
-module     extra     needed by
-========== ========= ==============================================================
-torch      train     the policy warm start (a policy_checkpoint, or a backend that
-                     takes the policy's plan: OSQP), ``roam-mav train``
-matplotlib plots     ``reproduce``'s figures, ``analyze --out`` (its figures)
-filterpy   kf        the Kalman-filter observer (``observer = "kf"``)
-ray        campaign  ``roam-mav sweep`` and ``tune`` on Ray (``sweep --serial``
-                     runs without it)
-pyarrow    campaign  the campaigns' Parquet table
-optuna     campaign  ``roam-mav tune``
-========== ========= ==============================================================
+============= ========= ==============================================================
+module        extra     needed by
+============= ========= ==============================================================
+torch         train     the policy warm start (a policy_checkpoint, or a backend that
+                        takes the policy's plan: OSQP), ``roam-mav train``
+matplotlib    plots     ``reproduce``'s figures, ``analyze --out`` (its figures)
+filterpy      kf        the Kalman-filter observer (``observer = "kf"``)
+ray           campaign  ``roam-mav sweep`` and ``tune`` on Ray (``sweep --serial``
+                        runs without it)
+pyarrow       campaign  the campaigns' Parquet table
+optuna        campaign  ``roam-mav tune``
+threadpoolctl campaign  an episode's one BLAS thread (its figures the same anywhere)
+============= ========= ==============================================================
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ import importlib.util
 from .configio import ConfigError
 
 EXTRAS = {"torch": "train", "matplotlib": "plots", "filterpy": "kf", "ray": "campaign",
-          "pyarrow": "campaign", "optuna": "campaign"}
+          "pyarrow": "campaign", "optuna": "campaign", "threadpoolctl": "campaign"}
 # torch is pinned to the CPU build: an unpinned torch pulls a CUDA build of several GB
 HINT = {"torch": "pip install torch==2.13.0 'roam-mav[train]'"}
 

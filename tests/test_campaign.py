@@ -102,11 +102,17 @@ def test_ray_run_gives_the_serial_table(serial_table, tmp_path):
     import ray
 
     _, serial = serial_table
+    # the paper preset's ROAM (OSQP's 120-variable QP, the policy's warm start): in a Ray worker
+    # (one BLAS thread) and here the same only because an episode runs on one BLAS thread anywhere
+    paper = spec_from_table({"controller": "roam", "preset": "paper", "duration_s": 3.0})
     try:
         runner.init_ray(None, 2)
         t = runner.run_campaign(campaign_from_dict(TINY), tmp_path, workers=2, progress=False)
+        in_ray = ray.get(ray.remote(num_cpus=1)(runner._task).remote(paper, 0))
     finally:
         ray.shutdown()
+    here = run_episode(paper, 0)
+    assert {k: here[k] for k in METRICS} == {k: in_ray[k] for k in METRICS}
     assert t.num_rows == 2 * 2 * 2 * 4
     assert deterministic(t) == deterministic(serial)
     s1 = summary.summarize(t.to_pylist(), ["wind_m_s2", "mass_scale"])

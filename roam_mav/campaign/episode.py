@@ -6,7 +6,8 @@ The controller's configuration is the spec's preset with its overrides, path and
 go to :func:`roam_mav.sim.simulate` itself, which flies the controller's model unless given the
 plant apart). The metrics are :meth:`roam_mav.sim.SimResult.metrics`, flattened into one row;
 the timing figures (solve and step times, wall time) are measured, so they are kept apart
-(``TIMING``): everything else is bit-identical for the same spec and seed.
+(``TIMING``): everything else is bit-identical for the same spec and seed, in this process or
+a Ray worker (the episode runs on one BLAS thread wherever it runs).
 """
 
 from __future__ import annotations
@@ -189,12 +190,18 @@ def run_episode(spec: EpisodeSpec, seed: int) -> dict:
     ``diverged`` (the simulation raised SimulationDiverged: the metrics are None); ``failed``
     (any other exception, its traceback in ``error``). Never raises for the episode's own
     failures: a campaign records them and goes on."""
+    from threadpoolctl import threadpool_limits
+
     from ..sim import SimulationDiverged
 
     t0 = time.perf_counter()
     row = dict.fromkeys(METRICS + TIMING)
     try:
-        row |= _run_sitl(spec, seed) if spec.engine == "sitl" else _run_sim(spec, seed)
+        # one BLAS / OpenMP thread, as in a Ray worker (OMP_NUM_THREADS=1): a multi-threaded
+        # BLAS sums in another order (the paper preset's ROAM differed in the 15th digit) and
+        # is slower on these small matrices (3.8 against 4.6 episodes/s)
+        with threadpool_limits(limits=1):
+            row |= _run_sitl(spec, seed) if spec.engine == "sitl" else _run_sim(spec, seed)
         row["status"], row["error"] = "ok", ""
     except SimulationDiverged as e:
         row["status"], row["error"] = "diverged", str(e)

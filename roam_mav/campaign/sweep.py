@@ -85,6 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     if a.replay:
         return replay(c, a.replay)
     require("pyarrow", "sweep", "the campaign's Parquet table")
+    require("threadpoolctl", "sweep", "an episode's one BLAS thread")
     if not a.serial:
         require("ray", "sweep", "running episodes on Ray", instead="--serial")
     name = c.name or path.stem

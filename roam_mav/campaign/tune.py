@@ -246,6 +246,7 @@ def main(argv: list[str] | None = None) -> int:
     study = load_study(path)
     require("optuna", "tune", "the search")
     require("ray", "tune", "running the trials' episodes")
+    require("threadpoolctl", "tune", "an episode's one BLAS thread")
     import optuna
 
     from .runner import init_ray
