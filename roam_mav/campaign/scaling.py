@@ -21,6 +21,15 @@ def _noop(x):
     return x
 
 
+def _timed(spec, seed):
+    """An episode and the CPU time its process spent on it."""
+    from .episode import run_episode
+
+    c0 = time.process_time()
+    run_episode(spec, seed)
+    return time.process_time() - c0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m roam_mav.campaign.scaling",
                                  description=__doc__.splitlines()[0])
@@ -32,7 +41,6 @@ def main(argv: list[str] | None = None) -> int:
     import ray
 
     from .episode import run_episode
-    from .runner import _task
     from .spec import spec_from_table
 
     spec = spec_from_table({"controller": "roam", "preset": a.preset, "duration_s": a.duration,
@@ -59,15 +67,19 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(100):
             ray.get(noop.remote(i))
         roundtrip = (time.perf_counter() - t0) / 100
-        ep = ray.remote(num_cpus=1)(_task)
+        ep = ray.remote(num_cpus=1)(_timed)
         ray.get([ep.remote(spec, 0) for _ in range(n)])  # warm each worker
         t0 = time.perf_counter()
-        ray.get([ep.remote(spec, s) for s in range(a.episodes)])
-        rates[n] = a.episodes / (time.perf_counter() - t0)
+        cpu = ray.get([ep.remote(spec, s) for s in range(a.episodes)])
+        wall = time.perf_counter() - t0
+        rates[n] = a.episodes / wall
         ray.shutdown()
+        # the CPU the workers got, of the n CPUs asked for: below 1, other processes took some
+        share = sum(cpu) / (wall * n)
         print(f"Ray, {n} worker(s): start-up {startup:.2f} s; an empty task {1e3 * per_task:.2f} ms "
               f"in a batch of 500, {1e3 * roundtrip:.2f} ms one at a time; "
-              f"{rates[n]:.2f} episodes/s")
+              f"{rates[n]:.2f} episodes/s; the workers had {100 * share:.0f} % of {n} CPU(s), "
+              f"{sum(cpu) / len(cpu):.3f} CPU s per episode")
     if a.workers > 1:
         print(f"speed-up {a.workers} workers / 1: {rates[a.workers] / rates[1]:.2f}x; "
               f"1 worker / serial: {rates[1] / serial:.2f}x")
