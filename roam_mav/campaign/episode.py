@@ -28,7 +28,6 @@ METRICS = ("npe_avg_m", "npe_terminal_m", "npe_max_m", "rmse_x_m", "rmse_y_m", "
            "time_to_converge_s", "saturation_s", "qp_iterations_median", "qp_iterations_p99",
            "mpc_inexact", "mpc_fallbacks")
 TIMING = ("solve_us_median", "solve_us_p99", "step_us_p99", "wall_s")
-STATUSES = ("ok", "diverged", "failed")
 
 
 def resolve_vectors(preset: str, overrides: dict, _prefix: str = "", _raw: dict | None = None) -> dict:
