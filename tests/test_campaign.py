@@ -310,3 +310,17 @@ def test_sweep_on_a_running_cluster_by_address(serial_table, tmp_path):
     # the same episodes as the serial run's seed 0 (their index in the smaller campaign differs)
     seed0 = [{**row, "index": None} for row in deterministic(serial) if row["seed"] == 0]
     assert [{**row, "index": None} for row in deterministic(t)] == seed0
+
+
+def test_service_engine_flies_the_spec_preset_end_to_end():
+    """roam-sitl and roam-mav run as processes over loopback UDP, the service on the spec's
+    preset with its overrides: soft position weights show in the tlog's NPE."""
+    base = {"controller": "roam", "engine": "service", "duration_s": 4.0}
+    soft = {**base, "overrides": {"mpc": {"q_diag": [2.0, 2.0, 2.0, 20.0, 20.0, 30.0, 0.05, 0.05,
+                                                     0.05, 0.1, 0.1, 2.0]}}}
+    a, b = run_episode(spec_from_table(base), 0), run_episode(spec_from_table(soft), 0)
+    assert a["status"] == b["status"] == "ok", a["error"] + b["error"]
+    assert 0 < a["npe_avg_m"] < 0.02 and b["npe_avg_m"] > 2 * a["npe_avg_m"]
+    with pytest.raises(ConfigError) as e:
+        spec_from_table({**base, "delay_steps": 2})
+    assert e.value.key == "episode.delay_steps"

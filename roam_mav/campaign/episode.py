@@ -184,6 +184,36 @@ def _run_sitl(spec: EpisodeSpec, seed: int) -> dict:
     return out
 
 
+def _run_service(spec: EpisodeSpec, seed: int) -> dict:
+    """End to end: ``roam-sitl --lockstep`` and ``roam-mav run`` as two processes over loopback
+    UDP (``roam_mav.service.demo.fly``: take off, auto-engage, fly ``duration_s``, stop); the
+    service flies the spec's controller preset (written with its overrides as a preset file
+    under a temporary directory, beside the service config that names it); the figures are the
+    analyzer's, from the service's tlog."""
+    import tempfile
+    from pathlib import Path
+
+    from ..service.demo import fly
+    from .tomlout import dumps
+
+    with tempfile.TemporaryDirectory(prefix="roam-episode-") as tmp:
+        d = Path(tmp)
+        ov = dict(spec.overrides)
+        if spec.path != "preset":
+            ov = merge(ov, {"reference": {"kind": spec.path}})
+        (d / "controller.toml").write_text(dumps({"base": str(config_path(spec.preset).resolve()), **ov}))
+        (d / "service.toml").write_text(dumps({"base": "service_demo",
+                                               "controller_preset": str(d / "controller.toml")}))
+        f = fly(spec.controller, spec.duration_s, d / "run", seed, service_config=str(d / "service.toml"),
+                quiet=True)
+    out = dict.fromkeys(METRICS + TIMING)
+    out |= {"npe_avg_m": f["npe_avg_m"], "npe_terminal_m": f["npe_terminal_m"], "wall_s": f["wall_s"]}
+    return out
+
+
+ENGINES = {"sim": _run_sim, "sitl": _run_sitl, "service": _run_service}
+
+
 def run_episode(spec: EpisodeSpec, seed: int) -> dict:
     """The metrics of one episode (``METRICS`` + ``TIMING``, ``status``, ``error``): ``ok``;
     ``diverged`` (the simulation raised SimulationDiverged: the metrics are None); ``failed``
@@ -200,7 +230,7 @@ def run_episode(spec: EpisodeSpec, seed: int) -> dict:
         # BLAS sums in another order (the paper preset's ROAM differed in the 15th digit) and
         # is slower on these small matrices (3.8 against 4.6 episodes/s)
         with threadpool_limits(limits=1):
-            row |= _run_sitl(spec, seed) if spec.engine == "sitl" else _run_sim(spec, seed)
+            row |= ENGINES[spec.engine](spec, seed)
         row["status"], row["error"] = "ok", ""
     except SimulationDiverged as e:
         row["status"], row["error"] = "diverged", str(e)

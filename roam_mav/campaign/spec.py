@@ -51,8 +51,11 @@ class EpisodeSpec:
     overrides: dict = field({}, doc="config keys over the preset (a table, as in a preset file)")
     engine: str = field("sim", doc="the plant: sim, the in-process simulation (roam_mav.sim); "
                         "sitl, the SITL's vehicle in process (sitl.closedloop.fly: attitude "
-                        "presets, whole-period delays, no mismatch or noise keys)",
-                        choices=("sim", "sitl"))
+                        "presets, whole-period delays, no mismatch or noise keys); service, "
+                        "end to end: roam-sitl and roam-mav run as processes over loopback UDP "
+                        "(roam_mav.service.demo.fly; the SITL's world, no delay keys: its figures "
+                        "are NPE average and terminal after engagement, from the tlog)",
+                        choices=("sim", "sitl", "service"))
     duration_s: float = field(12.0, doc="simulated time", positive=True)
     start: str = field("preset", doc="the initial state: the preset's (sim.initial_state: at rest "
                        "at the origin, off the paper's path); on_path, the reference's own at "
@@ -127,21 +130,21 @@ def check_spec(spec: EpisodeSpec, key: str = "episode", file: str | None = None)
         raise ConfigError(f"{key}.attitude_tau_scale", "needs an attitude-input preset "
                           f"(mpc.input_model = \"attitude\"); {spec.preset!r} has "
                           f"{cfg.mpc.input_model!r}", file)
-    if spec.engine == "sitl":
+    if spec.engine in ("sitl", "service"):
         if cfg.mpc.input_model != "attitude":
-            raise ConfigError(f"{key}.engine", f"sitl flies attitude setpoints: {spec.preset!r} "
-                              f"has mpc.input_model = {cfg.mpc.input_model!r}", file)
+            raise ConfigError(f"{key}.engine", f"{spec.engine} flies attitude setpoints: "
+                              f"{spec.preset!r} has mpc.input_model = {cfg.mpc.input_model!r}", file)
         for k in ("mass_scale", "thrust_scale", "attitude_tau_scale"):
             if getattr(spec, k) != 1.0:
-                raise ConfigError(f"{key}.{k}", "engine sitl takes its vehicle from the SITL's "
-                                  "config; mismatch keys are for engine sim", file)
+                raise ConfigError(f"{key}.{k}", f"engine {spec.engine} takes its vehicle from the "
+                                  "SITL's config; mismatch keys are for engine sim", file)
         default = EpisodeSpec()
-        for k in ("noise_pos_m", "noise_vel_m_s", "noise_att_rad", "noise_rate_rad_s",
-                  "state_loss", "input_loss", "disturbance", "disturbance_scale", "wind_m_s2",
-                  "gust_m_s2", "start"):
+        world = ("noise_pos_m", "noise_vel_m_s", "noise_att_rad", "noise_rate_rad_s", "state_loss",
+                 "input_loss", "disturbance", "disturbance_scale", "wind_m_s2", "gust_m_s2", "start")
+        for k in world + (("delay_steps", "compensate") if spec.engine == "service" else ()):
             if getattr(spec, k) != getattr(default, k):
-                raise ConfigError(f"{key}.{k}", "is for engine sim (engine sitl flies the SITL's "
-                                  "own wind, sensors and start)", file)
+                raise ConfigError(f"{key}.{k}", f"is for engine sim (engine {spec.engine} flies "
+                                  "the SITL's own wind, sensors, link and start)", file)
         if spec.delay_steps != int(spec.delay_steps):
             raise ConfigError(f"{key}.delay_steps", "engine sitl takes whole periods", file)
 
