@@ -116,3 +116,10 @@ def full_state_reference(path: Path, t: np.ndarray, g: float) -> np.ndarray:
     ref[:, 9] = (s * acc[:, 0] - c * acc[:, 1]) / g
     ref[:, 11] = yaw
     return ref
+
+
+def acceleration_of_attitude(roll: float, pitch: float, yaw: float, g: float) -> np.ndarray:
+    """The horizontal acceleration (3,) world ENU that a hovering thrust at this roll and pitch
+    gives: the inverse of :func:`full_state_reference`'s roll and pitch (linearized Eq. (3))."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([g * (c * pitch + s * roll), g * (s * pitch - c * roll), 0.0])
