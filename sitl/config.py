@@ -209,6 +209,9 @@ class FaultConfig:
     motor_failure_time_s: float = field(0.0, doc="sim time of the motor failure", min=0.0)
     motor_failure_efficiency: float = field(0.0, doc="thrust fraction left on the failed rotor "
                                             "(0 = dead, 0.5 = saturating at half)", min=0.0, max=1.0)
+    offboard_entry_velocity_ned_m_s: tuple[float, ...] = field(
+        (0.0, 0.0, 0.0), doc="the vehicle's velocity (NED, m/s) is set to this when it first "
+        "enters OFFBOARD: the test of a pilot engaging while the vehicle moves (0: off)", length=3)
 
     def __post_init__(self):
         if len(self.telemetry_dropout_start_s) != len(self.telemetry_dropout_duration_s):

@@ -148,6 +148,16 @@ class SitlServer:
                 link.mav.statustext_send(M.MAV_SEVERITY_WARNING, f"Rejected: {v.last_reject}"[:50].encode())
             # a delayed setpoint moved time when it arrived (Link.recv): not again when released
             return ok and not link.released_delayed and self._new_period(msg.time_boot_ms)
+        if mtype == "SET_POSITION_TARGET_LOCAL_NED":
+            # forwarded to the other links, as PX4's `mavlink start ... -f` does (a ground
+            # station's or planner's target reaches the companion); not flown here: this SITL
+            # takes attitude setpoints only
+            buf = bytes(msg.get_msgbuf())
+            for i, other in enumerate(self.links):
+                if i != link_i:
+                    other._out(buf)
+            v.counters["position_targets_forwarded"] = v.counters.get("position_targets_forwarded", 0) + 1
+            return False
         if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if not self._for_us(msg):
                 v.counters["foreign_messages"] += 1

@@ -223,6 +223,10 @@ class Vehicle:
             self.yaw_sp = p.euler()[2]
         if mode is TAKEOFF and self.armed:
             self._start_takeoff(None)
+        kick = self.cfg.faults.offboard_entry_velocity_ned_m_s
+        if mode is OFFBOARD and any(kick) and not getattr(self, "_kicked", False):
+            self._kicked = True  # faults: engaged in motion, once
+            p.v = [float(c) for c in kick]
 
     def _start_takeoff(self, alt_m: float | None) -> None:
         p = self.plant

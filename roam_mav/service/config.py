@@ -233,6 +233,80 @@ class MissionConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ReferenceConfig:
+    """What the MPC is asked to track at run time (roam_mav/service/targets.py): the mission or
+    a stream of SET_POSITION_TARGET_LOCAL_NED, through the reference governor
+    (roam_mav/reference/governor.py) and the geofence (roam_mav/reference/fence.py)."""
+    input: str = field("mission", doc="the source: mission (the [mission] path, anchored at the "
+                       "engagement; streamed targets are counted and ignored) or stream "
+                       "(SET_POSITION_TARGET_LOCAL_NED addressed to our system and component; "
+                       "before the first target and after a timeout: hold)",
+                       choices=("mission", "stream"))
+    governor: bool = field(True, doc="shape every source with the reference governor (false: the "
+                           "source as it is, from wherever the vehicle is: the behaviour before "
+                           "issue 13)")
+    speed_max_m_s: float = field(2.0, doc="governor: speed limit (m/s); also the clamp of a "
+                                 "target's velocity feed-forward", positive=True)
+    accel_max_m_s2: float = field(2.5, doc="governor: acceleration limit (m/s^2; the attitude "
+                                  "preset's 0.43 rad tilt per axis gives 4.5)", positive=True)
+    jerk_max_m_s3: float = field(8.0, doc="governor: jerk limit (m/s^3)", positive=True)
+    yaw_rate_max_rad_s: float = field(0.4, doc="governor: yaw rate limit (rad/s; the attitude "
+                                      "preset's yaw-rate input is within 0.5)", positive=True)
+    bandwidth_rad_s: float = field(3.0, doc="governor: the triple pole of its linear region (rad/s): "
+                                   "position gain w/3, velocity w, acceleration 3w", positive=True,
+                                   max=20.0)
+    jump_m: float = field(1.0, doc="a target further than this from where the previous one "
+                          "predicted is a jump: the governor restarts from the measured state",
+                          positive=True)
+    timeout_s: float = field(1.0, doc="stream: no valid target for this long (vehicle time) is a "
+                             "loss: a smooth stop and hold at the last target, with a STATUSTEXT "
+                             "(must exceed 0.5: a 2 Hz stream)", min=0.55, max=10.0)
+    sources: tuple[str, ...] = field(("255", "own"), doc="who may send targets: system ids "
+                                     "('SYS', any component, or 'SYS/COMP'); 'own' is link.system_id "
+                                     "(the companion's system; the autopilot's component excluded). "
+                                     "Others are counted and ignored")
+    echo_hz: float = field(10.0, doc="POSITION_TARGET_LOCAL_NED with the active target (vehicle "
+                           "time, engaged; 0: off)", min=0.0, max=50.0)
+    fence: str = field("none", doc="geofence on every reference: none, box (north_m, east_m, "
+                       "down_m) or cylinder (radius_m about the origin, down_m)",
+                       choices=("none", "box", "cylinder"))
+    fence_origin: str = field("engage", doc="the fence's origin: engage (the engage position) or "
+                              "absolute (the local NED origin)", choices=("engage", "absolute"))
+    fence_north_m: tuple[float, ...] = field((-20.0, 20.0), doc="box: north range (m, NED, from "
+                                             "the origin)", length=2)
+    fence_east_m: tuple[float, ...] = field((-20.0, 20.0), doc="box: east range (m)", length=2)
+    fence_down_m: tuple[float, ...] = field((-10.0, 10.0), doc="box and cylinder: down range (m; "
+                                            "negative is up)", length=2)
+    fence_radius_m: float = field(20.0, doc="cylinder: horizontal radius (m)", positive=True)
+    statustext_every_s: float = field(2.0, doc="one STATUSTEXT per kind of refused or clamped "
+                                      "target at most this often (vehicle time)", positive=True)
+
+    def __post_init__(self):
+        for key in ("fence_north_m", "fence_east_m", "fence_down_m"):
+            lo, hi = getattr(self, key)
+            if not lo < hi:
+                raise ConfigError(key, f"[min, max] with min < max, got {[lo, hi]}")
+        for i, s in enumerate(self.sources):
+            if parse_source(s) is None:
+                raise ConfigError(f"sources[{i}]", f"'SYS', 'SYS/COMP' (1..255) or 'own', got {s!r}")
+
+
+def parse_source(s: str):
+    """'255' -> (255, None), '1/192' -> (1, 192), 'own' -> ('own', None); None if malformed."""
+    if s == "own":
+        return ("own", None)
+    sys_s, sep, comp_s = s.partition("/")
+    try:
+        sysid = int(sys_s)
+        comp = int(comp_s) if sep else None
+    except ValueError:
+        return None
+    if not 1 <= sysid <= 255 or (comp is not None and not 1 <= comp <= 255):
+        return None
+    return (sysid, comp)
+
+
+@dataclass(frozen=True, kw_only=True)
 class SigningConfig:
     key_file: str = field("", doc="32-byte key (raw, or 64 hex digits); must not be readable by "
                           "group or others")
@@ -285,6 +359,8 @@ class ServiceConfig:
     setpoint: SetpointConfig = field(SetpointConfig, doc="setpoint output and limits")
     engage: EngageConfig = field(EngageConfig, doc="engagement")
     mission: MissionConfig = field(MissionConfig, doc="the reference flown")
+    reference: ReferenceConfig = field(ReferenceConfig, doc="the reference at run time: source, "
+                                       "governor, geofence, position-target input")
     delay: DelayConfig = field(DelayConfig, doc="loop delay: measured, compensated, limited")
     hover_thrust: HoverThrustConfig = field(HoverThrustConfig, doc="online hover-thrust "
                                             "estimate in the thrust map")

@@ -57,6 +57,7 @@ SIGNING_EPOCH_S = mavsign.EPOCH_S
 
 # the messages the service acts on: HEARTBEAT, ATTITUDE, LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
 USED_IDS = frozenset((0, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
+TARGET_ID = 84  # SET_POSITION_TARGET_LOCAL_NED: passed on from any sender (targets.py filters)
 # what may make an address the autopilot's (with its ids; signed when signing is required)
 LOCK_IDS = frozenset((0, 30, 32, 331))
 LOCK_TYPES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"))
@@ -425,6 +426,9 @@ class Link:
             frame = data[off:off + size]
             if verify is not None and not verify(frame):
                 continue
+            if msgid == TARGET_ID:  # a position target, from whoever: targets.py decides
+                out.extend(self._parse(frame, verified=True))
+                continue
             if sysid != self.ap_sys or compid != self.ap_comp:
                 c["foreign"] += 1
                 if w is not None:
@@ -473,6 +477,10 @@ class Link:
             if w is not None:
                 w.write(buf)
             hdr = m.get_header()
+            if mid == TARGET_ID:  # a position target, from whoever: targets.py decides
+                self.counters["targets"] += 1
+                accepted.append(m)
+                continue
             if hdr.srcSystem != self.ap_sys or hdr.srcComponent != self.ap_comp:
                 self.counters["foreign"] += 1
                 continue

@@ -32,6 +32,7 @@ from ..config import RoamConfig
 from ..configio import ConfigError
 from ..controller import Controller
 from ..frames import enu_to_ned
+from ..reference.governor import warm_up as governor_warm_up
 from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .bridge import SetpointBridge
@@ -46,6 +47,7 @@ from .sdnotify import Notifier
 from .setpoint import NonFiniteSetpoint
 from .state import Reboot, StateInput
 from .stats import Quantiles
+from .targets import YAW_RATE_IGNORE, ReferenceInput
 
 log = logging.getLogger("roam_mav.service")
 
@@ -148,6 +150,11 @@ class Service:
                       if hc.enabled else None)
         self._warm = None  # the QP warm-up generator, created once the state input exists
         self.state = StateInput(scfg.state, self.ts)
+        # the reference at run time: mission or streamed targets, fence, governor (targets.py)
+        self.refs = ReferenceInput(scfg.reference, (scfg.link.system_id, scfg.link.component_id),
+                                   (scfg.link.autopilot_system, scfg.link.autopilot_component),
+                                   self.ts, scfg.state.max_position_m, cfg.vehicle.gravity_m_s2)
+        governor_warm_up()
         self.stale_s = scfg.state.stale_periods * self.ts
         self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
         self._settle()
@@ -284,6 +291,7 @@ class Service:
             self.send_fs()
             self.notifier.status(f"{tr.phase.value}: {tr.why}")
             if tr.phase != Phase.ENGAGED:
+                self.refs.disengage()
                 self.ctrl.reset()
                 self.delay.reset()
                 self.last_ctrl_wall = None
@@ -323,7 +331,12 @@ class Service:
         """Set the controller up for a mission that starts, restarts or continues here."""
         if kind != "continue" or self.engage_anchor is None:
             self.engage_anchor = x[:3].copy()
-            self.ctrl.path = anchored(self.mission, self.engage_anchor)
+        # the mission (or the stream's target) through the fence and the governor, which
+        # starts from this state (targets.py)
+        self.ctrl.path = self.refs.engage(anchored(self.mission, self.engage_anchor),
+                                          self.eng.mission_t, x, self.engage_anchor,
+                                          self.eng.mission_time, t_s)
+        self.send_ref_texts()
         self.ctrl.reset(x)
         self.delay.reset()
         self.bridge.reset()
@@ -340,6 +353,9 @@ class Service:
     # -- receive -----------------------------------------------------------------------------
     def dispatch(self, m, t_rx: float) -> None:
         mt = m.get_type()
+        if mt == "SET_POSITION_TARGET_LOCAL_NED":  # from a planner or the ground station
+            self.on_target(m)
+            return
         self.eng.on_autopilot_message(t_rx)  # the link passes the autopilot's messages only
         if not self.ap_seen and not self.hb_requested and mt != "HEARTBEAT":
             # heard before its heartbeat (a restart): ask for one now, not in up to a second
@@ -366,6 +382,28 @@ class Service:
             self.commands.on_ack(m, t_rx)
         else:
             self.counters["other_msgs"] += 1
+
+    def on_target(self, m) -> None:
+        path = self.refs.on_target(m, self.state.x, self.state.t_s)
+        if path is not None and self.eng.phase == Phase.ENGAGED:
+            self.ctrl.path = path
+        self.send_ref_texts()
+
+    def send_ref_texts(self) -> None:
+        while self.refs.texts:
+            text, sev = self.refs.texts.pop(0)
+            log.warning("%s", text) if sev <= mavlink.MAV_SEVERITY_WARNING else log.info("%s", text)
+            self.statustext(text, sev)
+
+    def send_target_echo(self, t: float, t_s: float) -> None:
+        """POSITION_TARGET_LOCAL_NED: the active target (after the fence), as autopilots echo it."""
+        e = self.refs.echo(t, t_s)
+        if e is None:
+            return
+        p, v, a, yaw = e
+        self.link.mav.position_target_local_ned_send(
+            int(round(t_s * 1000)) & 0xFFFFFFFF, mavlink.MAV_FRAME_LOCAL_NED, YAW_RATE_IGNORE,
+            *(float(c) for c in p), *(float(c) for c in v), *(float(c) for c in a), float(yaw), 0.0)
 
     def on_heartbeat(self, m, now: float) -> None:
         if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
@@ -501,6 +539,7 @@ class Service:
             self.counters["deadline_miss"] += 1  # over even so (sent all the same: the freshest)
         sp = self.bridge.setpoint(U, out.x_start, out)
         self.send_setpoint(sp, t_rx, t_s)
+        self.send_target_echo(t, t_s)
         self.delay.on_sent(t_s, sp.thrust)
         if self.hover is not None:
             self.hover.on_setpoint(t_s + self.hover_lead_s(), sp.thrust)
@@ -636,6 +675,11 @@ class Service:
             self.coast(now)
         eng.on_tick(now)
         self.announce()
+        if eng.phase == Phase.ENGAGED:
+            path = self.refs.on_tick(self.state.t_s)
+            if path is not None:
+                self.ctrl.path = path
+            self.send_ref_texts()
         if now >= self.next_rate_check:
             self.next_rate_check = now + 5.0
             rate = self.state.rate_hz()
@@ -778,6 +822,7 @@ class Service:
             "state": dict(self.state.counters),
             "controller_gaps": {"gaps": self.ctrl.gaps, "resyncs": self.ctrl.resyncs},
             "hover_thrust": None if self.hover is None else self.hover.summary(),
+            "reference": dict(self.refs.counters),
         }
 
 

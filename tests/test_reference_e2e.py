@@ -1,0 +1,138 @@
+"""Issue 13 end to end: roam-sitl (lockstep) and roam-mav run as processes over loopback UDP,
+this test the ground station (roam_mav.service.demo.Flight; helpers in
+tests/reference_flights.py). The pilot engaging in motion (the governor), a 5 m step of a
+streamed position target, the stream stopping, and refused targets."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+from reference_flights import (
+    engage_in_motion,
+    figures,
+    send_target,
+    series,
+    statustexts,
+    stream,
+    stream_config,
+)
+
+from roam_mav.service.demo import Flight
+from roam_mav.service.faultbench import limits_from_config, saturation, setpoints_from_tlog
+
+
+def test_pilot_engaging_at_2_m_s_is_captured_without_thrust_cycling(tmp_path):
+    """Must hold (issue 13, deliverable 4): engaged at 2 m/s lateral speed, captured onto the
+    reference with no thrust limit cycling, the observer's error back under 0.5 m/s^2 within
+    1 s."""
+    r = engage_in_motion(tmp_path, governor=True)
+    print(f"engaged at 2 m/s: max deviation from the reference {r['max_deviation_m']:.3f} m, "
+          f"excursion {r['max_excursion_m']:.2f} m, observer error max "
+          f"{r['observer_error_max_m_s2']:.2f} m/s^2, under 0.5 after {r['observer_settled_s']:.2f} s, "
+          f"thrust-limit setpoints {r['thrust_limit_setpoints']}, longest saturation "
+          f"{r['max_saturation_run_s']:.2f} s")
+    assert r["thrust_limit_setpoints"] <= 2, r
+    assert r["max_thrust_run_s"] <= 0.1
+    assert r["max_saturation_run_s"] <= 0.2
+    assert r["observer_settled_s"] <= 1.0
+    assert r["max_deviation_m"] < 0.1
+    assert 0.8 < r["max_excursion_m"] < 1.6  # braking from 2 m/s within the governor's 2.5 m/s^2
+
+
+def test_a_5_m_step_of_the_streamed_target_and_the_stream_lost(tmp_path):
+    """Must hold: a 5 m step of the target: overshoot under 10 %, within tilt and speed
+    limits, no saturated thrust > 0.1 s; the target echoed as POSITION_TARGET_LOCAL_NED; the
+    stream stopping: a STATUSTEXT and a hold within 0.5 m of the last target."""
+    cfg = stream_config(tmp_path)
+    with Flight("roam", tmp_path / "step", service_config=str(cfg)) as f:
+        f.start()
+        f.takeoff()
+        gcs = f.gcs
+        gcs.wait(lambda: gcs.sim_t > 5.0 and gcs.pos is not None, 60, "the takeoff")
+        p0 = np.array(gcs.pos)
+        goal = p0 + [5.0, 0.0, 0.0]
+        # the stream starts before OFFBOARD (as PX4 wants); the service auto-engages
+        stream(gcs, lambda t: send_target(gcs, p0), gcs.sim_t + 1.0, 10.0)
+        f.wait_engaged(30)
+        t_eng = gcs.sim_t
+        stream(gcs, lambda t: send_target(gcs, p0), t_eng + 3.0, 10.0)
+        t_step = gcs.sim_t
+        stream(gcs, lambda t: send_target(gcs, goal), t_step + 8.0, 10.0)
+        t_stop = gcs.sim_t
+        gcs.wait(lambda: gcs.sim_t > t_stop + 4.0, 60, "the hold")
+        assert gcs.offboard()
+        assert f.stop_service() == 0
+        tlog = f.tlog()
+    s = series(tlog)
+    pos = s["pos"]
+    after = pos[(pos[:, 0] >= t_step) & (pos[:, 0] <= t_stop)]
+    overshoot = (after[:, 1].max() - goal[0]) / 5.0
+    lim = limits_from_config(cfg)
+    sps = setpoints_from_tlog(tlog)
+    k = (sps["t_s"] >= t_step) & (sps["t_s"] <= t_stop)
+    sat = saturation(sps["t_s"][k], sps["roll"][k], sps["pitch"][k], sps["thrust"][k], lim)
+    tilt = np.arccos(np.cos(sps["roll"][k]) * np.cos(sps["pitch"][k])).max()
+    v = np.diff(after[:, 1:], axis=0) / np.diff(after[:, 0])[:, None]
+    speed = np.linalg.norm(v, axis=1).max()
+    print(f"5 m step: overshoot {overshoot * 100:.1f} %, max speed {speed:.2f} m/s, max tilt "
+          f"{math.degrees(tilt):.1f} deg, longest thrust-limit run {sat['max_thrust_run_s']:.2f} s, "
+          f"saturation {sat['max_saturation_run_s']:.2f} s")
+    assert overshoot < 0.10
+    assert speed <= 2.0 * 1.1   # reference.speed_max_m_s
+    assert tilt <= lim.tilt_max_rad
+    assert sat["max_thrust_run_s"] <= 0.1
+    assert abs(after[-1, 1] - goal[0]) < 0.1
+    # the stream stopped: a smooth stop and a hold at the last target, said
+    hold = pos[pos[:, 0] >= t_stop + 1.5]
+    dist = np.linalg.norm(hold[:, 1:] - goal, axis=1).max()
+    print(f"stream stopped: within {dist:.3f} m of the last target")
+    assert dist < 0.5
+    texts = [t for sysid, comp, t in statustexts(tlog) if (sysid, comp) == (1, 191)]
+    assert any("lost" in t for t in texts), texts
+    echo = s["echo"]
+    assert len(echo) > 50
+    e = echo[(echo[:, 0] > t_step + 0.5) & (echo[:, 0] < t_stop)]
+    np.testing.assert_allclose(e[:, 1:], np.tile(goal, (len(e), 1)), atol=1e-3)
+    summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
+    assert summ["reference"]["timeouts"] == 1
+    assert summ["counters"].get("step_errors", 0) == 0
+
+
+def test_refused_targets_are_said_and_counted_and_the_vehicle_holds(tmp_path):
+    """A frame the service does not take, a broadcast, a target for another component, a
+    non-finite one and one from a system not in reference.sources: none moves the vehicle."""
+    cfg = stream_config(tmp_path, "fence = \"cylinder\"\nfence_radius_m = 1.0\n")
+    with Flight("roam", tmp_path / "refused", service_config=str(cfg)) as f:
+        f.start()
+        f.takeoff()
+        gcs = f.gcs
+        f.wait_engaged(60)
+        p0 = np.array(gcs.pos)
+        t0 = gcs.sim_t
+
+        def bad(t):
+            send_target(gcs, p0 + [3, 0, 0], frame=7)                # LOCAL_OFFSET_NED
+            send_target(gcs, p0 + [3, 0, 0], target=(0, 0))          # broadcast
+            send_target(gcs, p0 + [3, 0, 0], target=(1, 1))          # the autopilot's
+            send_target(gcs, [math.nan, 0.0, 0.0])
+            send_target(gcs, p0 + [0, 3, 0])                         # outside the fence: clamped
+
+        stream(gcs, bad, t0 + 3.0, 5.0)
+        assert gcs.offboard()
+        assert f.stop_service() == 0
+        tlog = f.tlog()
+    s = series(tlog)
+    pos = s["pos"][s["pos"][:, 0] >= t0]
+    # only the fenced target moved it: 1 m east at most (the cylinder about the engage point)
+    d = np.linalg.norm(pos[:, 1:3] - p0[:2], axis=1).max()
+    assert d < 1.2, d
+    summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
+    c = summ["reference"]
+    assert c["frame"] >= 10 and c["broadcast"] >= 10 and c["not_addressed"] >= 10
+    assert c["nonfinite"] >= 10 and c["fence_clamped"] >= 10
+    texts = " | ".join(t for sysid, comp, t in statustexts(tlog) if (sysid, comp) == (1, 191))
+    assert "frame 7 unsupported" in texts and "fence" in texts and "not finite" in texts
+    fig = figures(tlog, cfg)
+    assert fig["max_thrust_run_s"] <= 0.1
