@@ -136,3 +136,25 @@ def test_refused_targets_are_said_and_counted_and_the_vehicle_holds(tmp_path):
     assert "frame 7 unsupported" in texts and "fence" in texts and "not finite" in texts
     fig = figures(tlog, cfg)
     assert fig["max_thrust_run_s"] <= 0.1
+
+
+def test_demo_stream_figure_eight_from_a_planner_process_flies_like_the_config(tmp_path):
+    """Issue 13, deliverable 7 (shortened): a separate planner process streams the figure-eight
+    at 10 Hz (pos, vel, acc); ROAM's NPE is within 1.5x of the same figure from config; at
+    2 Hz position only no thrust-limit run over 0.1 s; the stream stopped, the vehicle holds
+    within 0.5 m of the last target and the service says so."""
+    from roam_mav.service.streamdemo import FLIGHTS, checks, fly_one
+
+    rows = {}
+    for name, ctrl, source, rate, fields in FLIGHTS:
+        if ctrl == "baseline":
+            continue
+        rows[name] = fly_one(name, ctrl, source, rate, fields, 12.0, tmp_path)
+    ok = checks(rows)
+    print({n: (r["npe_avg_m"], r.get("hold_distance_m"), r["max_thrust_run_s"]) for n, r in rows.items()})
+    assert ok and all(ok.values()), ok
+    for r in rows.values():
+        if r["source"] == "stream":
+            assert r["planner_targets"] >= 0.9 * 12 * r["rate_hz"], r
+            c = r["reference_counters"]
+            assert c.get("timeouts") == 1 and c.get("jumps", 0) == 0, c

@@ -340,6 +340,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="run directory (default out/demo/<UTC time>)")
     ap.add_argument("--seed", type=int, default=0, help="SITL seed (disturbance noise)")
     ap.add_argument("--no-in-process", action="store_true", help="skip the in-process comparison")
+    ap.add_argument("--reference", choices=("config", "stream"), default="config",
+                    help="stream: a planner process streams the figure-eight as position targets, "
+                    "flown beside the same figure from config (roam_mav/service/streamdemo.py)")
     ap.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every link (a fresh "
                     "random key): SITL, service and ground station sign and require signed frames")
     args = ap.parse_args(argv)
@@ -349,6 +352,10 @@ def main(argv=None) -> int:
     stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
     out = Path(args.out) if args.out else ROOT / "out" / "demo" / stamp
     out.mkdir(parents=True, exist_ok=True)
+    if args.reference == "stream":
+        from .streamdemo import run
+
+        return run(args.duration, out, args.seed, args.json)
     names = ["roam", "baseline"] if args.controller == "both" else [args.controller]
     print(f"roam-mav demo: SITL (lockstep) + service over loopback UDP, paper's path and "
           f"disturbance, {args.duration:g} s each{', signed' if args.signed else ''}; run dir {out}",
