@@ -146,3 +146,17 @@ def test_a_fenced_source_governed_stays_inside_and_counts():
     assert pos[:, 0].max() <= 1.0 + 1e-3
     assert src.clamped > 0
     assert abs(pos[-1, 0] - 1.0) < 1e-3 and fence.contains(pos[:1])[0]
+
+
+@pytest.mark.parametrize("accel, ratio, w", [(0.5, 2.0, 3.0), (1.0, 2.0, 3.0), (2.5, 2.0, 1.0),
+                                             (2.5, 3.0, 3.0), (4.0, 2.0, 3.0), (8.0, 20.0, 3.0)])
+def test_steps_of_any_size_within_the_configurable_limits_do_not_overshoot(accel, ratio, w):
+    """The service's config allows a bandwidth up to 3 rad/s and jerk >= 2 x acceleration."""
+    for vmax in (0.5, 2.0, 5.0):
+        lim = GovernorLimits(vmax, accel, ratio * accel, 0.4, w)
+        for d in (0.05, 0.3, 0.5, 2.0, 5.0, 20.0):
+            g, (pos, vel, acc, _) = rollout(HoverPath((d, 0.0, 1.0)), [0, 0, 1], [0, 0, 0], lim=lim,
+                                            t=np.arange(0.0, 60.0, DT))
+            assert pos[:, 0].max() - d < 0.005 * d, (vmax, d)
+            assert np.linalg.norm(vel, axis=1).max() <= 1.01 * vmax
+            assert np.linalg.norm(acc, axis=1).max() <= accel + 1e-9

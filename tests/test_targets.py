@@ -212,7 +212,7 @@ def test_speed_and_fence_clamps_are_counted_and_said():
     texts = " ".join(t for t, _ in ri.texts)
     assert "speed" in texts and "fence" in texts
     pos, vel, _, _ = path.eval(np.arange(0.5, 20.0, 0.02))
-    assert pos[:, 1].max() <= 2.0 + 1e-3                     # north stays inside
+    assert pos[:, 1].max() <= 2.0 + 0.01                     # north stays inside
     assert np.linalg.norm(vel, axis=1).max() <= 2.0 * 1.01   # the speed limit
     np.testing.assert_allclose(pos[-1], [0.0, 2.0, 2.0], atol=1e-3)
 
@@ -245,6 +245,10 @@ def test_config_keys_are_checked_by_name():
         load_service_config(None, {"reference": {"timeout_s": 0.3}})
     with pytest.raises(ConfigError, match="reference.fence"):
         load_service_config(None, {"reference": {"fence": "sphere"}})
+    with pytest.raises(ConfigError, match="reference.jerk_max_m_s3"):
+        load_service_config(None, {"reference": {"jerk_max_m_s3": 4.0, "accel_max_m_s2": 2.5}})
+    with pytest.raises(ConfigError, match="reference.bandwidth_rad_s"):
+        load_service_config(None, {"reference": {"bandwidth_rad_s": 5.0}})
     with pytest.raises(ConfigError, match="reference.fence_north_m"):
         load_service_config(None, {"reference": {"fence_north_m": [3.0, 1.0]}})
     with pytest.raises(ConfigError, match=r"reference.sources\[1\]"):

@@ -10,15 +10,18 @@ fed forward).
 
 One step of period dt, per 3-vector (world ENU), with target (pr, vr, ar) from the source:
 
-    e  = pr - p;  vc = vr + e/|e| min(kp |e|, sqrt(2 (a_max/2) |e|)),  |vc| <= v_max
+    e  = pr - p;  vc = vr + e/|e| min(kp |e|, vb(|e|)),  |vc| <= v_max
     ev = vc - v;  ac = ar + ev/|ev| min(kv |ev|, sqrt(2 (j_max/2) |ev|)),  |ac| <= a_max
     j  = jr + ka (ac - a),  |j| <= j_max,  |a + j dt| <= a_max   (jr: the source's jerk)
 
 and p, v, a integrated exactly for the constant j over dt,
 
-with kp = w/3, kv = w, ka = 3 w (a triple pole at -w in the linear region: no overshoot) and
-the square-root laws braking with half the limit, so that a large step arrives without
-overshoot. |a| <= a_max and |j| <= j_max hold by construction (the new acceleration is
+with kp = w/3, kv = w, ka = 3 w (a triple pole at -w in the linear region: no overshoot), and
+braking laws with half the limits so that a large step arrives without overshoot: vb(d) the
+speed from which a stop within d takes v^2 / (2 a) + v a / (2 j) (the acceleration ramped at
+the jerk limit), with a = a_max / 2, j = j_max / 2. Steps from 5 cm to 20 m overshoot by at
+most 0.4 % for bandwidths up to 3 rad/s and j_max >= 2 a_max (what the service's config
+allows; tests/test_governor.py). |a| <= a_max and |j| <= j_max hold by construction (the new acceleration is
 projected onto the limit's ball); the speed is held at v_max by the velocity loop (within 1 % in
 tests/test_governor.py). The yaw slews towards the source's at no more than yaw_rate_max.
 
@@ -83,7 +86,10 @@ def govern(src, buf, k0, n, lim, dt):
         ne = _norm3(ex, ey, ez)
         vcx, vcy, vcz = s[3], s[4], s[5]
         if ne > 1e-12:
-            g = min(kp * ne, math.sqrt(2.0 * abrk * ne)) / ne
+            # the speed from which it stops within ne: v^2 / (2 a) + v a / (2 j) = ne
+            c = abrk * abrk / (2.0 * jbrk)
+            vb = -c + math.sqrt(c * c + 2.0 * abrk * ne)
+            g = min(kp * ne, vb) / ne
             vcx += g * ex
             vcy += g * ey
             vcz += g * ez

@@ -249,12 +249,14 @@ class ReferenceConfig:
                                  "target's velocity feed-forward", positive=True)
     accel_max_m_s2: float = field(2.5, doc="governor: acceleration limit (m/s^2; the attitude "
                                   "preset's 0.43 rad tilt per axis gives 4.5)", positive=True)
-    jerk_max_m_s3: float = field(8.0, doc="governor: jerk limit (m/s^3)", positive=True)
+    jerk_max_m_s3: float = field(5.0, doc="governor: jerk limit (m/s^3; on a 5 m step in the "
+                                 "SITL, 8 held the MPC at its tilt bound for 0.2 s, 5 for 0.12 s, "
+                                 "3 for 0.06 s)", positive=True)
     yaw_rate_max_rad_s: float = field(0.4, doc="governor: yaw rate limit (rad/s; the attitude "
                                       "preset's yaw-rate input is within 0.5)", positive=True)
     bandwidth_rad_s: float = field(3.0, doc="governor: the triple pole of its linear region (rad/s): "
-                                   "position gain w/3, velocity w, acceleration 3w", positive=True,
-                                   max=20.0)
+                                   "position gain w/3, velocity w, acceleration 3w (above 3 small "
+                                   "steps overshoot: 4 % at 4)", positive=True, max=3.0)
     jump_m: float = field(1.0, doc="a target further than this from where the previous one "
                           "predicted is a jump: the governor restarts from the measured state",
                           positive=True)
@@ -282,6 +284,10 @@ class ReferenceConfig:
                                       "target at most this often (vehicle time)", positive=True)
 
     def __post_init__(self):
+        if self.jerk_max_m_s3 < 2.0 * self.accel_max_m_s2:
+            raise ConfigError("jerk_max_m_s3", f"must be at least 2 x accel_max_m_s2 "
+                              f"({2.0 * self.accel_max_m_s2:g}): with less the governor's braking "
+                              f"overshoots (13 % of a 2 m step at 1.2 x), got {self.jerk_max_m_s3}")
         for key in ("fence_north_m", "fence_east_m", "fence_down_m"):
             lo, hi = getattr(self, key)
             if not lo < hi:

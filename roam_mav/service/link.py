@@ -17,9 +17,12 @@
   garbage becomes BAD_DATA, never an exception): no ``recv_match`` and no type filters.
   The wall time at which the bytes were read is returned with the messages, for the latency
   measurement.
-* Accepted: messages from the configured autopilot system/component only; everything else
-  (other systems or components, BAD_DATA, unsigned frames when signing is required, bad
-  signatures, replayed timestamps) is dropped and counted in :attr:`Link.counters`.
+* Accepted: messages from the configured autopilot system/component only, and
+  SET_POSITION_TARGET_LOCAL_NED from anyone on the peer's address (a ground station's or a
+  planner's target the autopilot forwards; :mod:`roam_mav.service.targets` decides, by its
+  addressing and ``reference.sources``); everything else (other systems or components,
+  BAD_DATA, unsigned frames when signing is required, bad signatures, replayed timestamps) is
+  dropped and counted in :attr:`Link.counters`.
 * Signing (MAVLink 2, :mod:`roam_mav.mavsign`, not pymavlink's): every frame is verified
   (HMAC first, then the per-stream timestamp) before it is logged or decoded; outgoing frames
   are signed with a strictly increasing timestamp. Unsigned incoming ones are accepted unless
