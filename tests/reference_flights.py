@@ -92,12 +92,13 @@ def pilot_engage(f: Flight, after_s: float = 6.0) -> None:
 
 
 def engage_in_motion(out: Path, governor: bool, speed_east_m_s: float = 2.0, fly_s: float = 8.0,
-                     extra_service=()) -> dict:
+                     extra_service=(), reference_toml: str = "") -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = out / "service.toml"
     cfg.write_text('base = "service_demo"\n\n[engage]\nauto_engage = false\n\n[mission]\n'
-                   f'kind = "hover"\n\n[reference]\ngovernor = {str(governor).lower()}\n')
+                   f'kind = "hover"\n\n[reference]\ngovernor = {str(governor).lower()}\n'
+                   + reference_toml)
     kick = f"faults.offboard_entry_velocity_ned_m_s=[0.0, {speed_east_m_s}, 0.0]"
     with Flight("roam", out / "flight", service_config=str(cfg), extra_sitl=["--set", kick],
                 extra_service=list(extra_service)) as f:

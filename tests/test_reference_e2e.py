@@ -38,14 +38,17 @@ def test_pilot_engaging_at_2_m_s_is_captured_without_thrust_cycling(tmp_path):
     assert r["max_saturation_run_s"] <= 0.2
     assert r["observer_settled_s"] <= 1.0
     assert r["max_deviation_m"] < 0.1
-    assert 0.8 < r["max_excursion_m"] < 1.6  # braking from 2 m/s within the governor's 2.5 m/s^2
+    # braking from 2 m/s within the governor's 1.5 m/s^2 and 5 m/s^3: v^2/2a + v a/2j = 1.6 m
+    assert 1.0 < r["max_excursion_m"] < 1.9
 
 
 def test_a_5_m_step_of_the_streamed_target_and_the_stream_lost(tmp_path):
     """Must hold: a 5 m step of the target: overshoot under 10 %, within tilt and speed
     limits, no saturated thrust > 0.1 s; the target echoed as POSITION_TARGET_LOCAL_NED; the
     stream stopping: a STATUSTEXT and a hold within 0.5 m of the last target."""
-    cfg = stream_config(tmp_path)
+    # lockstep runs as fast as the service answers, whatever this process does: a timeout of
+    # 2 s of vehicle time keeps a starved test process (2 shared cores) from tripping it
+    cfg = stream_config(tmp_path, "timeout_s = 2.0\n")
     with Flight("roam", tmp_path / "step", service_config=str(cfg)) as f:
         f.start()
         f.takeoff()
@@ -61,7 +64,7 @@ def test_a_5_m_step_of_the_streamed_target_and_the_stream_lost(tmp_path):
         t_step = gcs.sim_t
         stream(gcs, lambda t: send_target(gcs, goal), t_step + 8.0, 10.0)
         t_stop = gcs.sim_t
-        gcs.wait(lambda: gcs.sim_t > t_stop + 4.0, 60, "the hold")
+        gcs.wait(lambda: gcs.sim_t > t_stop + 6.0, 60, "the hold")
         assert gcs.offboard()
         assert f.stop_service() == 0
         tlog = f.tlog()
@@ -85,19 +88,19 @@ def test_a_5_m_step_of_the_streamed_target_and_the_stream_lost(tmp_path):
     assert sat["max_thrust_run_s"] <= 0.1
     assert abs(after[-1, 1] - goal[0]) < 0.1
     # the stream stopped: a smooth stop and a hold at the last target, said
-    hold = pos[pos[:, 0] >= t_stop + 1.5]
+    hold = pos[pos[:, 0] >= t_stop + 3.5]
     dist = np.linalg.norm(hold[:, 1:] - goal, axis=1).max()
     print(f"stream stopped: within {dist:.3f} m of the last target")
     assert dist < 0.5
     texts = [t for sysid, comp, t in statustexts(tlog) if (sysid, comp) == (1, 191)]
     assert any("lost" in t for t in texts), texts
     echo = s["echo"]
-    assert len(echo) > 50
+    assert len(echo) > 50, len(echo)
     e = echo[(echo[:, 0] > t_step + 0.5) & (echo[:, 0] < t_stop)]
     np.testing.assert_allclose(e[:, 1:], np.tile(goal, (len(e), 1)), atol=1e-3)
     summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
-    assert summ["reference"]["timeouts"] == 1
-    assert summ["counters"].get("step_errors", 0) == 0
+    assert summ["reference"]["timeouts"] == 1, summ["reference"]
+    assert summ["counters"].get("step_errors", 0) == 0, summ["counters"]
 
 
 def test_refused_targets_are_said_and_counted_and_the_vehicle_holds(tmp_path):

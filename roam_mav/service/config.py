@@ -247,8 +247,11 @@ class ReferenceConfig:
                            "issue 13)")
     speed_max_m_s: float = field(2.0, doc="governor: speed limit (m/s); also the clamp of a "
                                  "target's velocity feed-forward", positive=True)
-    accel_max_m_s2: float = field(2.5, doc="governor: acceleration limit (m/s^2; the attitude "
-                                  "preset's 0.43 rad tilt per axis gives 4.5)", positive=True)
+    accel_max_m_s2: float = field(1.5, doc="governor: acceleration limit (m/s^2; the attitude "
+                                  "preset's 0.43 rad tilt per axis gives 4.5, but the linear "
+                                  "model loses the thrust's cos(tilt): braking from 2 m/s at 2.5 "
+                                  "kept the observer's error over 0.5 m/s^2 for 1.1-1.2 s, at 1.5 "
+                                  "for 0.0-0.3 s)", positive=True)
     jerk_max_m_s3: float = field(5.0, doc="governor: jerk limit (m/s^3; on a 5 m step in the "
                                  "SITL, 8 held the MPC at its tilt bound for 0.2 s, 5 for 0.12 s, "
                                  "3 for 0.06 s)", positive=True)
