@@ -92,14 +92,15 @@ def pilot_engage(f: Flight, after_s: float = 6.0) -> None:
 
 
 def engage_in_motion(out: Path, governor: bool, speed_east_m_s: float = 2.0, fly_s: float = 8.0,
-                     extra_service=(), reference_toml: str = "") -> dict:
+                     extra_service=(), reference_toml: str = "", velocity_ned=None) -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = out / "service.toml"
     cfg.write_text('base = "service_demo"\n\n[engage]\nauto_engage = false\n\n[mission]\n'
                    f'kind = "hover"\n\n[reference]\ngovernor = {str(governor).lower()}\n'
                    + reference_toml)
-    kick = f"faults.offboard_entry_velocity_ned_m_s=[0.0, {speed_east_m_s}, 0.0]"
+    v = list(velocity_ned) if velocity_ned is not None else [0.0, speed_east_m_s, 0.0]
+    kick = f"faults.offboard_entry_velocity_ned_m_s=[{v[0]}, {v[1]}, {v[2]}]"
     with Flight("roam", out / "flight", service_config=str(cfg), extra_sitl=["--set", kick],
                 extra_service=list(extra_service)) as f:
         pilot_engage(f)
@@ -170,10 +171,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     out = Path(args.out or tempfile.mkdtemp(prefix="reference_flights_"))
-    for gov in (False, True):
-        r = engage_in_motion(out / f"motion_gov{int(gov)}", gov)
+    for v, gov in [(v, g) for v in ((0.0, 2.0, 0.0), (0.0, 0.0, -1.0), (0.0, 0.0, 1.0))
+                   for g in (False, True)]:
+        r = engage_in_motion(out / f"motion_{v[1]:g}_{v[2]:g}_gov{int(gov)}", gov, velocity_ned=v)
         r.pop("service_log_tail")
-        print(f"engaged at 2 m/s east, governor {'on' if gov else 'off'}: " +
+        print(f"engaged at {v} m/s NED, governor {'on' if gov else 'off'}: " +
               ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}" for k, v in r.items()),
               flush=True)
     return 0

@@ -9,6 +9,7 @@ import json
 import math
 
 import numpy as np
+import pytest
 from reference_flights import (
     engage_in_motion,
     figures,
@@ -23,12 +24,14 @@ from roam_mav.service.demo import Flight
 from roam_mav.service.faultbench import limits_from_config, saturation, setpoints_from_tlog
 
 
-def test_pilot_engaging_at_2_m_s_is_captured_without_thrust_cycling(tmp_path):
+@pytest.mark.parametrize("velocity_ned", [(0.0, 2.0, 0.0), (0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])
+def test_pilot_engaging_in_motion_is_captured_without_thrust_cycling(tmp_path, velocity_ned):
     """Must hold (issue 13, deliverable 4): engaged at 2 m/s lateral speed, captured onto the
     reference with no thrust limit cycling, the observer's error back under 0.5 m/s^2 within
-    1 s."""
-    r = engage_in_motion(tmp_path, governor=True)
-    print(f"engaged at 2 m/s: max deviation from the reference {r['max_deviation_m']:.3f} m, "
+    1 s. Climbing or sinking at 1 m/s too: without the governor those gave 10-11 setpoints at
+    the thrust limit and an observer error of 6-7 m/s^2 (tests/reference_flights.py)."""
+    r = engage_in_motion(tmp_path, governor=True, velocity_ned=velocity_ned)
+    print(f"engaged at {velocity_ned} m/s NED: max deviation {r['max_deviation_m']:.3f} m, "
           f"excursion {r['max_excursion_m']:.2f} m, observer error max "
           f"{r['observer_error_max_m_s2']:.2f} m/s^2, under 0.5 after {r['observer_settled_s']:.2f} s, "
           f"thrust-limit setpoints {r['thrust_limit_setpoints']}, longest saturation "
@@ -38,8 +41,9 @@ def test_pilot_engaging_at_2_m_s_is_captured_without_thrust_cycling(tmp_path):
     assert r["max_saturation_run_s"] <= 0.2
     assert r["observer_settled_s"] <= 1.0
     assert r["max_deviation_m"] < 0.1
-    # braking from 2 m/s within the governor's 1.5 m/s^2 and 5 m/s^3: v^2/2a + v a/2j = 1.6 m
-    assert 1.0 < r["max_excursion_m"] < 1.9
+    # braking within the governor's 1.5 m/s^2 and 5 m/s^3: v^2/2a + v a/2j (1.6 m from 2 m/s)
+    v = math.hypot(*velocity_ned)
+    assert 0.9 * 0.5 * v * v / 1.5 < r["max_excursion_m"] < v * v / 3.0 + v * 0.15 + 0.3
 
 
 def test_a_5_m_step_of_the_streamed_target_and_the_stream_lost(tmp_path):
