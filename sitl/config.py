@@ -211,7 +211,9 @@ class FaultConfig:
                                             "(0 = dead, 0.5 = saturating at half)", min=0.0, max=1.0)
     offboard_entry_velocity_ned_m_s: tuple[float, ...] = field(
         (0.0, 0.0, 0.0), doc="the vehicle's velocity (NED, m/s) is set to this when it first "
-        "enters OFFBOARD: the test of a pilot engaging while the vehicle moves (0: off)", length=3)
+        "enters OFFBOARD and held there until the companion's first control setpoint (a thrust "
+        "unlike its neutral stream's): the test of a "
+        "pilot engaging while the vehicle moves (0: off)", length=3)
 
     def __post_init__(self):
         if len(self.telemetry_dropout_start_s) != len(self.telemetry_dropout_duration_s):

@@ -225,8 +225,12 @@ class Vehicle:
             self._start_takeoff(None)
         kick = self.cfg.faults.offboard_entry_velocity_ned_m_s
         if mode is OFFBOARD and any(kick) and not getattr(self, "_kicked", False):
-            self._kicked = True  # faults: engaged in motion, once
-            p.v = [float(c) for c in kick]
+            # faults: engaged in motion, once: the velocity held (as a pilot's stick would)
+            # until the companion's first control setpoint after the switch (told from its
+            # constant neutral stream by a thrust that differs), so it engages at that speed
+            self._kicked = True
+            self._kick_hold = [float(c) for c in kick]
+            self._kick_thrust = None if self.sp is None else self.sp.thrust
 
     def _start_takeoff(self, alt_m: float | None) -> None:
         p = self.plant
@@ -379,6 +383,13 @@ class Vehicle:
         self._failsafe_check()
         self.rotor_cmd = self._control(dt)
         self.plant.step(dt, self.rotor_cmd)
+        hold = getattr(self, "_kick_hold", None)
+        if hold is not None:  # faults.offboard_entry_velocity_ned_m_s
+            if self.mode is OFFBOARD and (self.sp is None or self._kick_thrust is None
+                                          or abs(self.sp.thrust - self._kick_thrust) < 1e-6):
+                self.plant.v = list(hold)
+            else:
+                self._kick_hold = None
         self._housekeeping()
 
     def advance(self, duration_s: float) -> None:

@@ -32,15 +32,16 @@ ML = mavutil.mavlink
 
 
 def series(tlog) -> dict:
-    """Vehicle-time series (s) of the engaged flight: pos (t, n, e, d), ref (t, n, e, d),
+    """Vehicle-time series (s) of the engaged flight: pos (t, n, e, d), vel, ref (t, n, e, d),
     dhat and dtru (t, x, y, z ENU m/s^2), targets (POSITION_TARGET_LOCAL_NED: t, n, e, d)."""
     m = mavutil.mavlink_connection(str(tlog))
-    out = {k: [] for k in ("pos", "ref", "dhat", "dtru", "echo")}
+    out = {k: [] for k in ("pos", "vel", "ref", "dhat", "dtru", "echo")}
     while (msg := m.recv_match(type=["LOCAL_POSITION_NED", "DEBUG_VECT",
                                      "POSITION_TARGET_LOCAL_NED"])) is not None:
         mt = msg.get_type()
         if mt == "LOCAL_POSITION_NED":
             out["pos"].append((msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z))
+            out["vel"].append((msg.time_boot_ms / 1000.0, msg.vx, msg.vy, msg.vz))
         elif mt == "POSITION_TARGET_LOCAL_NED":
             out["echo"].append((msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z))
         elif msg.name in (tm.REF_NED, tm.DHAT_LIN, tm.DTRU_LIN):
@@ -63,6 +64,8 @@ def figures(tlog, service_config, window_s: float = 10.0) -> dict:
     lim = limits_from_config(service_config)
     sat = saturation(sps["t_s"][keep], sps["roll"][keep], sps["pitch"][keep], sps["thrust"][keep],
                      lim)
+    vel = s["vel"]
+    v0 = vel[np.searchsorted(vel[:, 0], t0)]
     dh, dt = s["dhat"], s["dtru"]
     dh = dh[(dh[:, 0] >= t0) & (dh[:, 0] <= t0 + window_s)]
     tru = np.column_stack([np.interp(dh[:, 0], dt[:, 0], dt[:, k]) for k in (1, 2, 3)])
@@ -71,7 +74,7 @@ def figures(tlog, service_config, window_s: float = 10.0) -> dict:
     settle = 0.0 if not len(over) else (float(dh[over[-1] + 1, 0] - t0) if over[-1] + 1 < len(dh)
                                         else math.inf)
     return {"max_deviation_m": float(dev.max()), "max_excursion_m": float(excursion.max()),
-            "engage_speed_m_s": None, "observer_error_max_m_s2": float(err.max()),
+            "engage_speed_m_s": float(np.linalg.norm(v0[1:])), "observer_error_max_m_s2": float(err.max()),
             "observer_settled_s": settle, "max_thrust_run_s": sat["max_thrust_run_s"],
             "thrust_limit_setpoints": sat["thrust_limit_setpoints"],
             "max_saturation_run_s": sat["max_saturation_run_s"],
@@ -84,6 +87,13 @@ def pilot_engage(f: Flight, after_s: float = 6.0) -> None:
     f.takeoff()
     gcs = f.gcs
     gcs.wait(lambda: gcs.sim_t > after_s, 60, "the takeoff")
+    # and until the takeoff is over (the autopilot's hold: AUTO.LOITER), plus 1 s: its climb
+    # would add to the motion under test
+    from roam_mav.modes import is_hold
+
+    gcs.wait(lambda: gcs.hb is not None and is_hold("px4", gcs.hb.custom_mode), 60, "the hold")
+    t_hold = gcs.sim_t
+    gcs.wait(lambda: gcs.sim_t > t_hold + 1.0, 60, "the hover")
     for _ in range(50):
         if gcs.command(ML.MAV_CMD_DO_SET_MODE, 1, 6).result == ML.MAV_RESULT_ACCEPTED:
             break
