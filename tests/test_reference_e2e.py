@@ -28,8 +28,9 @@ from roam_mav.service.faultbench import limits_from_config, saturation, setpoint
 def test_pilot_engaging_in_motion_is_captured_without_thrust_cycling(tmp_path, velocity_ned):
     """Must hold (issue 13, deliverable 4): engaged at 2 m/s lateral speed, captured onto the
     reference with no thrust limit cycling, the observer's error back under 0.5 m/s^2 within
-    1 s. Climbing or sinking at 1 m/s too: without the governor those gave 10-11 setpoints at
-    the thrust limit and an observer error of 6-7 m/s^2 (tests/reference_flights.py)."""
+    1 s. Climbing or sinking at 1 m/s too: without the governor those gave 5-7 setpoints at the
+    thrust limit in runs of 0.10-0.14 s and an observer error of up to 1.8-3.9 m/s^2
+    (tests/reference_flights.py)."""
     r = engage_in_motion(tmp_path, governor=True, velocity_ned=velocity_ned)
     print(f"engaged at {velocity_ned} m/s NED ({r['engage_speed_m_s']:.2f} m/s at the engagement): "
           f"max deviation {r['max_deviation_m']:.3f} m, "
