@@ -253,3 +253,76 @@ def test_config_keys_are_checked_by_name():
         load_service_config(None, {"reference": {"fence_north_m": [3.0, 1.0]}})
     with pytest.raises(ConfigError, match=r"reference.sources\[1\]"):
         load_service_config(None, {"reference": {"sources": ["255", "1/300"]}})
+
+
+def test_fence_about_the_engage_point_or_the_local_origin():
+    x = np.zeros(12)
+    x[:3] = [10.0, 20.0, 5.0]  # ENU: 10 m east, 20 m north, 5 m up
+    box = dict(fence="box", fence_north_m=(-1.0, 1.0), fence_east_m=(-2.0, 2.0),
+               fence_down_m=(-3.0, 0.0))
+    ri = make(**box)
+    ri.engage(None, 0.0, x, x[:3].copy(), lambda ts: ts - 100.0, 100.0)
+    np.testing.assert_allclose(ri.fence.lo, [8.0, 19.0, 5.0])
+    np.testing.assert_allclose(ri.fence.hi, [12.0, 21.0, 8.0])
+    ri = make(fence_origin="absolute", **box)
+    ri.engage(None, 0.0, x, x[:3].copy(), lambda ts: ts - 100.0, 100.0)
+    np.testing.assert_allclose(ri.fence.lo, [-2.0, -1.0, 0.0])
+    cyl = make(fence="cylinder", fence_radius_m=3.0, fence_down_m=(-4.0, -1.0))
+    cyl.engage(None, 0.0, x, x[:3].copy(), lambda ts: ts - 100.0, 100.0)
+    np.testing.assert_allclose(cyl.fence.center, [10.0, 20.0])
+    p = cyl.fence.clamp([[20.0, 20.0, 5.0]])[0][0]
+    np.testing.assert_allclose(p, [13.0, 20.0, 6.0])  # on the wall, and 1 m up at least
+
+
+def test_a_mission_outside_the_fence_is_clamped_and_said():
+    from roam_mav.paths import HoverPath
+
+    ri = ReferenceInput(ReferenceConfig(input="mission", fence="box", fence_north_m=(-1.0, 1.0),
+                                        fence_east_m=(-1.0, 1.0), fence_down_m=(-5.0, 5.0)),
+                        OWN, AP, 0.02, 1000.0)
+    x = np.zeros(12)
+    path = ri.engage(HoverPath((3.0, 0.0, 0.0)), 0.0, x, x[:3], lambda ts: ts - 100.0, 100.0)
+    pos = path.eval(np.arange(0.0, 10.0, 0.02))[0]
+    assert pos[:, 0].max() <= 1.0 + 0.01
+    assert ri.on_tick(100.02) is None
+    assert ri.counters["fence_clamped"] == 1
+    assert any("mission outside the fence" in t for t, _ in ri.texts)
+
+
+def test_velocity_only_and_yaw_rate_targets_integrate_from_the_reference():
+    ri = make()
+    x = np.zeros(12)
+    x[11] = 0.5
+    path, x = engaged(ri, x)
+    t = msg(vel=(0.0, 1.0, 0.0), mask=IGN_POS | IGN_ACC | YAW_IGN, yaw_rate=-0.2)  # east, NED yaw rate
+    path = ri.on_target(t, x, 100.5)
+    src = path.source.eval(np.array([0.5, 1.5]))
+    np.testing.assert_allclose(src[0][1] - src[0][0], [1.0, 0.0, 0.0], atol=1e-9)  # east 1 m/s
+    assert src[3][1] - src[3][0] == pytest.approx(0.2)  # ENU yaw turns the other way
+    assert ri.counters["jumps"] == 0
+
+
+def test_a_2_hz_stream_is_extrapolated_between_samples_not_stepped():
+    """At 2 Hz the reference between samples follows the feed-forward: the governed reference's
+    velocity stays near the target's instead of dropping between samples."""
+    ri = make()
+    path, x = engaged(ri)
+    for k in range(20):  # 10 s at 2 Hz, north at 0.5 m/s
+        path = ri.on_target(msg((0.25 * k, 0.0, -2.0), (0.5, 0, 0), mask=IGN_ACC | YAW_IGN | YAW_RATE_IGN),
+                            x, 100.0 + 0.5 * k) or path
+        if k >= 10:
+            t = np.arange(0.5 * k, 0.5 * k + 0.5, 0.02)
+            vel = path.eval(t)[1]
+            np.testing.assert_allclose(vel[:, 1], 0.5, atol=1e-3)
+
+
+def test_targets_before_the_engagement_are_followed_only_when_fresh():
+    x = np.zeros(12)
+    x[2] = 2.0
+    for age, follows in ((0.5, True), (1.5, False)):
+        ri = make()
+        assert ri.on_target(msg((3.0, 0.0, -2.0)), x, 100.0 - age) is None  # not engaged: kept
+        path = ri.engage(None, 0.0, x, x[:3].copy(), lambda ts: ts - 100.0, 100.0)
+        assert ri.following is follows
+        end = path.eval(np.array([20.0]))[0][0]
+        np.testing.assert_allclose(end, [0.0, 3.0, 2.0] if follows else [0.0, 0.0, 2.0], atol=1e-3)
