@@ -112,7 +112,8 @@ def test_a_5_m_step_of_the_streamed_target_and_the_stream_lost(tmp_path):
 
 def test_refused_targets_are_said_and_counted_and_the_vehicle_holds(tmp_path):
     """A frame the service does not take, a broadcast, a target for another component, a
-    non-finite one and one from a system not in reference.sources: none moves the vehicle."""
+    non-finite one and one from a system not in reference.sources: none moves the vehicle;
+    one outside the fence moves it to the fence only."""
     cfg = stream_config(tmp_path, "fence = \"cylinder\"\nfence_radius_m = 1.0\n")
     with Flight("roam", tmp_path / "refused", service_config=str(cfg)) as f:
         f.start()
@@ -121,8 +122,15 @@ def test_refused_targets_are_said_and_counted_and_the_vehicle_holds(tmp_path):
         f.wait_engaged(60)
         p0 = np.array(gcs.pos)
         t0 = gcs.sim_t
+        from pymavlink import mavutil
+
+        # another system on the ground station's link (not in reference.sources)
+        alien = mavutil.mavlink.MAVLink(gcs.conn, srcSystem=42, srcComponent=1)
 
         def bad(t):
+            n, e, d = (float(c) for c in p0 + [3, 0, 0])
+            alien.set_position_target_local_ned_send(0, 1, 191, 1, 2048 | 1024 | 448, n, e, d,
+                                                     0, 0, 0, 0, 0, 0, 0, 0)
             send_target(gcs, p0 + [3, 0, 0], frame=7)                # LOCAL_OFFSET_NED
             send_target(gcs, p0 + [3, 0, 0], target=(0, 0))          # broadcast
             send_target(gcs, p0 + [3, 0, 0], target=(1, 1))          # the autopilot's
@@ -141,7 +149,7 @@ def test_refused_targets_are_said_and_counted_and_the_vehicle_holds(tmp_path):
     summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
     c = summ["reference"]
     assert c["frame"] >= 10 and c["broadcast"] >= 10 and c["not_addressed"] >= 10
-    assert c["nonfinite"] >= 10 and c["fence_clamped"] >= 10
+    assert c["nonfinite"] >= 10 and c["fence_clamped"] >= 10 and c["foreign_source"] >= 10, c
     texts = " | ".join(t for sysid, comp, t in statustexts(tlog) if (sysid, comp) == (1, 191))
     assert "frame 7 unsupported" in texts and "fence" in texts and "not finite" in texts
     fig = figures(tlog, cfg)
