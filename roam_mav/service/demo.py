@@ -342,7 +342,9 @@ def main(argv=None) -> int:
     ap.add_argument("--no-in-process", action="store_true", help="skip the in-process comparison")
     ap.add_argument("--reference", choices=("config", "stream"), default="config",
                     help="stream: a planner process streams the figure-eight as position targets, "
-                    "flown beside the same figure from config (roam_mav/service/streamdemo.py)")
+                    "flown by roam and baseline beside the same figure from config and a 2 Hz "
+                    "position-only stream (roam_mav/service/streamdemo.py; --controller, --signed "
+                    "and --no-in-process do not apply); exit 1 when one of its checks fails")
     ap.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every link (a fresh "
                     "random key): SITL, service and ground station sign and require signed frames")
     args = ap.parse_args(argv)
@@ -354,6 +356,11 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     if args.reference == "stream":
         from .streamdemo import run
+
+        if args.signed or args.controller != "both":
+            print("roam-mav demo --reference stream: --signed and --controller do not apply",
+                  file=sys.stderr)
+            return 2
 
         return run(args.duration, out, args.seed, args.json)
     names = ["roam", "baseline"] if args.controller == "both" else [args.controller]
