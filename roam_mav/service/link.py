@@ -17,9 +17,12 @@
   garbage becomes BAD_DATA, never an exception): no ``recv_match`` and no type filters.
   The wall time at which the bytes were read is returned with the messages, for the latency
   measurement.
-* Accepted: messages from the configured autopilot system/component only; everything else
-  (other systems or components, BAD_DATA, unsigned frames when signing is required, bad
-  signatures, replayed timestamps) is dropped and counted in :attr:`Link.counters`.
+* Accepted: messages from the configured autopilot system/component only, and
+  SET_POSITION_TARGET_LOCAL_NED from anyone on the peer's address (a ground station's or a
+  planner's target the autopilot forwards; :mod:`roam_mav.service.targets` decides, by its
+  addressing and ``reference.sources``); everything else (other systems or components,
+  BAD_DATA, unsigned frames when signing is required, bad signatures, replayed timestamps) is
+  dropped and counted in :attr:`Link.counters`.
 * Signing (MAVLink 2, :mod:`roam_mav.mavsign`, not pymavlink's): every frame is verified
   (HMAC first, then the per-stream timestamp) before it is logged or decoded; outgoing frames
   are signed with a strictly increasing timestamp. Unsigned incoming ones are accepted unless
@@ -58,6 +61,7 @@ SIGNING_EPOCH_S = mavsign.EPOCH_S
 # the messages the service acts on: HEARTBEAT, PARAM_VALUE (gains.py), ATTITUDE,
 # LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
 USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
+TARGET_ID = 84  # SET_POSITION_TARGET_LOCAL_NED: passed on from any sender (targets.py filters)
 # what may make an address the autopilot's (with its ids; signed when signing is required)
 LOCK_IDS = frozenset((0, 30, 32, 331))
 LOCK_TYPES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"))
@@ -426,6 +430,9 @@ class Link:
             frame = data[off:off + size]
             if verify is not None and not verify(frame):
                 continue
+            if msgid == TARGET_ID:  # a position target, from whoever: targets.py decides
+                out.extend(self._parse(frame, verified=True))
+                continue
             if sysid != self.ap_sys or compid != self.ap_comp:
                 c["foreign"] += 1
                 if w is not None:
@@ -474,6 +481,10 @@ class Link:
             if w is not None:
                 w.write(buf)
             hdr = m.get_header()
+            if mid == TARGET_ID:  # a position target, from whoever: targets.py decides
+                self.counters["targets"] += 1
+                accepted.append(m)
+                continue
             if hdr.srcSystem != self.ap_sys or hdr.srcComponent != self.ap_comp:
                 self.counters["foreign"] += 1
                 continue
