@@ -212,3 +212,68 @@ def px4_custom_mode_of_nav_state(nav_state: int) -> int | None:
     """HEARTBEAT.custom_mode PX4 reports for a vehicle_status.nav_state; None if unknown."""
     m = PX4_NAV_STATES.get(int(nav_state))
     return None if m is None else m.custom_mode
+
+
+# ------------------------------------------------------------------------------------------
+# The two faces: everything else that differs between PX4 and ArduPilot Copter for an
+# attitude-setpoint companion, beside the modes. The service (roam_mav.service.autopilot,
+# gains), the SITL (sitl.vehicle, sitl.arducopter, sitl.params, sitl.telemetry) and the demo
+# read it from here.
+
+@dataclass(frozen=True)
+class Face:
+    """One autopilot's face. ``flown``: the modes the SITL flies (a request for any other is
+    refused); ``boot``: the mode it starts in. ``stream_before_switch``: the engage mode is
+    granted only after a setpoint stream (PX4: > 1 s at > 2 Hz). ``stream_loss_param``: the
+    parameter that times the stream out. ``thrust_param``/``thrust_bit``: SET_ATTITUDE_TARGET's
+    thrust is thrust only with this bit of this parameter set (else a climb rate), None: always
+    thrust. ``hover_param``: the autopilot's hover thrust (normalized). ``param_bytewise``:
+    integer parameters travel as their int32's bytes in the float (PX4), else as the float of
+    their value (ArduPilot's C cast). ``refused``: the COMMAND_ACK result of a refused mode
+    change, arm or takeoff."""
+
+    kind: str
+    mav_autopilot: int
+    engage: FlightMode
+    hold: FlightMode
+    boot: FlightMode
+    flown: tuple[FlightMode, ...]
+    stream_before_switch: bool
+    stream_loss_param: str
+    thrust_param: str | None
+    thrust_bit: int
+    hover_param: str
+    param_bytewise: bool
+    refused: int
+    flight_sw_version: int   # AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type
+
+    def thrust_is_thrust(self, options: float | None) -> bool | None:
+        """Whether SET_ATTITUDE_TARGET.thrust is read as thrust given the value of
+        ``thrust_param`` (None: not known)."""
+        if self.thrust_param is None:
+            return True
+        if options is None:
+            return None
+        return bool(int(options) & self.thrust_bit)
+
+
+_MAV_RESULT_DENIED, _MAV_RESULT_FAILED = 2, 4
+FACES: dict[str, Face] = {
+    PX4: Face(PX4, MAV_AUTOPILOT_PX4, ENGAGE[PX4], HOLD[PX4], by_name(PX4, "POSCTL"),
+              tuple(by_name(PX4, n) for n in ("POSCTL", "ALTCTL", "OFFBOARD", "AUTO.TAKEOFF",
+                                               "AUTO.LOITER", "AUTO.LAND")),
+              stream_before_switch=True, stream_loss_param="COM_OF_LOSS_T", thrust_param=None,
+              thrust_bit=0, hover_param="MPC_THR_HOVER", param_bytewise=True,
+              refused=_MAV_RESULT_DENIED, flight_sw_version=(1 << 24) | (16 << 16) | 255),
+    # ArduPilot Copter 4.5: boots in STABILIZE, which is not flown (no RC here: armed in it,
+    # it stays on the ground; a switch to it is refused); BRAKE is flown because it is the
+    # hold the service asks for
+    ARDUPILOT: Face(ARDUPILOT, MAV_AUTOPILOT_ARDUPILOTMEGA, ENGAGE[ARDUPILOT], HOLD[ARDUPILOT],
+                    by_name(ARDUPILOT, "STABILIZE"),
+                    tuple(by_name(ARDUPILOT, n) for n in ("GUIDED", "GUIDED_NOGPS", "LOITER",
+                                                          "BRAKE", "LAND")),
+                    stream_before_switch=False, stream_loss_param="GUID_TIMEOUT",
+                    thrust_param="GUID_OPTIONS", thrust_bit=8, hover_param="MOT_THST_HOVER",
+                    param_bytewise=False, refused=_MAV_RESULT_FAILED,
+                    flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | 255),
+}

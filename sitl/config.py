@@ -143,7 +143,17 @@ class PositionLoopConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class AutopilotConfig:
-    """Autopilot behaviour and PX4 parameters (names in parentheses)."""
+    """Autopilot behaviour and parameters (PX4 names in parentheses; the ArduPilot face's
+    names: sitl/params.py)."""
+    kind: str = field("px4", doc="the autopilot the SITL speaks as: px4 (OFFBOARD, PX4's modes "
+                      "and parameters) or ardupilot (ArduPilot Copter: GUIDED_NOGPS, its modes, "
+                      "GUID_OPTIONS, GUID_TIMEOUT; sitl/arducopter.py)", choices=("px4", "ardupilot"))
+    guid_options: int = field(0, doc="ArduPilot GUID_OPTIONS: bit 3 (8) set, "
+                              "SET_ATTITUDE_TARGET.thrust is thrust, clear a climb rate", min=0,
+                              max=2 ** 31 - 1)
+    guided_timeout_s: float = field(3.0, doc="ArduPilot GUID_TIMEOUT: without an attitude "
+                                    "target this long, GUIDED_NOGPS levels and holds altitude",
+                                    positive=True, max=60.0)
     system_id: int = field(1, doc="MAVLink system id of the vehicle", min=1, max=255)
     component_id: int = field(1, doc="MAVLink component id of the autopilot", min=1, max=255)
     offboard_loss_timeout_s: float = field(1.0, doc="setpoint-stream loss before the failsafe "

@@ -77,11 +77,15 @@ class InnerLoop:
         return tuple(out)
 
     def update(self, dt: float, q, w, thrust_norm: float, q_sp=None, rates_sp=None,
-               landed: bool = False) -> list[float]:
-        """One inner-loop step. Either ``q_sp`` (attitude, NED->FRD) or ``rates_sp`` (FRD)."""
+               landed: bool = False, rates_ff=None) -> list[float]:
+        """One inner-loop step. Either ``q_sp`` (attitude, NED->FRD) or ``rates_sp`` (FRD);
+        ``rates_ff`` (FRD) is added to the attitude P's rate setpoint (ArduPilot's feed-forward
+        of SET_ATTITUDE_TARGET's body rates), within the rate limits."""
         rmax = self._rmax
         if q_sp is not None:
             rs = self.rate_setpoint(q, q_sp)
+            if rates_ff is not None:
+                rs = tuple(min(max(rs[i] + rates_ff[i], -rmax[i]), rmax[i]) for i in range(3))
         else:
             rs = tuple(min(max(rates_sp[i], -rmax[i]), rmax[i]) for i in range(3))
         self.rate_sp = rs

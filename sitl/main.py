@@ -1,4 +1,4 @@
-"""``roam-sitl``: the simulated PX4 quadrotor on MAVLink links (see sitl/README.md)."""
+"""``roam-sitl``: the simulated PX4 (or ArduPilot Copter) quadrotor on MAVLink links (see sitl/README.md)."""
 
 from __future__ import annotations
 
@@ -32,12 +32,14 @@ def _parse_set(items: list[str]) -> dict:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="roam-sitl", description="Simulated PX4 quadrotor speaking "
-                                 "MAVLink (software in the loop).")
+    ap = argparse.ArgumentParser(prog="roam-sitl", description="Simulated PX4 or ArduPilot "
+                                 "Copter quadrotor speaking MAVLink (software in the loop).")
     ap.add_argument("--config", help="SITL config: a TOML file or a preset name (default: the sitl preset)")
     ap.add_argument("--link", action="extend", nargs="+", metavar="URL", help="pymavlink connection "
                     "string(s); repeatable; replaces the config's links (default udpout:127.0.0.1:14540 and "
                     "udpout:127.0.0.1:14550)")
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), help="the face it speaks: PX4 "
+                    "(default) or ArduPilot Copter (sets autopilot.kind; sitl/arducopter.py)")
     ap.add_argument("--lockstep", action="store_true", help="advance one control period per setpoint")
     ap.add_argument("--speed", type=float, default=1.0, help="real-time mode: sim time per wall time")
     ap.add_argument("--seed", type=int, help="random seed (overrides the config's seed)")
@@ -68,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
             link_o["delay_s"] = args.delay
         if args.seed is not None:
             overrides["seed"] = args.seed
+        if args.autopilot is not None:
+            overrides.setdefault("autopilot", {})["kind"] = args.autopilot
         if args.link:
             overrides["links"] = args.link  # --link replaces them (checked with faults.link.links)
         cfg = load_sitl_config(args.config, overrides)

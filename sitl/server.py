@@ -27,7 +27,7 @@ from . import params
 from . import telemetry as tm
 from .config import SitlConfig, check_fault_links
 from .link import Link
-from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, Vehicle
+from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, make_vehicle
 
 M = mavlink
 SEVERITY_NAMES = {0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WARNING", 5: "NOTICE",
@@ -57,7 +57,7 @@ class SitlServer:
         self.speed = speed
         self.log = log
         self.seed = cfg.seed if seed is None else seed
-        self.vehicle = Vehicle(cfg, seed=self.seed)
+        self.vehicle = make_vehicle(cfg, seed=self.seed)
         self.sysid = cfg.autopilot.system_id
         self.compid = cfg.autopilot.component_id
         urls = list(links) if links else list(cfg.links)
@@ -141,7 +141,7 @@ class SitlServer:
                 return False
             ok = v.set_attitude_target(msg.type_mask, msg.q, (msg.body_roll_rate, msg.body_pitch_rate,
                                                              msg.body_yaw_rate), msg.thrust)
-            if not ok and v.t - self._last_reject_note >= 1.0:
+            if not ok and v.last_reject and v.t - self._last_reject_note >= 1.0:
                 self._last_reject_note = v.t
                 n = v.counters["setpoints_rejected"]
                 self.log(f"[{v.t:9.3f}] WARNING: rejected setpoint ({n} so far): {v.last_reject}")
@@ -163,26 +163,28 @@ class SitlServer:
         return False
 
     def _param_value(self, link, name: str) -> None:
-        val, ptype = params.get(self.vehicle.cfg, name)
-        link.mav.param_value_send(name.encode(), params.encode(val, ptype), ptype, len(params.NAMES),
-                                  params.NAMES.index(name))
+        cfg = self.vehicle.cfg
+        value, ptype = params.wire(cfg, name)
+        names = params.names(cfg)
+        link.mav.param_value_send(name.encode(), value, ptype, len(names), names.index(name))
 
     def _param(self, link, msg) -> None:
         t = msg.get_type()
+        names = params.names(self.vehicle.cfg)
         if t == "PARAM_REQUEST_LIST":
-            for name in params.NAMES:
+            for name in names:
                 self._param_value(link, name)
             return
         pid = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="replace")
         pid = pid.rstrip("\x00")
         if t == "PARAM_REQUEST_READ":
-            if 0 <= msg.param_index < len(params.NAMES):
-                self._param_value(link, params.NAMES[msg.param_index])
-            elif msg.param_index < 0 and pid in params.PARAMS:
+            if 0 <= msg.param_index < len(names):
+                self._param_value(link, names[msg.param_index])
+            elif msg.param_index < 0 and pid in names:
                 self._param_value(link, pid)
             return
-        if pid not in params.PARAMS:
-            return  # unknown parameter: ignored, as PX4
+        if pid not in names:
+            return  # unknown parameter: ignored, as PX4 and ArduPilot
         v = self.vehicle
         cfg, err = params.set_value(v.cfg, pid, msg.param_value, msg.param_type)
         if err:
@@ -192,7 +194,10 @@ class SitlServer:
             self.cfg = cfg
             v.event(M.MAV_SEVERITY_INFO, f"{pid} set to {params.get(cfg, pid)[0]}")
         self._drain_events()
-        self._param_value(link, pid)
+        # ArduPilot tells every link of a change (a companion learns a GCS's GUID_OPTIONS);
+        # PX4 answers the link that asked
+        for out in (self.links if v.face.kind == "ardupilot" and not err else [link]):
+            self._param_value(out, pid)
 
     def _command(self, link_i: int, msg) -> None:
         v = self.vehicle
@@ -295,7 +300,8 @@ class SitlServer:
         c = self.cfg
         mode = (f"lockstep: {c.timing.lockstep_period_s} s per setpoint, timeout "
                 f"{c.timing.lockstep_timeout_s} s wall" if self.lockstep else f"real time x{self.speed}")
-        self.log(f"roam-sitl: system {self.sysid} component {self.compid}, {mode}, physics "
+        self.log(f"roam-sitl: {self.vehicle.face.kind} face, system {self.sysid} component "
+                 f"{self.compid}, {mode}, physics "
                  f"{c.timing.physics_rate_hz:g} Hz, seed {self.seed}, config {c.source or '(defaults)'}")
         v = c.vehicle
         curve = (f"thrust / {v.thrust_max_n} N" if v.thrust_curve_factor == 0 else

@@ -53,8 +53,6 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_SENSOR_BATTERY)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
-# PX4 v1.16.0 release: major << 24 | minor << 16 | patch << 8 | FIRMWARE_VERSION_TYPE_OFFICIAL
-FLIGHT_SW_VERSION = (1 << 24) | (16 << 16) | (0 << 8) | 255
 EARTH_R = 6378137.0
 NAN_COV = [math.nan] + [0.0] * 20
 
@@ -104,7 +102,7 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
     tb = t_us // 1000
     ap = v.cfg.autopilot
     if mid == HEARTBEAT:
-        mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4, v.base_mode(),
+        mav.heartbeat_send(M.MAV_TYPE_QUADROTOR, v.face.mav_autopilot, v.base_mode(),
                            v.mode.custom_mode, v.system_status())
         return True
     s = v.measured() if mid in (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
@@ -170,7 +168,10 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
         mav.debug_vect_send(names.DTRU_LIN.encode(), t_us, float(d[0]), float(d[1]), float(d[2]))
         mav.debug_vect_send(names.DTRU_ANG.encode(), t_us, float(d[3]), float(d[4]), float(d[5]))
     elif mid == AUTOPILOT_VERSION:
-        mav.autopilot_version_send(CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
+        caps = CAPABILITIES if v.face.param_bytewise else (
+            CAPABILITIES & ~M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+            | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST)
+        mav.autopilot_version_send(caps, v.face.flight_sw_version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                    0, 0, 0x524F414D2D53 + sysid)  # uid: "ROAM-S" + sysid
     else:
         return False

@@ -31,15 +31,17 @@ from .config import SitlConfig
 from .control import InnerLoop, PositionLoop
 from .plant import Plant
 
-# the modes flown here, from the one table of PX4's modes (roam_mav.modes)
+# the modes flown here, from the one table of PX4's modes (roam_mav.modes); the ArduPilot
+# face: sitl.arducopter
 Mode = FlightMode
+FACE = modes.FACES[modes.PX4]
 POSCTL = modes.by_name(modes.PX4, "POSCTL")
 ALTCTL = modes.by_name(modes.PX4, "ALTCTL")
 OFFBOARD = modes.by_name(modes.PX4, "OFFBOARD")
 TAKEOFF = modes.by_name(modes.PX4, "AUTO.TAKEOFF")
 HOLD = modes.by_name(modes.PX4, "AUTO.LOITER")
 LAND = modes.by_name(modes.PX4, "AUTO.LAND")
-MODES = {(m.main, m.sub): m for m in (POSCTL, ALTCTL, OFFBOARD, TAKEOFF, HOLD, LAND)}
+MODES = {(m.main, m.sub): m for m in FACE.flown}
 MAIN_WITHOUT_SUB = (POSCTL.main, ALTCTL.main, OFFBOARD.main)  # a sub-mode given is ignored
 POSITION_MODES = (POSCTL, ALTCTL, HOLD)
 
@@ -121,8 +123,13 @@ class Vehicle:
     # events waiting to go out as STATUSTEXT; the server drains them at once, in-process users
     # (QuadrotorEnv, the bench) never do, so only the newest are kept
     MAX_EVENTS = 100
+    face = FACE
+    land_mode = LAND
 
     def __init__(self, cfg: SitlConfig, seed: int | None = None):
+        if cfg.autopilot.kind != self.face.kind:
+            raise ValueError(f"autopilot.kind {cfg.autopilot.kind!r}: this is the {self.face.kind} "
+                             "vehicle (sitl.vehicle.make_vehicle picks the face)")
         self.cfg = cfg
         self.plant = Plant(cfg, seed)
         self.inner = InnerLoop(cfg, self.plant.frame)
@@ -145,7 +152,7 @@ class Vehicle:
         self.inner.reset()
         self.pos.reset()
         self.armed = False
-        self.mode: Mode = POSCTL
+        self.mode: Mode = self.face.boot
         self.failsafe = False
         self.sp: AttitudeSetpoint | None = None
         self.stream_start: float | None = None
@@ -362,7 +369,7 @@ class Vehicle:
                 self.set_mode(HOLD, "takeoff complete")
                 self.pos_sp[2] = target  # hold at the takeoff height, not where it was reached
         if (self.armed and p.on_ground and self.landed_since is not None
-                and (self.has_flown or self.mode is LAND)
+                and (self.has_flown or self.mode is self.land_mode)
                 and self.t - self.landed_since >= self.cfg.autopilot.auto_disarm_s):
             self.disarm("auto disarm on land")
         pre = self.cfg.autopilot.disarm_preflight_s
@@ -414,7 +421,7 @@ class Vehicle:
         p = self.plant
         if p.on_ground:
             return R.MAV_LANDED_STATE_ON_GROUND
-        if self.mode is LAND:
+        if self.mode is self.land_mode:
             return R.MAV_LANDED_STATE_LANDING
         if self.takeoff_target is not None:
             return R.MAV_LANDED_STATE_TAKEOFF
@@ -439,3 +446,12 @@ class Vehicle:
         if self.failsafe:
             return R.MAV_STATE_CRITICAL
         return R.MAV_STATE_ACTIVE if self.armed else R.MAV_STATE_STANDBY
+
+
+def make_vehicle(cfg: SitlConfig, seed: int | None = None) -> Vehicle:
+    """The vehicle of the face ``cfg.autopilot.kind``: PX4's (:class:`Vehicle`) or ArduPilot
+    Copter's (:class:`sitl.arducopter.ArduCopter`)."""
+    if cfg.autopilot.kind == modes.ARDUPILOT:
+        from .arducopter import ArduCopter
+        return ArduCopter(cfg, seed)
+    return Vehicle(cfg, seed)
