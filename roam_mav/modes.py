@@ -227,9 +227,14 @@ class Face:
     granted only after a setpoint stream (PX4: > 1 s at > 2 Hz). ``stream_loss_param``: the
     parameter that times the stream out. ``thrust_param``/``thrust_bit``: SET_ATTITUDE_TARGET's
     thrust is thrust only with this bit of this parameter set (else a climb rate), None: always
-    thrust. ``hover_param``: the autopilot's hover thrust (normalized). ``param_bytewise``:
+    thrust. ``hover_param``: the autopilot's hover thrust (normalized), which the service's
+    thrust map starts from when ``hover_from_param`` and its config fixes none (ArduPilot's
+    MOT_THST_HOVER is the thrust GUIDED_NOGPS hovers with; PX4's MPC_THR_HOVER is only
+    compared). ``param_bytewise``:
     integer parameters travel as their int32's bytes in the float (PX4), else as the float of
-    their value (ArduPilot's C cast). ``refused``: the COMMAND_ACK result of a refused mode
+    their value (ArduPilot's C cast). ``rates_feed_forward``: body rates sent beside an
+    attitude are added to the attitude P's rate setpoint (ArduPilot); PX4 ignores them.
+    ``refused``: the COMMAND_ACK result of a refused mode
     change, arm or takeoff."""
 
     kind: str
@@ -243,7 +248,9 @@ class Face:
     thrust_param: str | None
     thrust_bit: int
     hover_param: str
+    hover_from_param: bool   # the service starts its thrust map from hover_param
     param_bytewise: bool
+    rates_feed_forward: bool  # body rates beside an attitude are added to its attitude P's
     refused: int
     flight_sw_version: int   # AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type
 
@@ -263,7 +270,8 @@ FACES: dict[str, Face] = {
               tuple(by_name(PX4, n) for n in ("POSCTL", "ALTCTL", "OFFBOARD", "AUTO.TAKEOFF",
                                                "AUTO.LOITER", "AUTO.LAND")),
               stream_before_switch=True, stream_loss_param="COM_OF_LOSS_T", thrust_param=None,
-              thrust_bit=0, hover_param="MPC_THR_HOVER", param_bytewise=True,
+              thrust_bit=0, hover_param="MPC_THR_HOVER", hover_from_param=False, param_bytewise=True,
+              rates_feed_forward=False,
               refused=_MAV_RESULT_DENIED, flight_sw_version=(1 << 24) | (16 << 16) | 255),
     # ArduPilot Copter 4.5: boots in STABILIZE, which is not flown (no RC here: armed in it,
     # it stays on the ground; a switch to it is refused); BRAKE is flown because it is the
@@ -274,6 +282,7 @@ FACES: dict[str, Face] = {
                                                           "BRAKE", "LAND")),
                     stream_before_switch=False, stream_loss_param="GUID_TIMEOUT",
                     thrust_param="GUID_OPTIONS", thrust_bit=8, hover_param="MOT_THST_HOVER",
-                    param_bytewise=False, refused=_MAV_RESULT_FAILED,
+                    hover_from_param=True, param_bytewise=False, rates_feed_forward=True,
+                    refused=_MAV_RESULT_FAILED,
                     flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | 255),
 }

@@ -1,4 +1,7 @@
-"""What differs between PX4 and ArduPilot for an attitude-setpoint offboard controller.
+"""What differs between PX4 and ArduPilot for an attitude-setpoint offboard controller: the
+modes (:mod:`roam_mav.modes`) and the faces' table beside them (:data:`roam_mav.modes.FACES`:
+engage and hold modes, stream loss, how thrust is read, the parameters), which the SITL's two
+faces read too. The README's table ("Engagement") says the same in words:
 
 =================  ==========================================  ===========================================
                    PX4                                         ArduPilot Copter
@@ -12,9 +15,12 @@ stream loss        COM_OF_LOSS_T (1 s), then COM_OBL_RC_ACT     GUID_TIMEOUT (3 
 hold (our stale    DO_SET_MODE p1 = 1, p2 = 4, p3 = 3           DO_SET_MODE p1 = 1, p2 = 17 (BRAKE)
 failsafe)          (AUTO.LOITER: brakes and holds position)
 thrust             normalized 0..1 thrust                       climb rate unless GUID_OPTIONS bit 3 (8):
-                                                                set it, then 0..1 is thrust
+                                                                the service reads it at start and does
+                                                                not engage without it
+hover thrust       MPC_THR_HOVER: compared only                 MOT_THST_HOVER: the thrust map's start
 q / rates          rates used when attitude is ignored          q must be unit within 1e-3; all three rates
-                                                                or none
+                                                                or none, added as feed-forward: we send
+                                                                none beside an attitude
 =================  ==========================================  ===========================================
 """
 
@@ -33,10 +39,23 @@ class Autopilot:
         if kind not in modes.KINDS:
             raise ValueError(f"autopilot kind must be px4 or ardupilot, got {kind!r}")
         self.kind = kind
-        self.engage = modes.ENGAGE[kind]
-        self.hold = modes.HOLD[kind]
+        self.face = modes.FACES[kind]
+        self.engage = self.face.engage
+        self.hold = self.face.hold
         self.engage_mode = self.engage.main
         self.engage_mode_name = self.engage.name
+
+    def setpoint_config(self, spc):
+        """The setpoint config as flown on this autopilot: to one that adds body rates beside
+        an attitude to its attitude P's rate setpoint (ArduPilot), the attitude goes without
+        them (type_mask 7): the controller's model of the loop (rate = attitude P x error, and
+        the yaw setpoint's offset r_sp / P) has no feed-forward, and with it the yaw rate was
+        doubled and the paper's path flown 7.2 m off (roam-mav demo --autopilot ardupilot,
+        2026-12-16) against 0.005 m without."""
+        if self.face.rates_feed_forward and spc.mode == "attitude" and spc.send_rates:
+            import dataclasses
+            return dataclasses.replace(spc, send_rates=False)
+        return spc
 
     def is_engaged_mode(self, custom_mode: int) -> bool:
         return modes.is_engaged(self.kind, custom_mode)

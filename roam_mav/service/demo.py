@@ -2,13 +2,17 @@
 UDP (lockstep), flying the paper's path under the paper's disturbances.
 
     roam-mav demo [--duration S] [--controller roam|baseline|both] [--json PATH]
+                  [--autopilot px4|ardupilot]
 
 For each controller: start ``roam-sitl --lockstep`` (the sitl preset: the tuned preset's
 vehicle, the paper's disturbance) and ``roam-mav run`` (the service_demo preset: auto-engage)
 on free loopback ports; this process is the ground station on the SITL's second link: it arms,
 takes off, waits until the service has engaged OFFBOARD, lets it fly ``--duration`` seconds of
 sim time, then stops the service with SIGTERM (the SITL's offboard-loss failsafe then holds)
-and the SITL. The figures come from the service's tlog alone (``roam_mav.analyze``):
+and the SITL. ``--autopilot ardupilot``: the SITL speaks ArduPilot Copter (GUID_OPTIONS = 8),
+the service flies it with ``autopilot.kind = "ardupilot"``; the ground station switches to
+GUIDED, arms, takes off (NAV_TAKEOFF to 2.5 m) and switches to LOITER, from which the service
+engages GUIDED_NOGPS. The figures come from the service's tlog alone (``roam_mav.analyze``):
 nearest-point error over the engaged LOCAL_POSITION_NED samples against the REF_NED polyline,
 the service's own state-to-setpoint latency (RM_STEPUS), the setpoint rate in vehicle time.
 """
@@ -29,6 +33,7 @@ from pymavlink import mavutil
 
 from sitl.testing import Client
 
+from .. import modes
 from ..configio import config_path  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent.parent
@@ -108,8 +113,16 @@ class Gcs(Client):
             self.sim_t = m.time_boot_ms / 1000.0
             self.pos = (m.x, m.y, m.z)
 
+    def mode(self) -> modes.FlightMode | None:
+        if self.hb is None:
+            return None
+        return modes.lookup(modes.kind_of(self.hb.autopilot), self.hb.custom_mode)
+
     def offboard(self) -> bool:
-        return self.hb is not None and ((self.hb.custom_mode >> 16) & 0xFF) == 6
+        """The vehicle is in the mode the service engages (PX4 OFFBOARD, ArduPilot
+        GUIDED_NOGPS; not GUIDED, which a takeoff is flown in)."""
+        m = self.mode()
+        return m is not None and m is modes.ENGAGE[m.kind]
 
 
 class Flight:
@@ -124,8 +137,10 @@ class Flight:
 
     def __init__(self, controller: str, run_dir: Path, seed: int = 0, sitl_config: str | None = None,
                  service_config: str | None = None, extra_service=(), extra_sitl=(),
-                 lockstep: bool = True, nice: int = 0, signing_key: bytes | None = None):
+                 lockstep: bool = True, nice: int = 0, signing_key: bytes | None = None,
+                 autopilot: str = modes.PX4):
         self.controller = controller
+        self.autopilot = autopilot
         self.lockstep = lockstep
         self.nice = nice
         self.run_dir = Path(run_dir)
@@ -138,6 +153,8 @@ class Flight:
         self.service_config = service_config or "service_demo"  # a preset (package data)
         self.extra_service = list(extra_service)
         self.extra_sitl = list(extra_sitl)
+        if autopilot == modes.ARDUPILOT:
+            self._ardupilot()
         if signing_key is not None:
             self._signed(signing_key)
         self.svc: Proc | None = None
@@ -157,6 +174,15 @@ class Flight:
         self.service_config = str(svc_cfg)
         self.extra_sitl += ["--set", f"signing.key_file={json.dumps(str(key_path))}",
                             "--set", "signing.require_signed=true"]
+
+    def _ardupilot(self) -> None:
+        """The SITL's ArduPilot face with thrust as thrust (GUID_OPTIONS bit 3), the service's
+        autopilot.kind on top of its config."""
+        cfg = self.run_dir / "service_ardupilot.toml"
+        base = config_path(self.service_config).resolve()
+        cfg.write_text(f"base = {json.dumps(str(base))}\n\n[autopilot]\nkind = \"ardupilot\"\n")
+        self.service_config = str(cfg)
+        self.extra_sitl += ["--autopilot", "ardupilot", "--set", "autopilot.guid_options=8"]
 
     def __enter__(self):
         return self
@@ -195,16 +221,35 @@ class Flight:
         for mid, hz in light:
             gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mid, (1e6 / hz) if hz else -1)
 
-    def takeoff(self) -> None:
+    def set_mode(self, name: str) -> None:
         gcs = self.gcs
+        a = gcs.command(mavlink.MAV_CMD_DO_SET_MODE, *modes.by_name(self.autopilot, name).set_mode_params())
+        if a.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"mode {name} rejected ({a.result}): {gcs.texts[-3:]}")
+
+    def takeoff(self, height_m: float = 2.5) -> None:
+        gcs = self.gcs
+        apm = self.autopilot == modes.ARDUPILOT
+        if apm:
+            self.set_mode("GUIDED")  # ArduPilot takes off in GUIDED only
         a = gcs.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         if a.result != mavlink.MAV_RESULT_ACCEPTED:
             raise RuntimeError(f"arming rejected ({a.result}): {gcs.texts[-3:]}")
         nan = float("nan")
-        gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, nan)
+        # PX4: NaN altitude, its MIS_TAKEOFF_ALT; ArduPilot: param7 the height above home
+        a = gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, height_m if apm else nan)
+        if a.result != mavlink.MAV_RESULT_ACCEPTED:
+            raise RuntimeError(f"takeoff rejected ({a.result}): {gcs.texts[-3:]}")
+        if apm:
+            # GUIDED counts as engaged (it takes attitude targets): the service waits until the
+            # takeoff is over and the pilot's hold, LOITER, is on
+            gcs.wait(lambda: gcs.pos is not None and gcs.pos[2] <= -(height_m - 0.2), 60,
+                     "the takeoff")
+            self.set_mode("LOITER")
 
     def wait_engaged(self, timeout: float = 60.0) -> float:
-        self.gcs.wait(self.gcs.offboard, timeout, "the service to engage OFFBOARD")
+        self.gcs.wait(self.gcs.offboard, timeout,
+                      f"the service to engage {modes.ENGAGE[self.autopilot].name}")
         self.t_engage_sim = self.gcs.sim_t
         return self.t_engage_sim
 
@@ -219,7 +264,8 @@ class Flight:
         cpu1 = self.svc.cpu_s()
         self.flight_cpu_fraction = (cpu1 - cpu0) / wall if cpu0 is not None and cpu1 is not None else None
         if not gcs.offboard():
-            raise RuntimeError(f"left OFFBOARD during the flight: {gcs.texts[-5:]}")
+            raise RuntimeError(f"left {modes.ENGAGE[self.autopilot].name} during the flight: "
+                               f"{gcs.texts[-5:]}")
         return gcs.sim_t - self.t_engage_sim, wall
 
     def stop_service(self, sig=signal.SIGTERM) -> int:
@@ -241,17 +287,18 @@ class Flight:
 
 def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_config: str | None = None,
         service_config: str | None = None, extra_service=(), extra_sitl=(), quiet: bool = False,
-        lockstep: bool = True, nice: int = 0, signing_key: bytes | None = None) -> dict:
+        lockstep: bool = True, nice: int = 0, signing_key: bytes | None = None,
+        autopilot: str = modes.PX4) -> dict:
     """One flight: take off, engage, fly, stop. Returns the figures and paths."""
     say = (lambda *a: None) if quiet else (lambda *a: print(*a, flush=True))
     t_wall0 = time.monotonic()
     with Flight(controller, Path(out_dir) / controller, seed, sitl_config, service_config,
-                extra_service, extra_sitl, lockstep, nice, signing_key) as f:
+                extra_service, extra_sitl, lockstep, nice, signing_key, autopilot) as f:
         f.start()
         f.takeoff()
         t_takeoff = time.monotonic()
         f.wait_engaged()
-        say(f"  {controller}: engaged OFFBOARD at sim t = {f.t_engage_sim:.2f} s "
+        say(f"  {controller}: engaged {modes.ENGAGE[autopilot].name} at sim t = {f.t_engage_sim:.2f} s "
             f"({time.monotonic() - t_takeoff:.1f} s after takeoff); flying {duration_s:g} s")
         sim_flown, fly_wall = f.fly(duration_s)
         rc = f.stop_service()
@@ -340,6 +387,8 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=None, help="run directory (default out/demo/<UTC time>)")
     ap.add_argument("--seed", type=int, default=0, help="SITL seed (disturbance noise)")
     ap.add_argument("--no-in-process", action="store_true", help="skip the in-process comparison")
+    ap.add_argument("--autopilot", choices=modes.KINDS, default=modes.PX4, help="the SITL's face "
+                    "and the service's autopilot.kind (ardupilot: GUIDED_NOGPS, GUID_OPTIONS 8)")
     ap.add_argument("--signed", action="store_true", help="MAVLink 2 signing on every link (a fresh "
                     "random key): SITL, service and ground station sign and require signed frames")
     args = ap.parse_args(argv)
@@ -350,13 +399,13 @@ def main(argv=None) -> int:
     out = Path(args.out) if args.out else ROOT / "out" / "demo" / stamp
     out.mkdir(parents=True, exist_ok=True)
     names = ["roam", "baseline"] if args.controller == "both" else [args.controller]
-    print(f"roam-mav demo: SITL (lockstep) + service over loopback UDP, paper's path and "
+    print(f"roam-mav demo: SITL (lockstep, {args.autopilot}) + service over loopback UDP, paper's path and "
           f"disturbance, {args.duration:g} s each{', signed' if args.signed else ''}; run dir {out}",
           flush=True)
     results = {}
     for name in names:
         r = fly(name, args.duration, out, seed=args.seed,
-                signing_key=os.urandom(32) if args.signed else None)
+                signing_key=os.urandom(32) if args.signed else None, autopilot=args.autopilot)
         if not args.no_in_process:
             r["in_process"] = in_process(name, args.duration)
         results[name] = r
@@ -365,7 +414,8 @@ def main(argv=None) -> int:
     print()
     for name, r in results.items():
         print(f"  {name} tlog: {r['tlog']}")
-    doc = {"duration_s": args.duration, "seed": args.seed, "signed": args.signed, "run_dir": str(out),
+    doc = {"duration_s": args.duration, "seed": args.seed, "signed": args.signed,
+           "autopilot": args.autopilot, "run_dir": str(out),
            "controllers": results}
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2))

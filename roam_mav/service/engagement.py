@@ -31,7 +31,11 @@ The rules it keeps:
    (the pilot switching to the mode, or ``auto_engage`` after ``reengage_holdoff_s``); the
    mission then continues where it stopped, at its anchor (``engage.after_outage =
    "continue"``), or starts again where the vehicle is (``"restart"``); a STATUSTEXT says which.
-4. A reboot needs consistent evidence (:class:`roam_mav.service.state.StateInput`), and so does
+4. While :attr:`Engagement.blocked` names a reason (ArduPilot: GUID_OPTIONS not yet known, or
+   without bit 3, so that thrust would be read as a climb rate), nothing is streamed and
+   nothing engages: not by ``auto_engage``, not on the pilot's switch; a block that comes while
+   engaged stops the stream at once (and asks for the hold with ``on_stale = "hold"``).
+5. A reboot needs consistent evidence (:class:`roam_mav.service.state.StateInput`), and so does
    the loss of the autopilot: it is alive while anything it sends arrives, not only its 1 Hz
    heartbeat.
 """
@@ -101,6 +105,7 @@ class Engagement:
         self.flown_mission = False    # a mission was engaged since the vehicle armed
         self.engage_kind = None       # "start", "continue" or "restart" of the last engage
         self.outage_since = None      # wall time the last outage (stale) began
+        self.blocked: str | None = None  # why the service must not fly now (rule 4)
 
     # -- helpers -----------------------------------------------------------------------------
     def _set(self, phase: Phase, why: str, now: float, severity: int = SEV_INFO) -> None:
@@ -215,10 +220,19 @@ class Engagement:
             self.last_mode_request = now
             self.requests.append("set_mode")
 
+    def block(self, now: float, why: str | None) -> None:
+        """Rule 4: ``why`` the service must not fly (None: it may again)."""
+        self.blocked = why
+        if why is None or self.phase not in (Phase.PRIMING, Phase.ENGAGED):
+            return
+        if self.phase == Phase.ENGAGED and self.cfg.on_stale == "hold" and self.in_mode:
+            self.requests.append("hold")
+        self._set(Phase.IDLE, f"not flying: {why}", now, SEV_CRITICAL)
+
     def _maybe_prime(self, now: float) -> None:
         c = self.cfg
-        if (self.ap_alive(now) and self.ap_hb_seen and self.fresh(now) and not self.in_mode
-                and (self.armed or (c.auto_engage and c.arm))):
+        if (self.blocked is None and self.ap_alive(now) and self.ap_hb_seen and self.fresh(now)
+                and not self.in_mode and (self.armed or (c.auto_engage and c.arm))):
             self.pilot_edge = False
             self._set(Phase.PRIMING, "streaming, waiting for the mode" +
                       (" (auto)" if c.auto_engage and not self.auto_suppressed else ""), now)

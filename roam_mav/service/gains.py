@@ -15,12 +15,22 @@ The rate loop's P, I and D are in the autopilot's own units (PX4: normalized tor
 its airframe's torque authority unknown here) and the hover thrust is the thrust map's, not the
 MPC's; they are read, logged and reported, the hover thrust compared with the thrust map's
 (``setpoint.thrust_model``), and never taken into the model.
+
+The same reading carries what the service needs to know before it flies (the face's table,
+:data:`roam_mav.modes.FACES`): on ArduPilot, GUID_OPTIONS, without whose bit 3 (8) the thrust
+of SET_ATTITUDE_TARGET is read as a climb rate (:meth:`AutopilotGains.thrust_block`: the
+service does not engage until it is known and set; it follows later PARAM_VALUEs of it, e.g. a
+ground station's change), and MOT_THST_HOVER, the hover thrust its thrust map starts from when
+the config fixes none (:meth:`AutopilotGains.hover_start`). These are asked for even with
+``autopilot.read_gains = false``.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+
+from ..modes import FACES
 
 # name -> what it is: ("attitude_p", axis), ("hover", None) or ("rate", label)
 PARAMS: dict[str, dict[str, tuple[str, object]]] = {
@@ -40,6 +50,14 @@ PARAMS: dict[str, dict[str, tuple[str, object]]] = {
 }
 AXES = ("roll", "pitch", "yaw")
 PLAUSIBLE_ATTITUDE_P = (0.1, 50.0)  # rate setpoint per rad: outside, not a gain we fly with
+PLAUSIBLE_HOVER = (0.05, 0.95)      # normalized hover thrust: outside, not one we start from
+
+
+def required(kind: str) -> list[str]:
+    """The parameters the service reads before it flies on this autopilot (read_gains or not)."""
+    face = FACES[kind]
+    return ([face.thrust_param] if face.thrust_param else []) + (
+        [face.hover_param] if face.hover_from_param else [])
 
 
 @dataclass
@@ -55,19 +73,23 @@ class AutopilotGains:
     t_request: float | None = None
     final: bool = False
     rejected: list[str] = field(default_factory=list)
+    read_gains: bool = True  # False: only the required parameters (:func:`required`)
 
     def __post_init__(self):
         if self.kind not in PARAMS:
             raise ValueError(f"autopilot kind must be px4 or ardupilot, got {self.kind!r}")
-        self.names = list(PARAMS[self.kind])
+        self.face = FACES[self.kind]
+        gains = list(PARAMS[self.kind]) if self.read_gains else []
+        self.names = gains + [n for n in required(self.kind) if n not in gains]
 
     def requested(self, now: float) -> None:
         self.t_request = now
 
     def on_param_value(self, name: str, value: float) -> bool:
-        """A PARAM_VALUE: True when it is one of ours and taken (a non-finite value is not)."""
+        """A PARAM_VALUE: True when it is one of ours and taken (a non-finite value is not).
+        The thrust option is followed after the figures are final too."""
         name = name.rstrip("\x00")
-        if name not in PARAMS[self.kind] or self.final:
+        if name not in self.names or (self.final and name != self.face.thrust_param):
             return False
         if not math.isfinite(value):
             self.rejected.append(f"{name} = {value}")
@@ -75,6 +97,31 @@ class AutopilotGains:
         # a float32 on the wire: its shortest decimal (1.8, not 1.7999999523)
         self.values[name] = float(f"{float(value):.7g}")
         return True
+
+    def thrust_block(self) -> str | None:
+        """Why the service must not fly on this autopilot's reading of thrust (None: it may):
+        the thrust option not known yet, not answered, or without its bit."""
+        f = self.face
+        if f.thrust_param is None:
+            return None
+        v = self.values.get(f.thrust_param)
+        if v is None:
+            return (f"{f.thrust_param} not answered: thrust may be read as a climb rate"
+                    if self.final else f"waiting for {f.thrust_param}")
+        if not self.final:
+            return "waiting for the autopilot's parameters"
+        if not f.thrust_is_thrust(v):
+            return (f"{f.thrust_param} {int(v)} lacks bit {f.thrust_bit.bit_length() - 1} "
+                    f"({f.thrust_bit}): thrust would be a climb rate")
+        return None
+
+    def hover_start(self) -> float | None:
+        """The autopilot's hover thrust to start the thrust map from (None: none to take)."""
+        if not self.face.hover_from_param:
+            return None
+        v = self.values.get(self.face.hover_param)
+        lo, hi = PLAUSIBLE_HOVER
+        return v if v is not None and lo <= v <= hi else None
 
     def missing(self) -> list[str]:
         return [n for n in self.names if n not in self.values]

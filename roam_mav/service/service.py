@@ -40,6 +40,7 @@ from .config import ServiceConfig
 from .delay import DelayEstimator
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
 from .gains import AutopilotGains
+from .gains import required as gains_required
 from .hover import HoverThrustEstimator
 from .internals import Internals
 from .link import Link, load_signing_key, mavlink
@@ -142,7 +143,7 @@ class Service:
         self.ctrl = Controller(cfg, self.which, self.mission,
                                max_gap_s=scfg.state.stale_periods * self.ts)
         # the controller's output -> the autopilot's setpoint (bridge.py, without sockets)
-        self.bridge = SetpointBridge(cfg, scfg.setpoint, self.ctrl, src)
+        self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(scfg.setpoint), self.ctrl, src)
         self.attitude_input = self.bridge.attitude_input
         # the online hover-thrust estimate in the bridge's thrust map (hover.py), if enabled
         hc, spc = scfg.hover_thrust, scfg.setpoint
@@ -197,9 +198,13 @@ class Service:
         self.internals = Internals(self.ts)  # the step's telemetry (internals.py)
         # the autopilot's own gains against the model (gains.py): asked for at its first
         # HEARTBEAT; mpc.attitude_loop.from_autopilot takes its attitude P before engaging
-        self.gains = (AutopilotGains(scfg.autopilot.kind, tuple(cfg.mpc.attitude_loop.attitude_p),
-                                     self.bridge.hover_norm, scfg.autopilot.gain_tolerance)
-                      if scfg.autopilot.read_gains else None)
+        # and (ArduPilot) what it must know before it flies: GUID_OPTIONS, MOT_THST_HOVER
+        kind = scfg.autopilot.kind
+        self.gains = (AutopilotGains(kind, tuple(cfg.mpc.attitude_loop.attitude_p),
+                                     self.bridge.hover_norm, scfg.autopilot.gain_tolerance,
+                                     read_gains=scfg.autopilot.read_gains)
+                      if scfg.autopilot.read_gains or gains_required(kind) else None)
+        self.eng.blocked = None if self.gains is None else self.gains.thrust_block()
         self.gains_pending = None  # attitude P to take once control is not running
         self.bridge.reset()
         self.last_latency_us = 0.0
@@ -393,6 +398,8 @@ class Service:
         elif mt == "PARAM_VALUE" and self.gains is not None:
             if not self.gains.on_param_value(m.param_id, m.param_value):
                 self.counters["other_msgs"] += 1
+            elif self.gains.final:
+                self.thrust_check(t_rx)
         else:
             self.counters["other_msgs"] += 1
 
@@ -456,6 +463,8 @@ class Service:
             return
         g.final = True
         log.info("%s", g.report())
+        self.take_hover(g.hover_start())
+        self.thrust_check(now)
         for name, v, ref, what in g.differences():
             self.counters["gain_differences"] += 1
             log.warning("autopilot %s = %.4g, %s = %.4g: more than %.0f %% apart", name, v, what,
@@ -477,6 +486,35 @@ class Service:
                 self.gains_pending = p
         self.take_gains()
 
+    def thrust_check(self, now: float) -> None:
+        """Fly only while the autopilot reads our thrust as thrust (gains.thrust_block): a
+        change is logged and said in a STATUSTEXT; a block while engaged stops the stream."""
+        why = self.gains.thrust_block()
+        if why == self.eng.blocked:
+            return
+        if why:
+            log.error("not engaging: %s", why)
+            self.statustext(f"roam-mav: not engaging: {why}", mavlink.MAV_SEVERITY_CRITICAL)
+        else:
+            log.info("%s: thrust is read as thrust", self.ap.face.thrust_param)
+        self.eng.block(now, why)
+        self.announce()
+
+    def take_hover(self, h: float | None) -> None:
+        """The autopilot's hover thrust (ArduPilot MOT_THST_HOVER) as the thrust map's start,
+        unless the config fixes one (setpoint.thrust_model = "hover", hover_thrust.initial)."""
+        sc = self.scfg
+        if h is None or sc.setpoint.thrust_model == "hover" or sc.hover_thrust.initial > 0:
+            return
+        log.info("hover thrust %.4f from %s (the thrust map's was %.4f)", h,
+                 self.ap.face.hover_param, self.bridge.hover_norm)
+        self.bridge.builder.thrust.hover_norm_configured = h
+        self.bridge.set_hover_norm(h)
+        if self.hover is not None:
+            spc = sc.setpoint
+            self.hover = HoverThrustEstimator(sc.hover_thrust, h, self.cfg.vehicle.gravity_m_s2,
+                                              (spc.thrust_min, spc.thrust_max))
+
     def take_gains(self) -> None:
         """The autopilot's attitude P into the controller (a new one: its QPs depend on it),
         while no control runs; else kept for when it stops."""
@@ -490,7 +528,8 @@ class Service:
         self.ctrl = Controller(cfg, self.which, self.mission,
                                max_gap_s=self.scfg.state.stale_periods * self.ts)
         hover = self.bridge.hover_norm
-        self.bridge = SetpointBridge(cfg, self.scfg.setpoint, self.ctrl, self.scfg.source or None)
+        self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(self.scfg.setpoint), self.ctrl,
+                                     self.scfg.source or None)
         self.bridge.set_hover_norm(hover)
         self.bridge.reset()
         self._settle()
