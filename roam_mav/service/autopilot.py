@@ -45,6 +45,15 @@ class Autopilot:
         self.engage_mode = self.engage.main
         self.engage_mode_name = self.engage.name
 
+    def engage_config(self, ec):
+        """The engage config as flown on this autopilot: one that grants the engage mode
+        without a setpoint stream before (ArduPilot) is asked for it without priming
+        (``prime_s`` 0; the altitude and speed conditions still hold)."""
+        if not self.face.stream_before_switch and ec.prime_s > 0:
+            import dataclasses
+            return dataclasses.replace(ec, prime_s=0.0)
+        return ec
+
     def setpoint_config(self, spc):
         """The setpoint config as flown on this autopilot: to one that adds body rates beside
         an attitude to its attitude P's rate setpoint (ArduPilot), the attitude goes without

@@ -162,7 +162,8 @@ class Service:
         self._warm = None  # the QP warm-up generator, created once the state input exists
         self.state = StateInput(scfg.state, self.ts)
         self.stale_s = scfg.state.stale_periods * self.ts
-        self.eng = Engagement(scfg.engage, self.stale_s, scfg.link.heartbeat_timeout_s)
+        self.eng = Engagement(self.ap.engage_config(scfg.engage), self.stale_s,
+                              scfg.link.heartbeat_timeout_s)
         self._settle()
         self._warm = self._warm_up()
         if not self.attitude_input:
