@@ -346,6 +346,25 @@ def _cut_at_foreign_echo(engaged, t_pos_us, sp_t, sp_thrust, echo_t, echo_thrust
     return engaged, cuts
 
 
+def _drop_stretches_without_setpoints(engaged, t_pos_us, sp_t):
+    """Engaged by the autopilot's mode alone: a stretch in which we sent no setpoint at all was
+    not flown by us (ArduPilot's GUIDED, which takes attitude targets, also flies its own
+    takeoff). Returns (engaged, number of stretches dropped)."""
+    engaged = engaged.copy()
+    if not len(engaged):
+        return engaged, 0
+    sp_t = np.sort(sp_t)
+    edges = np.diff(np.concatenate(([0], engaged.astype(np.int8), [0])))
+    starts, ends = np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]
+    dropped = 0
+    for a, b in zip(starts, ends, strict=True):
+        lo, hi = np.searchsorted(sp_t, [t_pos_us[a], t_pos_us[b - 1]], side="left")
+        if hi <= lo:
+            engaged[a:b] = False
+            dropped += 1
+    return engaged, dropped
+
+
 def _is_engaged_mode(custom_mode: int, autopilot: int, vtype: int) -> bool:
     kind = modes.kind_of(autopilot)
     if kind == modes.ARDUPILOT and int(vtype) not in modes.ARDUCOPTER_TYPES:
@@ -614,6 +633,11 @@ def engagement_section(s: Streams, veh: VehicleSection, traj: TrajectorySection)
         engaged_source = "all samples (no RM_FS and no autopilot heartbeat in the log)"
     if len(fs) or len(ap_hb):
         sp82 = s.setpoints[s.setpoints[:, 2] == 82] if len(s.setpoints) else s.setpoints
+        if not len(fs):
+            engaged, dropped = _drop_stretches_without_setpoints(engaged, t_pos_us, sp82[:, 0])
+            if dropped:
+                notes.append(f"{dropped} stretch(es) in an engaged mode without a setpoint of "
+                             "ours left out (the autopilot flew itself, e.g. a GUIDED takeoff)")
         engaged, cuts = _cut_at_foreign_echo(engaged, t_pos_us, sp82[:, 0], sp82[:, 3],
                                              s.echo[:, 0], s.echo[:, 3])
         for lead_s in cuts:

@@ -182,7 +182,9 @@ class Flight:
         base = config_path(self.service_config).resolve()
         cfg.write_text(f"base = {json.dumps(str(base))}\n\n[autopilot]\nkind = \"ardupilot\"\n")
         self.service_config = str(cfg)
-        self.extra_sitl += ["--autopilot", "ardupilot", "--set", "autopilot.guid_options=8"]
+        # first: the caller's own --set (e.g. GUID_OPTIONS 0) comes after and wins
+        self.extra_sitl = ["--autopilot", "ardupilot", "--set", "autopilot.guid_options=8",
+                           *self.extra_sitl]
 
     def __enter__(self):
         return self
@@ -243,7 +245,7 @@ class Flight:
         if apm:
             # GUIDED counts as engaged (it takes attitude targets): the service waits until the
             # takeoff is over and the pilot's hold, LOITER, is on
-            gcs.wait(lambda: gcs.pos is not None and gcs.pos[2] <= -(height_m - 0.2), 60,
+            gcs.wait(lambda: gcs.pos is not None and gcs.pos[2] <= -(height_m - 0.1), 60,
                      "the takeoff")
             self.set_mode("LOITER")
 
