@@ -154,7 +154,7 @@ def test_stream_loss_guid_timeout_levels_and_holds_the_altitude(tmp_path):
         gcs.command(mavutil.mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
                     mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e5)
         f.stop_service(signal.SIGKILL)
-        t_kill, z_kill = gcs.sim_t, gcs.pos[2]
+        t_kill = gcs.sim_t
         seen = []
         gcs.handlers["ATTITUDE"] = lambda m: seen.append(
             (m.time_boot_ms / 1000.0 - t_kill, m.roll, m.pitch, gcs.pos[2]))

@@ -347,11 +347,12 @@ def _cut_at_foreign_echo(engaged, t_pos_us, sp_t, sp_thrust, echo_t, echo_thrust
 
 
 def _drop_stretches_without_setpoints(engaged, t_pos_us, sp_t):
-    """Engaged by the autopilot's mode alone: a stretch in which we sent no setpoint at all was
-    not flown by us (ArduPilot's GUIDED, which takes attitude targets, also flies its own
-    takeoff). Returns (engaged, number of stretches dropped)."""
+    """Engaged by the autopilot's mode alone, in a log with our setpoints: a stretch in which we
+    sent none was not flown by us (ArduPilot's GUIDED, which takes attitude targets, also flies
+    its own takeoff). A log without any setpoint (the link they went on not recorded) is left
+    as it is. Returns (engaged, number of stretches dropped)."""
     engaged = engaged.copy()
-    if not len(engaged):
+    if not len(engaged) or not len(sp_t):
         return engaged, 0
     sp_t = np.sort(sp_t)
     edges = np.diff(np.concatenate(([0], engaged.astype(np.int8), [0])))
