@@ -171,3 +171,25 @@ def test_stream_loss_guid_timeout_levels_and_holds_the_altitude(tmp_path):
     assert max(abs(z - z_timeout) for *_, z in late) < 0.5               # it stops
     held = [z for t, *_, z in seen if t > 4.5]
     assert max(held) - min(held) < 0.3                                    # and holds
+
+
+def test_state_loss_asks_for_brake_then_reengages_guided_nogps(tmp_path):
+    """The service's own stale failsafe on ArduPilot: the stream stops, BRAKE is asked for
+    (engage.on_stale = "hold"), and once the state is back it engages GUIDED_NOGPS again by
+    itself (auto_engage, after reengage_holdoff_s), no priming needed."""
+    extra = ["--set", "faults.telemetry_dropout_start_s=[9.0]",
+             "--set", "faults.telemetry_dropout_duration_s=[2.0]"]
+    with Flight("roam", tmp_path / "dropout", autopilot="ardupilot", extra_sitl=extra) as f:
+        f.start()
+        f.takeoff()
+        assert f.wait_engaged() < 9.0
+        gcs = f.gcs
+        gcs.wait(lambda: gcs.sim_t > 9.0 and gcs.mode() is not None and gcs.mode().name == "BRAKE",
+                 60, "BRAKE after the service stopped streaming")
+        gcs.wait(lambda: gcs.sim_t > 11.0 and gcs.offboard(), 60, "the re-engagement")
+        f.fly(1.0)
+        assert f.stop_service() == 0
+        log = f.svc.output()
+    assert "engaged -> stale_state: state stale" in log
+    assert "command set mode hold (failsafe): accepted" in log
+    assert log.count("-> engaged") == 2 and "mission continues" in log

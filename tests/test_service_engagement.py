@@ -176,3 +176,23 @@ def test_an_accepted_mode_request_engages_before_the_heartbeat():
     assert "set_mode" in e.requests
     e.on_mode_granted(c.now)
     assert c.states(1) == [CONTROL] and e.phase == Phase.ENGAGED
+
+
+def test_a_block_keeps_it_silent_and_stops_an_engaged_stream_at_once():
+    """Rule 4 (ArduPilot: GUID_OPTIONS without bit 3): no priming, no engage on the pilot's
+    switch; a block while engaged stops the stream and asks for the hold."""
+    e = make(auto_engage=True)
+    e.blocked = "GUID_OPTIONS 0 lacks bit 3 (8): thrust would be a climb rate"
+    c = Clock(e)
+    c.hb()
+    assert c.states(20) == [NOTHING] * 20 and e.phase == Phase.IDLE and not e.requests
+    c.hb(in_mode=True, mode="GUIDED_NOGPS")               # the pilot switches: still nothing
+    assert c.states(5) == [NOTHING] * 5 and e.phase == Phase.IDLE
+    e, c = engaged()
+    e.block(c.now, "GUID_OPTIONS not answered")
+    assert e.phase == Phase.IDLE and e.requests == ["hold"]
+    assert "GUID_OPTIONS not answered" in e.transitions[-1].why
+    assert c.states(3) == [NOTHING] * 3
+    e.block(c.now, None)                                  # lifted: primes again once out of the mode
+    c.hb(in_mode=False, mode="BRAKE")
+    assert c.states(1) == [NEUTRAL] and e.phase == Phase.PRIMING

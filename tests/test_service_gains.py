@@ -137,3 +137,30 @@ def test_a_model_that_matches_is_not_reported(tmp_path):
     out, texts, params, _ = _fly(tmp_path, 'base = "attitude"\n', [], 4.0)
     assert "autopilot gains: MC_ROLL_P 6.5" in out and "apart" not in out
     assert not any("vs model" in t for t in texts), texts
+
+
+def test_ardupilot_needs_guid_options_bit_3_and_follows_its_changes():
+    g = gains("ardupilot")
+    assert "GUID_OPTIONS" in g.names and "MOT_THST_HOVER" in g.names
+    only = AutopilotGains("ardupilot", (6.5, 6.5, 2.8), 0.5, 0.2, read_gains=False)
+    assert only.names == ["GUID_OPTIONS", "MOT_THST_HOVER"]              # read_gains false
+    assert AutopilotGains("px4", (6.5, 6.5, 2.8), 0.5, 0.2, read_gains=False).names == []
+    assert gains("px4").thrust_block() is None and gains("px4").hover_start() is None
+    g.requested(0.0)
+    assert g.thrust_block() == "waiting for GUID_OPTIONS"
+    g.on_param_value("GUID_OPTIONS", 0.0)
+    assert g.thrust_block() == "waiting for the autopilot's parameters"   # not final yet
+    g.final = True
+    assert g.thrust_block() == "GUID_OPTIONS 0 lacks bit 3 (8): thrust would be a climb rate"
+    assert g.on_param_value("GUID_OPTIONS", 12.0)                        # followed after final
+    assert g.thrust_block() is None
+    assert not g.on_param_value("ATC_ANG_RLL_P", 3.0)                    # the gains are not
+    g2 = gains("ardupilot")
+    g2.requested(0.0)
+    assert g2.due(5.0, 5.0)
+    g2.final = True
+    assert "not answered" in g2.thrust_block()                          # timed out: refused
+    for v, want in ((0.42, 0.42), (0.01, None), (math.nan, None)):
+        g3 = gains("ardupilot")
+        g3.on_param_value("MOT_THST_HOVER", v)
+        assert g3.hover_start() == want
