@@ -193,3 +193,22 @@ def test_state_loss_asks_for_brake_then_reengages_guided_nogps(tmp_path):
     assert "engaged -> stale_state: state stale" in log
     assert "command set mode hold (failsafe): accepted" in log
     assert log.count("-> engaged") == 2 and "mission continues" in log
+
+
+def test_mot_thst_hover_starts_the_thrust_map_unless_the_config_fixes_one(tmp_path):
+    """A vehicle 20 % heavier than the service's model: ArduPilot's MOT_THST_HOVER (0.60) is
+    the thrust map's hover, and the baseline (no disturbance estimate to absorb a wrong map)
+    flies the path closer than with the hover thrust the config fixes (0.50): 0.037 against
+    0.043 m on 2026-12-16."""
+    heavy = ["--set", "vehicle.mass_kg=0.78"]
+    fixed = tmp_path / "fixed.toml"
+    fixed.write_text('base = "service_demo"\n\n[setpoint]\nthrust_model = "hover"\n'
+                     'hover_throttle = 0.5001\n')
+    taken = fly("baseline", 8.0, tmp_path / "taken", quiet=True, autopilot="ardupilot",
+                extra_sitl=heavy)
+    kept = fly("baseline", 8.0, tmp_path / "kept", quiet=True, autopilot="ardupilot",
+               extra_sitl=heavy, service_config=str(fixed))
+    log_taken = Path(taken["service_log"]).read_text()
+    assert "hover thrust 0.6001 from MOT_THST_HOVER (the thrust map's was 0.5001)" in log_taken
+    assert "from MOT_THST_HOVER" not in Path(kept["service_log"]).read_text()
+    assert taken["npe_avg_m"] < 0.9 * kept["npe_avg_m"], (taken["npe_avg_m"], kept["npe_avg_m"])

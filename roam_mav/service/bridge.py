@@ -80,6 +80,10 @@ class SetpointBridge:
         """The thrust map's hover thrust (the online estimate); a bad value: the configured."""
         self.builder.thrust.set_hover_norm(h)
 
+    def rebase_hover(self, h: float) -> None:
+        """The thrust map's configured hover thrust is ``h`` (setpoint.ThrustModel.rebase)."""
+        self.builder.thrust.rebase(h)
+
     def neutral(self, yaw_enu: float) -> Setpoint:
         return self.builder.neutral(yaw_enu)
 

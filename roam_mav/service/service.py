@@ -509,8 +509,7 @@ class Service:
             return
         log.info("hover thrust %.4f from %s (the thrust map's was %.4f)", h,
                  self.ap.face.hover_param, self.bridge.hover_norm)
-        self.bridge.builder.thrust.hover_norm_configured = h
-        self.bridge.set_hover_norm(h)
+        self.bridge.rebase_hover(h)
         if self.hover is not None:
             spc = sc.setpoint
             self.hover = HoverThrustEstimator(sc.hover_thrust, h, self.cfg.vehicle.gravity_m_s2,
@@ -528,9 +527,10 @@ class Service:
         self.cfg = cfg
         self.ctrl = Controller(cfg, self.which, self.mission,
                                max_gap_s=self.scfg.state.stale_periods * self.ts)
-        hover = self.bridge.hover_norm
+        hover, base = self.bridge.hover_norm, self.bridge.builder.thrust.hover_norm_configured
         self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(self.scfg.setpoint), self.ctrl,
                                      self.scfg.source or None)
+        self.bridge.rebase_hover(base)  # the configured or the autopilot's (take_hover)
         self.bridge.set_hover_norm(hover)
         self.bridge.reset()
         self._settle()

@@ -69,6 +69,15 @@ class ThrustModel:
         self.hover_norm = h
         self.scale = h / self.hover_thrust_n
 
+    def rebase(self, h: float) -> None:
+        """The configured hover thrust is ``h`` from now on (the autopilot's own, ArduPilot
+        MOT_THST_HOVER: the fallback of :meth:`set_hover_norm` too); a value outside 0..1 or
+        not finite is refused (ValueError)."""
+        if not (math.isfinite(h) and 0.0 < h <= 1.0):
+            raise ValueError(f"hover thrust {h} is not a normalized thrust in (0, 1]")
+        self.hover_norm_configured = h
+        self.set_hover_norm(h)
+
     def normalized(self, thrust_n: float) -> float:
         return thrust_n * self.scale
 
