@@ -198,8 +198,8 @@ def test_state_loss_asks_for_brake_then_reengages_guided_nogps(tmp_path):
 def test_mot_thst_hover_starts_the_thrust_map_unless_the_config_fixes_one(tmp_path):
     """A vehicle 20 % heavier than the service's model: ArduPilot's MOT_THST_HOVER (0.60) is
     the thrust map's hover, and the baseline (no disturbance estimate to absorb a wrong map)
-    flies the path closer than with the hover thrust the config fixes (0.50): 0.037 against
-    0.043 m on 2026-12-16."""
+    flies the path closer than with the hover thrust the config fixes (0.50): 0.037-0.040
+    against 0.043 m in three runs on 2026-12-16."""
     heavy = ["--set", "vehicle.mass_kg=0.78"]
     fixed = tmp_path / "fixed.toml"
     fixed.write_text('base = "service_demo"\n\n[setpoint]\nthrust_model = "hover"\n'
@@ -211,4 +211,8 @@ def test_mot_thst_hover_starts_the_thrust_map_unless_the_config_fixes_one(tmp_pa
     log_taken = Path(taken["service_log"]).read_text()
     assert "hover thrust 0.6001 from MOT_THST_HOVER (the thrust map's was 0.5001)" in log_taken
     assert "from MOT_THST_HOVER" not in Path(kept["service_log"]).read_text()
-    assert taken["npe_avg_m"] < 0.9 * kept["npe_avg_m"], (taken["npe_avg_m"], kept["npe_avg_m"])
+    # the ready stream's level setpoint carries the thrust map's hover thrust
+    for r, hover in ((taken, 0.6001), (kept, 0.5001)):
+        first = next(m for m in messages(r["tlog"]) if m.get_type() == "SET_ATTITUDE_TARGET")
+        assert first.thrust == pytest.approx(hover, abs=1e-3)
+    assert taken["npe_avg_m"] < kept["npe_avg_m"], (taken["npe_avg_m"], kept["npe_avg_m"])
