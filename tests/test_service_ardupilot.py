@@ -106,10 +106,14 @@ def test_no_engage_without_guid_options_bit_3_then_it_flies_once_set(tmp_path):
         gcs.mav.param_set_send(1, 1, b"GUID_OPTIONS", 8.0, mavutil.mavlink.MAV_PARAM_TYPE_INT32)
         f.wait_engaged(60)
         f.fly(1.0)
+        # cleared in flight: the stream stops at once and the service asks for BRAKE
+        gcs.mav.param_set_send(1, 1, b"GUID_OPTIONS", 0.0, mavutil.mavlink.MAV_PARAM_TYPE_INT32)
+        gcs.wait(lambda: gcs.mode().name == "BRAKE", 30, "BRAKE after GUID_OPTIONS was cleared")
         assert f.stop_service() == 0
         log = f.svc.output()
         tlog = f.tlog()
     assert "GUID_OPTIONS: thrust is read as thrust" in log
+    assert "engaged -> idle: not flying: GUID_OPTIONS 0 lacks bit 3" in log
     texts = [m.text for m in messages(tlog) if m.get_type() == "STATUSTEXT"
              and m.get_srcComponent() == 191]
     assert any("not engaging: GUID_OPTIONS 0" in t for t in texts), texts
