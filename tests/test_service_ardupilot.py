@@ -220,3 +220,19 @@ def test_mot_thst_hover_starts_the_thrust_map_unless_the_config_fixes_one(tmp_pa
         first = next(m for m in messages(r["tlog"]) if m.get_type() == "SET_ATTITUDE_TARGET")
         assert first.thrust == pytest.approx(hover, abs=1e-3)
     assert taken["npe_avg_m"] < kept["npe_avg_m"], (taken["npe_avg_m"], kept["npe_avg_m"])
+
+
+def test_a_px4_heartbeat_under_autopilot_kind_ardupilot_is_never_engaged(tmp_path):
+    """The mode numbers mean other modes: the service says so and never streams."""
+    cfg = tmp_path / "apm.toml"
+    cfg.write_text('base = "service_demo"\n\n[autopilot]\nkind = "ardupilot"\n')
+    with Flight("roam", tmp_path / "kind", service_config=str(cfg), extra_sitl=FAST) as f:
+        f.start()
+        f.takeoff()                                   # PX4: arm, takeoff, HOLD
+        gcs = f.gcs
+        t0 = gcs.sim_t
+        gcs.wait(lambda: gcs.sim_t > t0 + 5.0, 60, "5 s in HOLD")
+        assert not gcs.offboard()
+        log = f.svc.output()
+    assert "not engaging: autopilot.kind is ardupilot, the autopilot says px4" in log
+    assert "-> priming" not in log and "set mode" not in log

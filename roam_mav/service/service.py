@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .. import modes
 from .. import telemetry as tm
 from ..config import RoamConfig
 from ..configio import ConfigError
@@ -205,6 +206,7 @@ class Service:
                                      self.bridge.hover_norm, scfg.autopilot.gain_tolerance,
                                      read_gains=scfg.autopilot.read_gains)
                       if scfg.autopilot.read_gains or gains_required(kind) else None)
+        self.kind_block = None  # the autopilot's HEARTBEAT names another kind than ours
         self.eng.blocked = None if self.gains is None else self.gains.thrust_block()
         self.gains_pending = None  # attitude P to take once control is not running
         self.bridge.reset()
@@ -417,6 +419,10 @@ class Service:
                      m.autopilot, mode, "armed" if armed else "disarmed")
             self.request_streams()
             self.request_gains(now)
+            if modes.kind_of(m.autopilot) != self.ap.kind:  # its mode numbers mean other modes
+                self.kind_block = (f"autopilot.kind is {self.ap.kind}, the autopilot says "
+                                   f"{modes.kind_of(m.autopilot)}")
+                self.thrust_check(now)
         if armed and not self.ap_armed:
             if self.flown:  # a new flight: a new tlog
                 self._open_tlog()
@@ -488,16 +494,17 @@ class Service:
         self.take_gains()
 
     def thrust_check(self, now: float) -> None:
-        """Fly only while the autopilot reads our thrust as thrust (gains.thrust_block): a
-        change is logged and said in a STATUSTEXT; a block while engaged stops the stream."""
-        why = self.gains.thrust_block()
+        """Fly only while the autopilot is of our kind and reads our thrust as thrust
+        (gains.thrust_block): a change is logged and said in a STATUSTEXT; a block while
+        engaged stops the stream."""
+        why = self.kind_block or (None if self.gains is None else self.gains.thrust_block())
         if why == self.eng.blocked:
             return
         if why:
             log.error("not engaging: %s", why)
             self.statustext(f"roam-mav: not engaging: {why}", mavlink.MAV_SEVERITY_CRITICAL)
         else:
-            log.info("%s: thrust is read as thrust", self.ap.face.thrust_param)
+            log.info("%s: thrust is read as thrust", self.ap.face.thrust_param or "thrust")
         self.eng.block(now, why)
         self.announce()
 
