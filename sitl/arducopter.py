@@ -36,7 +36,7 @@ from roam_mav import modes
 from roam_mav.frames import quat_from_euler
 
 from .config import SitlConfig
-from .vehicle import ACCEPTED, TYPE_IGNORE_ATTITUDE, TYPE_IGNORE_THRUST, R, SetpointError, Vehicle
+from .vehicle import ACCEPTED, DENIED, TYPE_IGNORE_ATTITUDE, TYPE_IGNORE_THRUST, R, SetpointError, Vehicle
 from .vehicle import TYPE_IGNORE_PITCH_RATE as _PITCH_RATE
 from .vehicle import TYPE_IGNORE_ROLL_RATE as _ROLL_RATE
 from .vehicle import TYPE_IGNORE_YAW_RATE as _YAW_RATE
@@ -158,8 +158,9 @@ class ArduCopter(Vehicle):
         return not self.armed and self.mode in ARMABLE
 
     def command_arm(self, arm: float, force: float) -> int:
-        if arm != 1.0:
-            return super().command_arm(arm, force)  # disarming: as the PX4 face
+        if arm != 1.0:  # disarming: as the PX4 face, a refusal answered FAILED
+            res = super().command_arm(arm, force)
+            return FAILED if res == DENIED else res
         if self.armed:
             return ACCEPTED
         if self.mode not in ARMABLE:

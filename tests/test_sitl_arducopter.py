@@ -115,6 +115,7 @@ def test_identity_modes_arming_and_takeoff_as_arducopter(start):
     hb = takeoff(c)
     assert hb.base_mode & 128 and hb.base_mode & 8                        # armed, position control
     assert c.command(22, 0, 0, 0, 0, 0, 0, 2.5).result == FAILED           # already flying
+    assert c.command(400, 0).result == FAILED                              # disarm in the air
     for number in (LOITER, BRAKE, GUIDED_NOGPS, LAND):
         assert c.command(176, 1, number).result == ACCEPTED
         mode_is(c, number)
