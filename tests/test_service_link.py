@@ -42,6 +42,8 @@ class Peer:
         self.t_ms = 10_000
         self.accept_modes = accept_modes
         self.ardupilot = ardupilot
+        # the parameters it answers PARAM_REQUEST_READ for (ArduPilot: thrust as thrust)
+        self.params = {"GUID_OPTIONS": 8.0, "MOT_THST_HOVER": 0.5} if ardupilot else {}
         if ardupilot:
             self.mode = 5  # LOITER
         self.ack_result = {}
@@ -71,6 +73,9 @@ class Peer:
             if m.get_type() == "BAD_DATA":
                 continue
             self.msgs.append(m)
+            if m.get_type() == "PARAM_REQUEST_READ" and m.param_id in self.params:
+                self.mav.param_value_send(m.param_id.encode(), self.params[m.param_id], 9,
+                                          len(self.params), list(self.params).index(m.param_id))
             if m.get_type() == "COMMAND_LONG":
                 self.commands.append(m)
                 res = self.ack_result.get(m.command, ML.MAV_RESULT_ACCEPTED)
@@ -511,7 +516,7 @@ def test_tlog_has_both_directions(running, tmp_path):
 
 
 def test_ardupilot_guided_nogps(running):
-    r = running(overrides={"autopilot": {"kind": "ardupilot"},
+    r = running(overrides={"autopilot": {"kind": "ardupilot", "read_gains": False},
                            "engage": {"auto_engage": True, "prime_s": 0.2}})
     peer = Peer(r.port, ardupilot=True)
     try:
@@ -524,8 +529,9 @@ def test_ardupilot_guided_nogps(running):
         cmd = [c for c in peer.commands if c.command == ML.MAV_CMD_DO_SET_MODE][0]
         assert (cmd.param1, cmd.param2) == (1.0, 20.0)
         sp = peer.step()
-        # ArduPilot: unit quaternion, all three rates given, thrust not ignored
-        assert abs(np.linalg.norm(sp.q) - 1.0) < 1e-3 and sp.type_mask & 0x47 == 0
+        # ArduPilot: unit quaternion, all three rates ignored together (it would add them as
+        # feed-forward), thrust not ignored (GUID_OPTIONS 8: it is thrust)
+        assert abs(np.linalg.norm(sp.q) - 1.0) < 1e-3 and sp.type_mask & 0x47 == 7
         peer.mode = 2  # ALT_HOLD: the pilot took over
         peer.heartbeat()
         t0 = time.monotonic()
