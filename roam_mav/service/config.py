@@ -124,7 +124,8 @@ class SetpointConfig:
     lead_steps: int = field(1, doc="the setpoint's attitude and rates are the MPC's predicted "
                             "state this many control periods ahead (1: x(k+1))", min=1)
     send_rates: bool = field(True, doc="send the predicted body rates too (type_mask 0); false "
-                             "sets the ignore-rate bits 1|2|4")
+                             "sets the ignore-rate bits 1|2|4, as always to ArduPilot (it adds "
+                             "them as feed-forward, which the model does not have)")
     thrust_model: str = field("linear", doc="normalized thrust from newtons: linear = T / "
                               "thrust_max_n (PX4 SITL, ArduPilot with MOT_THST_EXPO linearised); "
                               "hover = hover_throttle * T / (m g)", choices=("linear", "hover"))
@@ -154,7 +155,7 @@ class EngageConfig:
                               "ourselves; false: wait for the pilot to switch")
     arm: bool = field(False, doc="with auto_engage: arm the vehicle if it is disarmed")
     prime_s: float = field(1.2, doc="setpoint stream (vehicle time) before asking for the mode (PX4 "
-                           "needs > 1 s)",
+                           "needs > 1 s; not waited on ArduPilot, which needs none)",
                            min=0.0)
     min_altitude_m: float = field(1.0, doc="auto_engage only above this height over the local "
                                   "origin (0: anywhere, also on the ground)", min=0.0)
