@@ -2,10 +2,11 @@
 
     for t in OLD NEW OLD NEW; do PYTHONPATH=$t python NEW/tests/step_timing.py; done
 
-(this file from the new tree, the package from each in turn, on a quiet machine). ``simulate`` on the paper's path for
-10 s per preset, every yaw bin's QP built before the clock runs (a bin built mid-flight is a
-start-up cost, not a step's), the first second left out; prints the median and p99 in
-microseconds per preset as JSON. Only APIs both trees have (Controller, simulate)."""
+(this file from the new tree, the package from each in turn, on a quiet machine).
+``simulate`` on the paper's path for 10 s per preset, every yaw bin's QP built before the
+clock runs (a bin built mid-flight is a start-up cost, not a step's), the first second left
+out; prints the median and p99 in microseconds per preset as JSON. Only APIs both trees have
+(Controller, simulate)."""
 
 import json
 import math
