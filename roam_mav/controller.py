@@ -233,11 +233,21 @@ class Controller:
         n = 0 if tp is None or self.w is None else max(1, int(round((t - tp) / self.ts)))
         if not 1 <= n <= self.max_gap_periods:
             return model.inner_settled(x, self.acting(t))
-        z = np.concatenate([self._x_last, self.w])
         Ed = model.Ea @ d if d is not None else 0.0
-        for j in range(n):
-            z = model.Aa @ z + model.Ba @ self.acting(tp + j * self.ts) + Ed
+        z = self._carry(model.Aa, model.Ba, Ed, np.concatenate([self._x_last, self.w]), tp, n)
         return z[NX:]
+
+    def _carry(self, A, B, Ed, z, t0: float, n: int, frac: float = 0.0) -> np.ndarray:
+        """``z`` carried ``n`` periods from ``t0`` by the model (A, B, the disturbance term Ed)
+        with the inputs that act then (``acting``), and the last fraction ``frac`` of a period
+        by linear interpolation, with the input then acting."""
+        ts = self.ts
+        for j in range(n):
+            z = A @ z + B @ self.acting(t0 + j * ts) + Ed
+        if frac:
+            u_old = self.input_at(t0 + (n - 1) * ts)
+            z = z + frac * (A @ z + B @ u_old + Ed - z)
+        return z
 
     @property
     def path(self) -> Path:
@@ -412,32 +422,21 @@ class Controller:
         self._obs_model = m
         self.t_prev = t
         xs = x
-        if m.inner_states:
-            # the 12 and the inner-loop states carried across the delay, as below for the 12
-            Ed = m.Ea @ d_fed if d_fed is not None else 0.0
-            z = np.concatenate([x, w])
-            for j in range(nd):
-                z = m.Aa @ z + m.Ba @ self.acting(t + j * ts) + Ed
-            if frac:
-                u_old = self.input_at(t + (nd - 1) * ts)
-                z = z + frac * (m.Aa @ z + m.Ba @ u_old + Ed - z)
+        if m.inner_states or lead:
+            # the state when this step's input takes effect: x (and the inner-loop states)
+            # carried with the inputs that act until then (already sent) and the disturbance
+            # estimate
+            if m.inner_states:
+                Ed = m.Ea @ d_fed if d_fed is not None else 0.0
+                z = self._carry(m.Aa, m.Ba, Ed, np.concatenate([x, w]), t, nd, frac)
+            else:
+                Ed = m.E @ d_fed if d_fed is not None else 0.0
+                z = self._carry(m.A, m.B, Ed, x, t, nd, frac)
             if not all_finite(z):
                 raise ValueError(f"the state predicted across the delay is not finite: {z!r}")
             xs = z[:NX]
-            Wq = prob.reference_for_inner(W, z[NX:])
-        elif lead:
-            # the state when this step's input takes effect: x propagated with the inputs
-            # that act until then (already sent) and the disturbance estimate; the last
-            # fraction of a period by linear interpolation, with the input then acting
-            Ed = m.E @ d_fed if d_fed is not None else 0.0
-            xs = x.copy()
-            for j in range(nd):
-                xs = m.A @ xs + m.B @ self.acting(t + j * ts) + Ed
-            if frac:
-                u_old = self.input_at(t + (nd - 1) * ts)
-                xs = xs + frac * (m.A @ xs + m.B @ u_old + Ed - xs)
-            if not all_finite(xs):
-                raise ValueError(f"the state predicted across the delay is not finite: {xs!r}")
+            if m.inner_states:
+                Wq = prob.reference_for_inner(W, z[NX:])
         warm, source, t_inf = self._warm(prob, xs, Wq, d_fed)
         tl = None if deadline is None else deadline - time.perf_counter() - self.RESERVE_S
         sol = self.mpc.solve(prob, xs, Wq, d_fed, self.u_prev, warm, self.plan,

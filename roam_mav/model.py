@@ -192,11 +192,9 @@ def attitude_loop_torques(x: np.ndarray, u: np.ndarray, p: Params, loop) -> np.n
     """The torques (3,) of the modelled autopilot attitude loop (``loop``: an
     AttitudeLoopConfig) for the input u = [T, phi_sp, theta_sp, r_sp]: J (rate_sp - omega) /
     rate_tau_s, rate_sp = (attitude_p (phi_sp - phi), attitude_p (theta_sp - theta), r_sp)."""
-    kr, kp, _ = loop.attitude_p
+    e = attitude_loop_rate_error(x, u, loop)
     tr, tp, ty = loop.rate_tau_s
-    return np.array([p.Ixx * (kr * (u[1] - x[9]) - x[6]) / tr,
-                     p.Iyy * (kp * (u[2] - x[10]) - x[7]) / tp,
-                     p.Izz * (u[3] - x[8]) / ty])
+    return np.array([p.Ixx * e[0] / tr, p.Iyy * e[1] / tp, p.Izz * e[2] / ty])
 
 
 def attitude_loop_rate_error(x: np.ndarray, u: np.ndarray, loop) -> np.ndarray:
