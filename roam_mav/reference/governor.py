@@ -68,6 +68,16 @@ def _norm3(x, y, z):
 
 
 @_jit
+def _limit3(x, y, z, lim):
+    """(x, y, z) scaled down onto the ball of radius ``lim`` when outside it."""
+    nv = _norm3(x, y, z)
+    if nv > lim:
+        f = lim / nv
+        return x * f, y * f, z * f
+    return x, y, z
+
+
+@_jit
 def govern(src, buf, k0, n, lim, dt):
     """Fill rows k0 + 1 .. k0 + n of ``buf`` (NCOL columns) from row k0 and the source
     ``src`` (n + 1, 10: p, v, a, yaw at the times of rows k0 ... k0 + n); also writes the jerk
@@ -93,12 +103,7 @@ def govern(src, buf, k0, n, lim, dt):
             vcx += g * ex
             vcy += g * ey
             vcz += g * ez
-        nv = _norm3(vcx, vcy, vcz)
-        if nv > vmax:
-            f = vmax / nv
-            vcx *= f
-            vcy *= f
-            vcz *= f
+        vcx, vcy, vcz = _limit3(vcx, vcy, vcz, vmax)
         # acceleration command
         ex, ey, ez = vcx - r[3], vcy - r[4], vcz - r[5]
         ne = _norm3(ex, ey, ez)
@@ -108,22 +113,12 @@ def govern(src, buf, k0, n, lim, dt):
             acx += g * ex
             acy += g * ey
             acz += g * ez
-        na = _norm3(acx, acy, acz)
-        if na > amax:
-            f = amax / na
-            acx *= f
-            acy *= f
-            acz *= f
+        acx, acy, acz = _limit3(acx, acy, acz, amax)
         # jerk
         jx = (s1[6] - s[6]) / dt + ka * (acx - r[6])
         jy = (s1[7] - s[7]) / dt + ka * (acy - r[7])
         jz = (s1[8] - s[8]) / dt + ka * (acz - r[8])
-        nj = _norm3(jx, jy, jz)
-        if nj > jmax:
-            f = jmax / nj
-            jx *= f
-            jy *= f
-            jz *= f
+        jx, jy, jz = _limit3(jx, jy, jz, jmax)
         # the new acceleration projected onto the limit's ball (the jerk feed-forward of a
         # source beyond the limits must not take it out; a projection onto a convex set that
         # holds the old acceleration moves it no further: the jerk stays within its limit)
