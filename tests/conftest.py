@@ -48,3 +48,25 @@ def running(tmp_path):
             r.stop()
         for peer in r.peers:
             peer.close()
+
+
+@pytest.fixture
+def sitl_start():
+    """``start(*args, config=..., lockstep=True) -> (client, process)``: a ``roam-sitl``
+    process and a ground-station client on it, after its first HEARTBEAT; all closed after the
+    test."""
+    from sitl.testing import Client, SitlProcess
+
+    made = []
+
+    def _start(*args, **kw):
+        c = Client()
+        p = SitlProcess(c, *args, **kw)
+        made.append((c, p))
+        c.wait(lambda: "HEARTBEAT" in c.last, 15, "the first HEARTBEAT")
+        return c, p
+
+    yield _start
+    for c, p in made:
+        p.close()
+        c.close()

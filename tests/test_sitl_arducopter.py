@@ -11,28 +11,20 @@ import pytest
 from roam_mav import modes
 from roam_mav.frames import euler_from_quat, quat_from_euler
 from sitl.params import APM_PARAMS
-from sitl.testing import Client, SitlProcess
+from sitl.testing import Client
 
 ACCEPTED, FAILED = 0, 4
-STABILIZE, GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS = 0, 4, 5, 6, 9, 17, 20
+# the custom modes, from the one mode table
+STABILIZE, GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS = (
+    modes.by_name(modes.ARDUPILOT, n).custom_mode
+    for n in ("STABILIZE", "GUIDED", "LOITER", "RTL", "LAND", "BRAKE", "GUIDED_NOGPS"))
 FAST = ("--set", "timing.lockstep_timeout_s=0.005")  # sim time runs fast without setpoints
 
 
 @pytest.fixture
-def start():
-    made = []
-
-    def _start(*args):
-        c = Client()
-        p = SitlProcess(c, "--autopilot", "ardupilot", *FAST, *args)
-        made.append((c, p))
-        c.wait(lambda: "HEARTBEAT" in c.last, 15, "the first HEARTBEAT")
-        return c, p
-
-    yield _start
-    for c, p in made:
-        p.close()
-        c.close()
+def start(sitl_start):
+    """The SITL with ArduPilot Copter's face (tests/conftest.py's sitl_start)."""
+    return lambda *args: sitl_start("--autopilot", "ardupilot", *FAST, *args)
 
 
 def t_s(c: Client) -> float:

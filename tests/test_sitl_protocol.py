@@ -22,20 +22,8 @@ ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
 
 
 @pytest.fixture
-def start():
-    made = []
-
-    def _start(*args, config="configs/sitl_calm.toml", lockstep=True):
-        c = Client()
-        p = SitlProcess(c, *args, config=config, lockstep=lockstep)
-        made.append((c, p))
-        c.wait(lambda: "HEARTBEAT" in c.last, 15, "the first HEARTBEAT")
-        return c, p
-
-    yield _start
-    for c, p in made:
-        p.close()
-        c.close()
+def start(sitl_start):
+    return sitl_start  # tests/conftest.py
 
 
 def stream(c: Client, periods: int, q=(1.0, 0.0, 0.0, 0.0), thrust=HOVER, mask=7, target=(1, 1)):
