@@ -264,12 +264,7 @@ class ArduCopter(Vehicle):
             return [0.0, 0.0, 0.0, 0.0]
         if self.angle:
             return self._angle_control(dt, landed)
-        vz = self.cfg.position_loop.land_speed_m_s if self.mode is LAND else None
-        q_sp, thr = self.pos.update(dt, p.p, p.v, self.pos_sp, self.yaw_sp, vz_sp=vz, landed=landed)
-        if landed and self.mode is LAND:
-            thr = 0.0
-        self.att_sp_q, self.att_sp_thrust, self.att_sp_t = q_sp, thr, self.t
-        return self.inner.update(dt, p.q, p.w, thr, q_sp=q_sp, landed=landed)
+        return self._position_control(dt, landed, self.mode is LAND)
 
     # ------------------------------------------------------------------ observation
     def base_mode(self) -> int:

@@ -354,11 +354,15 @@ class Vehicle:
                 return self.inner.update(dt, p.q, p.w, sp.thrust, q_sp=sp.q, landed=landed)
             self.att_sp_q = p.q
             return self.inner.update(dt, p.q, p.w, sp.thrust, rates_sp=sp.rates, landed=landed)
-        vz = None
-        if self.mode is LAND:
-            vz = self.cfg.position_loop.land_speed_m_s
+        return self._position_control(dt, landed, self.mode is LAND)
+
+    def _position_control(self, dt: float, landed: bool, landing: bool) -> list[float]:
+        """The autopilot's own position loop onto ``pos_sp`` (descending at the land speed
+        when ``landing``, the thrust cut on touchdown) through the inner loop; both faces."""
+        p = self.plant
+        vz = self.cfg.position_loop.land_speed_m_s if landing else None
         q_sp, thr = self.pos.update(dt, p.p, p.v, self.pos_sp, self.yaw_sp, vz_sp=vz, landed=landed)
-        if landed and self.mode is LAND:
+        if landed and landing:
             thr = 0.0
         self.att_sp_q, self.att_sp_thrust, self.att_sp_t = q_sp, thr, self.t
         return self.inner.update(dt, p.q, p.w, thr, q_sp=q_sp, landed=landed)
