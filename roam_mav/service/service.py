@@ -143,10 +143,7 @@ class Service:
                               "position with another's attitude", src)
         self.ap = Autopilot(scfg.autopilot.kind)
         self.mission = make_mission(scfg, cfg)
-        self.ctrl = Controller(cfg, self.which, self.mission,
-                               max_gap_s=scfg.state.stale_periods * self.ts)
-        # the controller's output -> the autopilot's setpoint (bridge.py, without sockets)
-        self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(scfg.setpoint), self.ctrl, src)
+        self._build_controller(cfg)
         self.attitude_input = self.bridge.attitude_input
         # the online hover-thrust estimate in the bridge's thrust map (hover.py), if enabled
         hc, spc = scfg.hover_thrust, scfg.setpoint
@@ -560,6 +557,16 @@ class Service:
             self.hover = HoverThrustEstimator(sc.hover_thrust, h, self.cfg.vehicle.gravity_m_s2,
                                               (spc.thrust_min, spc.thrust_max))
 
+    def _build_controller(self, cfg: RoamConfig) -> None:
+        """The controller of ``cfg`` and the bridge from its output to the autopilot's
+        setpoint (bridge.py, without sockets): at start, and when the autopilot's gains are
+        taken."""
+        self.cfg = cfg
+        self.ctrl = Controller(cfg, self.which, self.mission,
+                               max_gap_s=self.scfg.state.stale_periods * self.ts)
+        self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(self.scfg.setpoint), self.ctrl,
+                                     self.scfg.source or None)
+
     def take_gains(self) -> None:
         """The autopilot's attitude P into the controller (a new one: its QPs depend on it),
         while no control runs; else kept for when it stops."""
@@ -569,12 +576,8 @@ class Service:
         self.gains_pending = None
         loop = dataclasses.replace(self.cfg.mpc.attitude_loop, attitude_p=p)
         cfg = dataclasses.replace(self.cfg, mpc=dataclasses.replace(self.cfg.mpc, attitude_loop=loop))
-        self.cfg = cfg
-        self.ctrl = Controller(cfg, self.which, self.mission,
-                               max_gap_s=self.scfg.state.stale_periods * self.ts)
         hover, base = self.bridge.hover_norm, self.bridge.builder.thrust.hover_norm_configured
-        self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(self.scfg.setpoint), self.ctrl,
-                                     self.scfg.source or None)
+        self._build_controller(cfg)
         self.bridge.rebase_hover(base)  # the configured or the autopilot's (take_hover)
         self.bridge.set_hover_norm(hover)
         self.bridge.reset()
