@@ -89,7 +89,7 @@ class AstSmo(Observer):
         c[6], c[7], c[8] = self.dmax, self._xi_max, 1.0 / ts
         self._ws = ws
         self._model = None
-        self._rotors = False
+        self._inner = False
         self.alpha = 1.0 if cfg.diff_tau_s <= 0 else ts / (cfg.diff_tau_s + ts)
         self.reset()
 
@@ -122,11 +122,11 @@ class AstSmo(Observer):
             self.x_prev = xp = ws[kernels.SMO_XPREV, :12]
             xp[:] = x
             return self.d_hat
-        rotors = w_prev is not None and model.inner_states
-        if model is not self._model or rotors != self._rotors:
-            self._model, self._rotors = model, rotors
+        inner = w_prev is not None and model.inner_states
+        if model is not self._model or inner != self._inner:
+            self._model, self._inner = model, inner
             ws[:6] = 0.0
-            if rotors:  # x(k-1) and the rotor states then, the model with them
+            if inner:  # x(k-1) and the inner-loop states then, the model with them
                 ws[:6, :12] = model.Aa[ACC, :12]
                 ws[:6, 12:16] = model.Ba[ACC]
                 ws[:6, 16:16 + model.n_inner] = model.Aa[ACC, 12:]
@@ -140,7 +140,7 @@ class AstSmo(Observer):
             # before now with the inputs applied meanwhile and the current estimate; the
             # kernel then takes the residual per period and makes one period's correction
             xp = self.x_prev
-            if rotors:
+            if inner:
                 z = np.concatenate([xp, w_prev])
                 Ed = model.Ea @ self.d_hat
                 for u in gap_inputs:
@@ -151,7 +151,7 @@ class AstSmo(Observer):
                 for u in gap_inputs:
                     xp[:] = model.A @ xp + model.B @ u + Ed
             scale = float(len(gap_inputs) + 1)
-        if rotors:
+        if inner:
             u_prev = np.concatenate([u_prev, w_prev])
         # Eq. (19)-(20): s = Lambda (a_meas - a_hat) with a = (v(k) - v(k-1)) / Ts, so that
         # s = Lambda / Ts (v(k) - v_hat(k)), v_hat(k) = [A x(k-1) + B u(k-1) + E d_hat]_v;

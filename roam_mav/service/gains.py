@@ -48,7 +48,6 @@ PARAMS: dict[str, dict[str, tuple[str, object]]] = {
         "MOT_THST_HOVER": ("hover", None), "MOT_THST_EXPO": ("curve", None),
     },
 }
-AXES = ("roll", "pitch", "yaw")
 PLAUSIBLE_ATTITUDE_P = (0.1, 50.0)  # rate setpoint per rad: outside, not a gain we fly with
 PLAUSIBLE_HOVER = (0.05, 0.95)      # normalized hover thrust: outside, not one we start from
 
