@@ -107,7 +107,10 @@ def from_dict(cls: type, data: dict, prefix: str = "", file: str | None = None) 
     """Build dataclass ``cls`` from ``data``; unknown keys and bad values raise ConfigError."""
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
+    removed = getattr(cls, "REMOVED", {})
     for k in data:
+        if k in removed:
+            raise ConfigError(f"{prefix}.{k}" if prefix else k, f"removed: {removed[k]}", file)
         if k not in fields:
             known = ", ".join(sorted(fields))
             raise ConfigError(f"{prefix}.{k}" if prefix else k, f"unknown key (known: {known})", file)

@@ -71,17 +71,6 @@ class ControlOutput:
     def qp(self):
         return self.solution.qp
 
-    def predicted_next(self, x: np.ndarray, steps: int = 1, U: np.ndarray | None = None) -> np.ndarray:
-        """x(k+steps) predicted by the MPC's model for the plan U (default: the solution's),
-        1 <= steps <= P (12,)."""
-        prob = self.solution.problem
-        r = slice((steps - 1) * NX, steps * NX)
-        xn = prob.F[r] @ x + prob.G[r] @ (self.solution.U if U is None else U)
-        # (x: pass ``x_start`` when a loop delay was compensated)
-        if self.d_fed is not None:
-            xn += prob.Hd[r] @ self.d_fed
-        return xn
-
 
 def shift_duals(y: np.ndarray | None, n: int) -> np.ndarray | None:
     """Shift OSQP duals [bounds (n); increments (n)] by one input block, like the plan (a new

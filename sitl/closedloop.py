@@ -108,7 +108,7 @@ def fly(cfg: RoamConfig, which: str = "roam", sitl_cfg: SitlConfig | None = None
                 bridge.set_hover_norm(est.used)
                 H[k], HE[k] = est.used, est.estimate
             out = ctrl.step(ks * ts, xk, told * ts)
-            sp = bridge.setpoint(out.solution.U, out.x_start, out)
+            sp = bridge.setpoint(out.solution.U, out.x_start)
             if est is not None:
                 est.on_setpoint(ks * ts + lead_s, sp.thrust)
             clamped += sp.clamped

@@ -28,33 +28,25 @@ def test_an_attitude_plan_is_the_setpoint_within_the_clamps():
     x = np.zeros(12)
     x[11] = 0.3
     out = ctrl.step(0.0, x)
-    sp = b.setpoint(out.solution.U, out.x_start, out)
+    sp = b.setpoint(out.solution.U, out.x_start)
     tgt = ctrl.setpoint(out)
     q, _ = frames.attitude_setpoint_to_ned(tgt.roll, tgt.pitch, tgt.yaw, 0.0, 0.0, 0.0)
     np.testing.assert_allclose(sp.q, q, atol=1e-12)
     assert sp.thrust == pytest.approx(tgt.thrust_n / cfg.vehicle.thrust_max_n)
-    assert b.x_model is None  # the attitude input keeps no model state
+    assert sp.type_mask == 0
+    spr = SetpointBridge(cfg, SetpointConfig(send_rates=False), ctrl).setpoint(out.solution.U,
+                                                                              out.x_start)
+    assert spr.type_mask == IGNORE_RATES and spr.q == sp.q
 
 
-def test_the_torque_bridge_flies_the_models_prediction_and_keeps_it():
+def test_a_torque_preset_is_refused():
     cfg, ctrl = ctrl_for("tuned")
-    spc = SetpointConfig(attitude_state="model", send_rates=False)
-    b = SetpointBridge(cfg, spc, ctrl)
-    out = ctrl.step(0.0, np.r_[0.5, 0.0, 0.0, np.zeros(9)])
-    sp = b.setpoint(out.solution.U, out.x_start, out)
-    x1 = out.predicted_next(out.x_start, 1, out.solution.U)
-    np.testing.assert_array_equal(b.x_model, x1)
-    q, _ = frames.attitude_setpoint_to_ned(x1[9], x1[10], x1[11], 0.0, 0.0, 0.0)
-    np.testing.assert_allclose(sp.q, q, atol=1e-12)
-    assert sp.type_mask == IGNORE_RATES
-    assert b.setpoint(out.solution.U, out.x_start) is None  # no output, no prediction
-    b.reset()
-    assert b.x_model is None
+    with pytest.raises(ConfigError) as e:
+        SetpointBridge(cfg, SetpointConfig(), ctrl)
+    assert e.value.key == "controller_preset"
 
 
 @pytest.mark.parametrize("spc, key", [
-    (SetpointConfig(attitude_state="model"), "setpoint.attitude_state"),
-    (SetpointConfig(mode="rates"), "setpoint.mode"),
     (SetpointConfig(tilt_max_deg=25.0), "setpoint.tilt_max_deg"),
     (SetpointConfig(thrust_min=0.1), "setpoint.thrust_min"),
 ])

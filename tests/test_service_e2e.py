@@ -111,18 +111,6 @@ def test_telemetry_loss_stops_the_stream_and_says_so(tmp_path):
     assert any("stale" in t for t in texts), texts
 
 
-def test_torque_preset_bridged_through_the_predicted_attitude_still_flies(tmp_path):
-    """The paper's torque-input MPC (tuned) flown through the autopilot's attitude loop by
-    stepping from its own predicted attitude and sending the plan 10 periods ahead."""
-    cfg = tmp_path / "service.toml"
-    cfg.write_text('base = "service_demo"\ncontroller_preset = "tuned"\n\n[setpoint]\n'
-                   'attitude_state = "model"\nlead_steps = 10\n')
-    r = fly("roam", 8.0, tmp_path, service_config=str(cfg), quiet=True)
-    assert r["npe_avg_m"] < 0.1, r["npe_avg_m"]
-    c = r["service_counters"]
-    assert c.get("step_errors", 0) == 0 and c.get("nonfinite_setpoints", 0) == 0
-
-
 @pytest.mark.parametrize("sitl_config, max_drift", [("configs/sitl_calm.toml", 0.5), (None, None)])
 def test_short_dropout_after_a_pilot_engage_never_flies_open_loop(tmp_path, sitl_config, max_drift):
     """Defect 1 of issue 10: with auto_engage = false, a telemetry gap shorter than the

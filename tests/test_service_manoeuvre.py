@@ -144,7 +144,7 @@ def test_service_adds_it_to_the_plan_and_tells_the_controller(tmp_path):
         assert np.allclose(du[1::4], math.radians(8.0)) and not np.any(du[0::4])
         assert np.allclose(ctrl.inputs[-1][1] - out.solution.u, du[:4])   # what acted
         assert np.allclose(ctrl.u_prev, out.solution.u)                    # the MPC's own
-        sp = svc.bridge.setpoint(U, out.x_start, out)
+        sp = svc.bridge.setpoint(U, out.x_start)
         assert all(math.isfinite(v) for v in (*sp.q, *sp.rates_frd, sp.thrust))
         # the mission is the hold at the engage point
         pos = ctrl.path.eval(np.array([0.0, 10.0]))[0]
@@ -167,7 +167,6 @@ def test_service_adds_it_to_the_plan_and_tells_the_controller(tmp_path):
 def test_torque_preset_refused(tmp_path):
     from roam_mav.service.service import Service
 
-    s = load_service_config(None, {"mission": {"kind": "identify"}, "link": {"connect": "udpin:127.0.0.1:0"},
-                                   "setpoint": {"attitude_state": "model", "lead_steps": 10}})
-    with pytest.raises(ConfigError, match="mission.kind"):
+    s = load_service_config(None, {"mission": {"kind": "identify"}, "link": {"connect": "udpin:127.0.0.1:0"}})
+    with pytest.raises(ConfigError, match="controller_preset"):
         Service(s, load_config("tuned"), log_dir=tmp_path, env={})

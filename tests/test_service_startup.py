@@ -280,3 +280,12 @@ def test_a_vehicle_the_mpc_bounds_exceed_is_refused(tmp_path):
     p.write_text(f'base = "service"\ncontroller_preset = "{pre}"\n')
     r = run("--config", str(p), tmp_path=tmp_path)
     one_line_error(r, "mpc.u_max[0]", "vehicle.thrust_max_n", str(pre))
+
+
+def test_a_torque_preset_is_refused_at_start_in_one_line(tmp_path):
+    """Issue 11, deliverable 1: the torque bridge went; ``roam-mav run`` on a torque preset
+    stops at start-up in one line naming the key, before any link opens."""
+    p = tmp_path / "svc.toml"
+    p.write_text('base = "service"\ncontroller_preset = "tuned"\n')
+    r = run("--config", str(p), tmp_path=tmp_path)
+    one_line_error(r, "controller_preset", 'mpc.input_model = "torque"', "attitude")

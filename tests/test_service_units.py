@@ -16,7 +16,7 @@ from roam_mav.service.config import SigningConfig, load_service_config
 from roam_mav.service.link import load_signing_key
 from roam_mav.service.mission import WaypointPath, load_waypoints, make_mission
 from roam_mav.service.sdnotify import Notifier
-from roam_mav.service.setpoint import IGNORE_ATTITUDE, IGNORE_RATES, NonFiniteSetpoint, SetpointBuilder
+from roam_mav.service.setpoint import IGNORE_RATES, NonFiniteSetpoint, SetpointBuilder
 
 
 def test_default_config_loads_and_names_the_preset():
@@ -99,34 +99,38 @@ def builder(**kw):
     return SetpointBuilder(s.setpoint, 12.75, 0.65 * 9.81)
 
 
+def build(b, x, thrust_n):
+    """The builder's setpoint for the attitude and rates of the 12-state ``x`` (ENU/FLU)."""
+    return b.build_from(x[9], x[10], x[11], x[6], x[7], x[8], thrust_n)
+
+
 def test_setpoint_thrust_model_and_clamps():
     b = builder()
     x = np.zeros(12)
     x[11] = math.pi / 2
-    sp = b.build(x, 0.65 * 9.81)
+    sp = build(b, x, 0.65 * 9.81)
     assert sp.thrust == pytest.approx(0.65 * 9.81 / 12.75) and not sp.clamped
     np.testing.assert_allclose(sp.q, (1, 0, 0, 0), atol=1e-12)
     assert sp.type_mask == 0
     # thrust clamp
-    assert b.build(x, 100.0).thrust == 0.95 and b.build(x, -3.0).thrust == 0.05
+    assert build(b, x, 100.0).thrust == 0.95 and build(b, x, -3.0).thrust == 0.05
     # tilt clamp: scaled down together to 35 deg
     x2 = x.copy()
     x2[9], x2[10] = 0.6, 0.6
-    sp = b.build(x2, 6.0)
+    sp = build(b, x2, 6.0)
     r, p, _ = frames.euler_from_quat(sp.q)
     assert sp.clamped and frames.tilt_of(r, p) == pytest.approx(math.radians(35), abs=1e-6)
     assert r == pytest.approx(-p, rel=1e-6)  # the same factor on both (FRD pitch = -FLU pitch)
     # rate clamp
     x3 = x.copy()
     x3[6:9] = (10.0, -10.0, 5.0)
-    sp = b.build(x3, 6.0)
+    sp = build(b, x3, 6.0)
     assert sp.rates_frd == (3.0, 3.0, -1.5) and sp.clamped
     # hover model: normalized = hover_throttle * T / (m g)
     h = builder(thrust_model="hover", hover_throttle=0.4)
-    assert h.build(x, 0.65 * 9.81).thrust == pytest.approx(0.4)
-    assert builder(send_rates=False).build(x, 6.0).type_mask == IGNORE_RATES
-    assert builder(mode="rates").build(x, 6.0).type_mask == IGNORE_ATTITUDE
-    assert builder(mode="rates").neutral(0.0).type_mask == 0
+    assert build(h, x, 0.65 * 9.81).thrust == pytest.approx(0.4)
+    assert build(builder(send_rates=False), x, 6.0).type_mask == IGNORE_RATES
+    assert builder(send_rates=False).neutral(0.0).type_mask == IGNORE_RATES
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
@@ -136,9 +140,9 @@ def test_nonfinite_setpoint_raises(bad):
         x = np.zeros(12)
         x[i] = bad
         with pytest.raises(NonFiniteSetpoint):
-            b.build(x, 6.0)
+            build(b, x, 6.0)
     with pytest.raises(NonFiniteSetpoint):
-        b.build(np.zeros(12), bad)
+        build(b, np.zeros(12), bad)
 
 
 def test_sdnotify_datagrams(tmp_path):
@@ -232,11 +236,19 @@ def test_state_frames_decode_as_pymavlink_decodes_them():
     assert decode_state_frame(frame[:-1]) is None
 
 
-def test_attitude_input_preset_refuses_the_torque_model_setpoint_options(tmp_path):
+@pytest.mark.parametrize("key, value", [("attitude_state", "model"), ("lead_steps", 10),
+                                        ("mode", "rates"), ("resync_rad", 0.25)])
+def test_the_torque_bridge_keys_are_refused_as_removed(key, value):
+    """Issue 11, deliverable 1: the torque bridge went; a config that still sets one of its
+    keys is told so, naming the key, instead of flying something else than it says."""
+    with pytest.raises(ConfigError, match=f"setpoint.{key}: removed: the torque bridge is gone"):
+        load_service_config(None, {"setpoint": {key: value}})
+
+
+@pytest.mark.parametrize("preset", ["tuned", "paper"])
+def test_a_torque_preset_is_refused_naming_controller_preset(tmp_path, preset):
     from roam_mav.service.service import Service
 
-    for ov, key in (({"attitude_state": "model"}, "setpoint.attitude_state"),
-                    ({"lead_steps": 10}, "setpoint.attitude_state"), ({"mode": "rates"}, "setpoint.mode")):
-        scfg = load_service_config(None, {"setpoint": ov, "link": {"connect": "udpin:127.0.0.1:0"}})
-        with pytest.raises(ConfigError, match=key):
-            Service(scfg, load_config("attitude"), log_dir=tmp_path, env={})
+    scfg = load_service_config(None, {"link": {"connect": "udpin:127.0.0.1:0"}})
+    with pytest.raises(ConfigError, match="controller_preset.*mpc.input_model = .torque"):
+        Service(scfg, load_config(preset), log_dir=tmp_path, env={})

@@ -61,7 +61,7 @@ class Autopilot:
         the yaw setpoint's offset r_sp / P) has no feed-forward, and with it the yaw rate was
         doubled and the paper's path flown 7.2 m off (roam-mav demo --autopilot ardupilot,
         2026-12-16) against 0.005 m without."""
-        if self.face.rates_feed_forward and spc.mode == "attitude" and spc.send_rates:
+        if self.face.rates_feed_forward and spc.send_rates:
             import dataclasses
             return dataclasses.replace(spc, send_rates=False)
         return spc

@@ -2,16 +2,21 @@
 bridge (issue 11, deliverable 2: the transport-free core).
 
     bridge = SetpointBridge(cfg, scfg.setpoint, ctrl)    # checks the config's fit at once
-    sp = bridge.setpoint(out.solution.U, out.x_start, out) # -> setpoint.Setpoint (MAVLink's)
+    sp = bridge.setpoint(out.solution.U, out.x_start)     # -> setpoint.Setpoint (MAVLink's)
     bridge.neutral(yaw_enu)                               # level, hover thrust (priming)
 
-* An attitude-input preset (``mpc.input_model = "attitude"``): the plan's first input is the
-  setpoint (``roam_mav.inputs.AttitudeInput.setpoint``), within the setpoint clamps, which must
-  hold every input the MPC may plan (checked here: a clamp that cuts the plan flies otherwise
-  than the model and the observer assume).
-* A torque preset (the torque bridge, ``setpoint.attitude_state = "model"``): the attitude and
-  body rates of the MPC's own prediction ``lead_steps`` ahead, and the model's next state kept
-  in ``x_model`` for the service's next step to start from.
+The controller must be an attitude-input preset (``mpc.input_model = "attitude"``): the plan's
+first input is the setpoint (``roam_mav.inputs.AttitudeInput.setpoint``), within the setpoint
+clamps, which must hold every input the MPC may plan (checked here: a clamp that cuts the plan
+flies otherwise than the model and the observer assume).
+
+A torque preset is refused. The torque bridge that flew one (the attitude and rates of the
+MPC's own prediction ``lead_steps`` ahead, stepping from that prediction instead of the measured
+attitude) went in issue 11: over UDP against roam-sitl it tracked the paper's path to 0.029 m
+in 30 s where the attitude preset tracks to 0.0046 m (service_demo, 2026-12-16); it flew away
+(1.4 m/s off the path) when its QP bins were built while priming, for a cause never found; and
+the attitude input does all it did. A torque plant flies the torque preset in process
+(``roam_mav.sim``).
 """
 
 from __future__ import annotations
@@ -52,24 +57,16 @@ class SetpointBridge:
     def __init__(self, cfg, spc, ctrl, src: str | None = None):
         self.spc = spc
         self.ctrl = ctrl
-        self.attitude_input = ctrl.input_model.kind == "attitude"
-        if self.attitude_input and (spc.attitude_state != "measured" or spc.lead_steps != 1):
-            raise ConfigError("setpoint.attitude_state", "the controller preset's MPC takes an "
-                              "attitude setpoint (mpc.input_model = attitude): it steps from the "
-                              "measured attitude and sends its input; set attitude_state = "
-                              "\"measured\" and lead_steps = 1 (torque presets only)", src)
-        if self.attitude_input and spc.mode == "rates":
-            raise ConfigError("setpoint.mode", "the controller preset's MPC models the autopilot's "
-                              "attitude loop (mpc.input_model = attitude): send attitudes "
-                              "(mode = \"attitude\"); rates need a torque preset", src)
+        kind = ctrl.input_model.kind
+        if kind != "attitude":
+            raise ConfigError("controller_preset", f"its MPC takes {kind} inputs "
+                              f"(mpc.input_model = \"{kind}\"): the service flies the "
+                              "autopilot's attitude loop, which needs an attitude-input preset "
+                              "(mpc.input_model = \"attitude\", e.g. controller_preset = "
+                              "\"attitude\")", src)
         self.thrust_max_n = spc.thrust_max_n or cfg.vehicle.thrust_max_n
         self.builder = SetpointBuilder(spc, self.thrust_max_n, cfg.vehicle.hover_thrust_n)
-        if self.attitude_input:
-            check_bounds_against_clamps(cfg, spc, self.thrust_max_n, src)
-        self.x_model: np.ndarray | None = None  # the torque bridge's model state
-
-    def reset(self) -> None:
-        self.x_model = None
+        check_bounds_against_clamps(cfg, spc, self.thrust_max_n, src)
 
     @property
     def hover_norm(self) -> float:
@@ -87,19 +84,9 @@ class SetpointBridge:
     def neutral(self, yaw_enu: float) -> Setpoint:
         return self.builder.neutral(yaw_enu)
 
-    def setpoint(self, U: np.ndarray, xs: np.ndarray, out=None) -> Setpoint | None:
-        """The SET_ATTITUDE_TARGET for the plan ``U`` from the state ``xs`` (the state when it
-        takes effect). The torque bridge needs the step's output ``out`` (its model's
-        prediction); None without one."""
+    def setpoint(self, U: np.ndarray, xs: np.ndarray) -> Setpoint:
+        """The SET_ATTITUDE_TARGET for the plan ``U`` ([T, phi_sp, theta_sp, r_sp] deviations
+        from trim, the first period's first) from the state ``xs`` (the state when it takes
+        effect)."""
         ctrl = self.ctrl
-        if self.attitude_input:  # U = [T, phi_sp, theta_sp, r_sp] (deviations; trim 0 but T)
-            return self.builder.build_target(ctrl.input_model.setpoint(U, ctrl.trim[0], xs[11]))
-        if out is None:
-            return None
-        thrust_n = float(U[0] + ctrl.trim[0])
-        prob = out.solution.problem
-        x_next = out.predicted_next(xs, 1, U)
-        self.x_model = x_next
-        lead = self.spc.lead_steps
-        x_pred = x_next if lead == 1 else out.predicted_next(xs, min(lead, prob.P), U)
-        return self.builder.build(x_pred, thrust_n)
+        return self.builder.build_target(ctrl.input_model.setpoint(U, ctrl.trim[0], xs[11]))

@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import ClassVar
 
 from ..configio import ConfigError, config_path, field, load_typed
 
@@ -110,19 +111,13 @@ class StateConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class SetpointConfig:
-    mode: str = field("attitude", doc="what the autopilot tracks: attitude (q, rates sent as "
-                      "well unless send_rates = false) or rates (body rates + thrust, the attitude "
-                      "ignored: type_mask 128)", choices=("attitude", "rates"))
-    attitude_state: str = field("measured", doc="the attitude and body rates the controller steps "
-                                "from: measured (ATTITUDE) or model (the MPC's own prediction of "
-                                "the previous step, resynchronised to the measurement when they "
-                                "differ by more than resync_rad): with model, the autopilot's "
-                                "attitude loop stands in for the torque input of the MPC's model",
-                                choices=("measured", "model"))
-    resync_rad: float = field(0.25, doc="attitude_state = model: resynchronise beyond this "
-                              "attitude difference", positive=True)
-    lead_steps: int = field(1, doc="the setpoint's attitude and rates are the MPC's predicted "
-                            "state this many control periods ahead (1: x(k+1))", min=1)
+    # the torque bridge's keys (a torque preset flown through the autopilot's attitude loop by
+    # its own predicted attitude): gone with it (issue 11), each named when a config still has it
+    REMOVED: ClassVar[dict[str, str]] = {
+        k: "the torque bridge is gone: the service flies an attitude-input controller preset "
+           "(mpc.input_model = \"attitude\", e.g. controller_preset = \"attitude\"), which "
+           "steps from the measured attitude and sends attitude + rates + thrust; delete the key"
+        for k in ("mode", "attitude_state", "resync_rad", "lead_steps")}
     send_rates: bool = field(True, doc="send the predicted body rates too (type_mask 0); false "
                              "sets the ignore-rate bits 1|2|4, as always to ArduPilot (it adds "
                              "them as feed-forward, which the model does not have)")

@@ -143,8 +143,7 @@ class Service:
                               "position with another's attitude", src)
         self.ap = Autopilot(scfg.autopilot.kind)
         self.mission = make_mission(scfg, cfg)
-        self._build_controller(cfg)
-        self.attitude_input = self.bridge.attitude_input
+        self._build_controller(cfg)  # refuses a torque preset (bridge.py)
         # the online hover-thrust estimate in the bridge's thrust map (hover.py), if enabled
         hc, spc = scfg.hover_thrust, scfg.setpoint
         self.hover = (HoverThrustEstimator(hc, self.bridge.hover_norm, cfg.vehicle.gravity_m_s2,
@@ -153,10 +152,6 @@ class Service:
         # mission.kind = "identify": the excitation manoeuvre added to the hold (manoeuvre.py)
         self.manoeuvre = None
         if scfg.mission.kind == "identify":
-            if not self.attitude_input:
-                raise ConfigError("mission.kind", "identify adds its doublets to an attitude "
-                                  "setpoint: it needs an attitude-input controller preset "
-                                  "(mpc.input_model = \"attitude\")", src)
             self.manoeuvre = Manoeuvre(scfg.mission.identify, cfg.vehicle.hover_thrust_n,
                                        self.bridge.builder, src)
         self._warm = None  # the QP warm-up generator, created once the state input exists
@@ -171,13 +166,6 @@ class Service:
                               scfg.link.heartbeat_timeout_s)
         self._settle()
         self._warm = self._warm_up()
-        if not self.attitude_input:
-            # the torque bridge (attitude_state = "model") flew away (1.4 m/s off the path in
-            # tests/test_service_e2e.py) when its bins were built while priming, and flies when
-            # they are built here; the cause is not found yet: built here, as before
-            for _ in self._warm:
-                pass
-            self._warm = None
         self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
         self.delay_compensated_s = 0.0  # the loop delay the last control step compensated
         self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
@@ -213,7 +201,6 @@ class Service:
         self.kind_block = None  # the autopilot's HEARTBEAT names another kind than ours
         self.eng.blocked = None if self.gains is None else self.gains.thrust_block()
         self.gains_pending = None  # attitude P to take once control is not running
-        self.bridge.reset()
         self.last_latency_us = 0.0
         # control timing: the last control step (wall, state time s, mission time) and coasting
         self.last_ctrl_wall = None
@@ -370,7 +357,6 @@ class Service:
             self.manoeuvre.start(self.engage_anchor)
         self.ctrl.reset(x)
         self.delay.reset()
-        self.bridge.reset()
         self.internals.reset()
         if self.hover is not None:
             self.hover.restart()
@@ -580,7 +566,6 @@ class Service:
         self._build_controller(cfg)
         self.bridge.rebase_hover(base)  # the configured or the autopilot's (take_hover)
         self.bridge.set_hover_norm(hover)
-        self.bridge.reset()
         self._settle()
         self._warm = self._warm_up()
         self.counters["gains_taken"] += 1
@@ -658,16 +643,6 @@ class Service:
         ctrl = self.ctrl
         t = self.eng.mission_t
         spc = self.scfg.setpoint
-        if spc.attitude_state == "model":
-            xm = self.bridge.x_model
-            if xm is not None:
-                err = max(abs(float(x[9] - xm[9])), abs(float(x[10] - xm[10])),
-                          abs((float(x[11] - xm[11]) + math.pi) % (2 * math.pi) - math.pi))
-                if err <= spc.resync_rad:
-                    x = x.copy()
-                    x[6:12] = xm[6:12]
-                else:
-                    self.counters["attitude_resync"] += 1
         delay_s = self.delay_s()
         self.delay_compensated_s = delay_s
         # the deadline is the step's budget: the QP gets what is left of it, and one that runs
@@ -680,7 +655,7 @@ class Service:
             self.counters["deadline_miss"] += 1  # over even so (sent all the same: the freshest)
         if self.manoeuvre is not None:
             U = self.excite(U, t, x)
-        sp = self.bridge.setpoint(U, out.x_start, out)
+        sp = self.bridge.setpoint(U, out.x_start)
         self.send_setpoint(sp, t_rx, t_s)
         self.send_target_echo(t, t_s)
         self.delay.on_sent(t_s, sp.thrust)
@@ -724,12 +699,8 @@ class Service:
         return U + np.tile(du, len(U) // len(du))
 
     def delay_s(self) -> float:
-        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one.
-        Only with an attitude-input preset, whose model is the autopilot's loop: the torque
-        bridge (attitude_state = "model") leads by ``lead_steps`` its own way."""
+        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one."""
         d = self.scfg.delay
-        if not self.attitude_input:
-            return 0.0
         if d.mode == "fixed":
             return d.fixed_s
         return self.delay.delay_s if self.delay.loop_s is not None else d.fixed_s
@@ -761,8 +732,6 @@ class Service:
         try:
             sp = self.bridge.setpoint(self.ctrl.plan[4 * self.coasted:], x)
         except NonFiniteSetpoint:
-            return
-        if sp is None:
             return
         t_period = self.state.t_s + self.coasted * self.ts
         self.send_setpoint(sp, now, None, t_period)

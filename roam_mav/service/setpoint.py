@@ -1,11 +1,10 @@
 """From the controller's output to a SET_ATTITUDE_TARGET: attitude, body rates, thrust.
 
-* Attitude and body rates, ``mpc.input_model = "attitude"``: roll and pitch are the MPC's
-  input itself; yaw = measured yaw + r_sp / attitude_loop.attitude_p[2], so that the
-  autopilot's yaw P gives the yaw rate the MPC chose; the rates (feed-forward) are the rate at
-  which the plan moves the roll and pitch setpoints, and r_sp. Torque model: the MPC model's predicted state
-  ``lead_steps`` periods ahead (x(k+1) by default) for the input it chose. Both converted by
-  :mod:`roam_mav.frames`.
+* Attitude and body rates (``mpc.input_model = "attitude"``, the only input the service flies):
+  roll and pitch are the MPC's input itself; yaw = measured yaw + r_sp /
+  attitude_loop.attitude_p[2], so that the autopilot's yaw P gives the yaw rate the MPC chose;
+  the rates (feed-forward) are the rate at which the plan moves the roll and pitch setpoints,
+  and r_sp. Converted by :mod:`roam_mav.frames`.
 * Thrust: the MPC's total thrust T (N) through the configured thrust model,
   linear ``T / thrust_max_n`` (what the PX4-like SITL does: normalized 1.0 = thrust_max_n) or
   hover ``hover_throttle * T / (m g)`` (a vehicle with a known hover throttle); with the online
@@ -25,14 +24,14 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
+from pymavlink.dialects.v20 import common as _m
 
 from .. import frames
 from .config import SetpointConfig
 
-IGNORE_RATES = 1 | 2 | 4
-IGNORE_THRUST = 64
-IGNORE_ATTITUDE = 128
+IGNORE_RATES = (_m.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+                | _m.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+                | _m.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)  # 1 | 2 | 4
 
 
 class NonFiniteSetpoint(ValueError):
@@ -88,10 +87,7 @@ class SetpointBuilder:
         self.thrust = ThrustModel(cfg, thrust_max_n, hover_thrust_n)
         self.tilt_max = math.radians(cfg.tilt_max_deg)
         self.rate_max = tuple(cfg.rate_max_rad_s)
-        if cfg.mode == "rates":
-            self.type_mask = IGNORE_ATTITUDE
-        else:
-            self.type_mask = 0 if cfg.send_rates else IGNORE_RATES
+        self.type_mask = 0 if cfg.send_rates else IGNORE_RATES
 
     def clamp_attitude(self, roll: float, pitch: float) -> tuple[float, float, bool]:
         tilt = frames.tilt_of(roll, pitch)
@@ -112,11 +108,6 @@ class SetpointBuilder:
         within the clamps."""
         return self.build_from(target.roll, target.pitch, target.yaw, target.p, target.q,
                                target.r, target.thrust_n)
-
-    def build(self, x_pred: np.ndarray, thrust_n: float) -> Setpoint:
-        """x_pred: predicted 12-state (ENU/FLU); thrust_n: total thrust (N)."""
-        return self.build_from(float(x_pred[9]), float(x_pred[10]), float(x_pred[11]),
-                               float(x_pred[6]), float(x_pred[7]), float(x_pred[8]), thrust_n)
 
     def build_from(self, roll: float, pitch: float, yaw: float, p: float, q: float, r: float,
                    thrust_n: float) -> Setpoint:
@@ -139,10 +130,8 @@ class SetpointBuilder:
         return Setpoint(quat, rates_frd, t, self.type_mask, clamped)
 
     def neutral(self, yaw_enu: float) -> Setpoint:
-        # always an attitude setpoint (level), whatever the mode: zero rates alone would hold
-        # whatever tilt the vehicle has
         """Level attitude at the given yaw, zero rates, hover thrust: what we stream while not
         engaged (PX4 ignores it outside OFFBOARD; it holds the vehicle roughly if applied)."""
         quat, rates = frames.attitude_setpoint_to_ned(0.0, 0.0, yaw_enu, 0.0, 0.0, 0.0)
         t = min(max(self.thrust.hover_norm, self.cfg.thrust_min), self.cfg.thrust_max)
-        return Setpoint(quat, rates, t, self.type_mask & ~IGNORE_ATTITUDE, False)
+        return Setpoint(quat, rates, t, self.type_mask, False)
