@@ -1,9 +1,10 @@
 """Tracking metrics shared by the simulation, the service and the tlog analysis.
 
 Nearest-point error (NPE): the distance from the vehicle to the closest point anywhere on the
-reference path (PAPER_NOTES 9), computed against the path as a polyline through dense
-samples: the nearest vertex is found with a k-d tree, then the two segments beside it refine
-the distance, so the result does not depend on the sampling density beyond its curvature.
+reference path (not to the time-indexed reference point), computed against the path as a
+polyline through dense samples: the nearest vertex is found with a k-d tree, then the two
+segments beside it refine the distance, so the result does not depend on the sampling density
+beyond its curvature.
 """
 
 from __future__ import annotations

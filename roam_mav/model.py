@@ -8,7 +8,8 @@ The linear model is about hover at a yaw psi0: x* = (any position, 0 velocity, 0
 phi = theta = 0, psi = psi0), u* = (m g, 0, 0, 0). Inputs of the linear model are deviations
 from u*. A and B are the analytic Jacobian of Eq. (3) at that point; this gives
 du/dt = g (sin psi0 phi + cos psi0 theta), dv/dt = g (sin psi0 theta - cos psi0 phi): at
-psi0 = 0 that is +g theta and -g phi, not the -g theta that Eq. (5) prints (PAPER_NOTES 1).
+psi0 = 0 that is +g theta and -g phi, not the -g theta that Eq. (5) prints (the paper's Eq. 5
+has the sign wrong).
 """
 
 from __future__ import annotations

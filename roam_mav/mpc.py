@@ -12,7 +12,7 @@ Constraints, Eq. (15): u_min <= u <= u_max on every free input and |dU| <= du_ma
 increment relative to u(k-1).
 
 The disturbance convention is d_hat -> d: the plant is dx/dt = f(x, u) + E d and the
-prediction adds +E d_hat (PAPER_NOTES 5; Eq. 26's minus sign belongs to the paper's other
+prediction adds +E d_hat (the convention d_hat -> d; Eq. 26's minus sign belongs to the paper's other
 convention). Matrices are built once per linear model (i.e. per yaw bin), not per step.
 """
 

@@ -1,7 +1,8 @@
 """Disturbance observers: the paper's AST-SMO (Eq. 20-24) and a Kalman-filter comparison.
 
-Convention (PAPER_NOTES 5): the plant is dx/dt = f(x, u) + E d and the estimate converges to
-d itself (d_hat -> d); the MPC adds +E d_hat to its prediction.
+Convention (the paper's Eqs. 19/22 and Eq. 26 disagree on the sign; d_hat -> d is the one
+chosen): the plant is dx/dt = f(x, u) + E d and the estimate converges to d itself (d_hat -> d);
+the MPC adds +E d_hat to its prediction.
 
 AST-SMO, per control step k with the measured state x(k) and the input u(k-1) applied over
 the last period:
@@ -18,7 +19,8 @@ the last period:
   d_hat += delta Ts, xi += Ts tanh(a s).
 
 Because the residual is about d - d_hat, this is a super-twisting estimator of d; the paper's
-literal gains are slow for its own disturbance (PAPER_NOTES 6), see the tuned preset.
+literal gains are slow for its own disturbance (k1 = 0.52 at Ts lets d_hat move ~0.75 units/s,
+the disturbance moves up to 1.4), see the tuned preset.
 """
 
 from __future__ import annotations

@@ -59,7 +59,7 @@ def test_jacobian_away_from_hover_matches_finite_differences(params):
 
 
 def test_hover_signs_follow_eq3_not_eq5(params):
-    """PAPER_NOTES 1: at psi = 0, du/dt = +g theta and dv/dt = -g phi."""
+    """The paper's Eq. (5) has the sign wrong: at psi = 0, du/dt = +g theta and dv/dt = -g phi."""
     A, _ = jacobian(*hover_point(params, 0.0), params)
     assert A[3, 10] == pytest.approx(params.g)
     assert A[4, 9] == pytest.approx(-params.g)

@@ -1,5 +1,5 @@
 """Observers: convergence on a constant disturbance, tracking of the paper's sinusoid, the sign
-convention d_hat -> d (PAPER_NOTES 5)."""
+convention d_hat -> d (the paper's two signs disagree)."""
 
 import numpy as np
 import pytest
@@ -29,7 +29,7 @@ def linear_plant_estimates(obs, cfg, d_of_t, seconds):
 def test_ast_smo_converges_to_a_constant_disturbance_with_the_right_sign(preset):
     cfg = load_config(preset)
     obs = AstSmo(cfg.observer.ast_smo, cfg.mpc.ts_s)
-    seconds = 5.0 if preset == "tuned" else 60.0  # the literal gains are slow (PAPER_NOTES 6)
+    seconds = 5.0 if preset == "tuned" else 60.0  # the paper's literal gains are slow
     est = linear_plant_estimates(obs, cfg, lambda t: CONST, seconds)
     final = est[-int(1.0 / cfg.mpc.ts_s):].mean(axis=0)
     np.testing.assert_allclose(final, CONST, atol=0.02)

@@ -14,8 +14,9 @@
     controller (observer + disturbance-aware MPC) on the nonlinear plant, same seed.
 ``anytime.<budget>.<source>.npe_avg_m``  the QP cut at a fixed iteration budget (OSQP on the
     tuned preset, inexact iterates projected onto the constraints): the one setting in which
-    a warm start changes tracking and not only speed (PAPER_NOTES 10); sources as above plus
-    the two attribution ablations; ``anytime_info`` says which preset, backend and duration.
+    a warm start changes tracking and not only speed (only when the solver is cut short);
+    sources as above plus the two attribution ablations; ``anytime_info`` says which preset,
+    backend and duration.
 ``budget.<backend>.<budget>.<cold|shift>`` (``--budgets PRESET``, a preset without a policy,
     e.g. ``attitude``): :func:`budget_bench`.
 ``checks``  the issue's must-hold figures computed from the above, with ``ok`` flags.
