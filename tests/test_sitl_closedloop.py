@@ -72,9 +72,10 @@ def test_a_torque_preset_is_refused_naming_the_key():
 def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(cfg):
     """The attitude preset feeds the MPC only the linear channels of the estimate (the
     autopilot's rate loop, with its integrator, rejects angular disturbances): with the rate
-    integrator modelled the two are alike clean and on short delays (2 periods: 0.0080
-    against 0.0078 m), and the linear feed is better on long ones (12 s: 5 periods 0.0144
-    against 0.0158 m, 10 periods 0.028 against 0.055 m)."""
+    integrator modelled the two are alike clean and on short delays, and the linear feed is
+    better on long ones (12 s: 5 periods 0.0153 against 0.0157 m, 10 periods 0.043 against
+    0.045 m; with the attitude slew at 0.1 rad a period, before issue 10's 0.05, 0.0144
+    against 0.0158 and 0.028 against 0.055 m)."""
     assert cfg.controller("roam").disturbance_feed == "linear"
     six = load_config("attitude", {"controllers": {"roam": {"disturbance_feed": "all"}}})
     lin5 = fly(cfg, duration_s=DUR, state_delay=2, command_delay=3).npe_avg_m
@@ -85,3 +86,25 @@ def test_the_linear_disturbance_feed_holds_up_under_delay_where_all_six_do_not(c
           f"{six10:.4f} m")
     assert lin5 < six5
     assert lin10 < six10
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_engaged_from_the_autopilots_hold_a_long_delay_does_not_limit_cycle(cfg, seed):
+    """Issue 10: engaged as on a link (the vehicle in the autopilot's HOLD under the paper's
+    disturbance, the neutral setpoints in flight at the switch) with 5 + 5 periods of loop
+    delay (100 ms each way), the attitude preset with a 0.1 rad-per-period attitude slew
+    limit-cycled at its tilt bounds for the whole flight (0.067-0.117 m, seeds 0-2); with
+    0.05 rad it tracks to 0.035 m, about what 5 + 5 periods cost from rest (0.038 m)."""
+    hold = fly(cfg, duration_s=DUR, state_delay=5, command_delay=5, seed=seed,
+               engage_after_s=3.0)
+    rest = fly(cfg, duration_s=DUR, state_delay=5, command_delay=5, seed=seed)
+    print(f"5 + 5 periods, seed {seed}: engaged from hold {hold.npe_avg_m:.4f} m "
+          f"({hold.longest_at_limit_s:.2f} s at a limit), from rest {rest.npe_avg_m:.4f} m")
+    assert hold.npe_avg_m < 0.045
+    assert hold.npe_avg_m < 1.3 * rest.npe_avg_m
+    assert abs(hold.x[0, 0]) < 1e-9 and abs(hold.x[0, 1]) < 1e-9  # records from the switch
+
+
+def test_engagement_from_hold_is_checked():
+    with pytest.raises(ValueError, match="engage_after_s"):
+        fly(load_config("attitude"), duration_s=0.1, engage_after_s=-1.0)

@@ -143,11 +143,16 @@ class Limits:
 def limits_from_config(service_config: str | Path | None = None) -> Limits:
     """The service config's clamps and its controller preset's MPC input bounds."""
     from .config import load_service_config
-    from .setpoint import ThrustModel
 
     scfg = load_service_config(str(service_config or DEFAULT_SERVICE_CONFIG))
-    cfg = scfg.controller_config()
-    sp = scfg.setpoint
+    return limits_of(scfg.setpoint, scfg.controller_config())
+
+
+def limits_of(sp, cfg) -> Limits:
+    """The limits of the setpoint clamps ``sp`` (a SetpointConfig) and the MPC input bounds of
+    the controller config ``cfg``."""
+    from .setpoint import ThrustModel
+
     mpc = cfg.mpc
     # the thrust map of the service's bridge (bridge.SetpointBridge: SetpointBuilder)
     thrust_max_n = sp.thrust_max_n or cfg.vehicle.thrust_max_n
