@@ -23,7 +23,7 @@ from .config import LinkFaultConfig
 # what the autopilot acts on (sitl.server.Server.dispatch): HEARTBEAT, PARAM_REQUEST_READ,
 # PARAM_REQUEST_LIST, PARAM_SET, COMMAND_INT, COMMAND_LONG, SET_ATTITUDE_TARGET; any other
 # frame of a well-formed datagram is counted ("ignored") and not decoded
-HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82, 84))  # 84: forwarded (server.py)
+HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82, 84, 332))  # 84, 332: forwarded (server.py)
 
 
 class _FaultyWriter:

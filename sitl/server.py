@@ -148,7 +148,7 @@ class SitlServer:
                 link.mav.statustext_send(M.MAV_SEVERITY_WARNING, f"Rejected: {v.last_reject}"[:50].encode())
             # a delayed setpoint moved time when it arrived (Link.recv): not again when released
             return ok and not link.released_delayed and self._new_period(msg.time_boot_ms)
-        if mtype == "SET_POSITION_TARGET_LOCAL_NED":
+        if mtype in ("SET_POSITION_TARGET_LOCAL_NED", "TRAJECTORY_REPRESENTATION_WAYPOINTS"):
             # forwarded to the other links, as PX4's `mavlink start ... -f` does (a ground
             # station's or planner's target reaches the companion); not flown here: this SITL
             # takes attitude setpoints only

@@ -292,8 +292,21 @@ class ReferenceConfig:
     input: str = field("mission", doc="the source: mission (the [mission] path, anchored at the "
                        "engagement; streamed targets are counted and ignored) or stream "
                        "(SET_POSITION_TARGET_LOCAL_NED addressed to our system and component; "
-                       "before the first target and after a timeout: hold)",
-                       choices=("mission", "stream"))
+                       "before the first target and after a timeout: hold) or trajectory "
+                       "(trajectory_file and/or TRAJECTORY_REPRESENTATION_WAYPOINTS from "
+                       "reference.sources, queued, interpolated and spliced: "
+                       "roam_mav/reference/trajectory.py; after its last point: hold it)",
+                       choices=("mission", "stream", "trajectory"))
+    trajectory_file: str = field("", doc="input = trajectory: a CSV file (header t,x,y,z[,vx,vy,vz"
+                                 "[,ax,ay,az]][,yaw[,yaw_rate]]; s from the engagement, NED m, "
+                                 "m/s, m/s^2, rad, rad/s), relative to this config file; queued "
+                                 "at each engagement (in mission time), messages splice into it")
+    trajectory_origin: str = field("engage", doc="the file's positions: from the engage position "
+                                   "(engage) or the local NED origin (absolute)",
+                                   choices=("engage", "absolute"))
+    trajectory_dt_s: float = field(0.2, doc="TRAJECTORY_REPRESENTATION_WAYPOINTS carries no time "
+                                   "per point: point i is at time_usec (vehicle boot time) + i x "
+                                   "this (s; the sender uses the same)", positive=True, max=10.0)
     governor: bool = field(True, doc="shape every source with the reference governor (false: the "
                            "source as it is, from wherever the vehicle is: the behaviour before "
                            "issue 13)")
@@ -347,6 +360,9 @@ class ReferenceConfig:
             lo, hi = getattr(self, key)
             if not lo < hi:
                 raise ConfigError(key, f"[min, max] with min < max, got {[lo, hi]}")
+        if self.trajectory_file and self.input != "trajectory":
+            raise ConfigError("trajectory_file", f"needs input = \"trajectory\" (input is "
+                              f"{self.input!r})")
         for i, s in enumerate(self.sources):
             if parse_source(s) is None:
                 raise ConfigError(f"sources[{i}]", f"'SYS', 'SYS/COMP' (1..255) or 'own', got {s!r}")

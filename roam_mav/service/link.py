@@ -18,11 +18,12 @@
   The wall time at which the bytes were read is returned with the messages, for the latency
   measurement.
 * Accepted: messages from the configured autopilot system/component only, and
-  SET_POSITION_TARGET_LOCAL_NED from anyone on the peer's address (a ground station's or a
-  planner's target the autopilot forwards; :mod:`roam_mav.service.targets` decides, by its
-  addressing and ``reference.sources``); everything else (other systems or components,
-  BAD_DATA, unsigned frames when signing is required, bad signatures, replayed timestamps) is
-  dropped and counted in :attr:`Link.counters`.
+  SET_POSITION_TARGET_LOCAL_NED and TRAJECTORY_REPRESENTATION_WAYPOINTS from anyone on the
+  peer's address (a ground station's or a planner's target the autopilot forwards;
+  :mod:`roam_mav.service.targets` decides, by its addressing and ``reference.sources``);
+  everything else (other systems or components, BAD_DATA, unsigned frames when signing is
+  required, bad signatures, replayed timestamps) is dropped and counted in
+  :attr:`Link.counters`.
 * Signing (MAVLink 2, :mod:`roam_mav.mavsign`, not pymavlink's): every frame is verified
   (HMAC first, then the per-stream timestamp) before it is logged or decoded; outgoing frames
   are signed with a strictly increasing timestamp. Unsigned incoming ones are accepted unless
@@ -61,7 +62,9 @@ SIGNING_EPOCH_S = mavsign.EPOCH_S
 # the messages the service acts on: HEARTBEAT, PARAM_VALUE (gains.py), ATTITUDE,
 # LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
 USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
-TARGET_ID = 84  # SET_POSITION_TARGET_LOCAL_NED: passed on from any sender (targets.py filters)
+# SET_POSITION_TARGET_LOCAL_NED and TRAJECTORY_REPRESENTATION_WAYPOINTS: passed on from any
+# sender on the peer's address (targets.py filters)
+TARGET_IDS = frozenset((84, 332))
 # what may make an address the autopilot's (with its ids; signed when signing is required)
 LOCK_IDS = frozenset((0, 30, 32, 331))
 LOCK_TYPES = frozenset(("HEARTBEAT", "ATTITUDE", "LOCAL_POSITION_NED", "ODOMETRY"))
@@ -430,7 +433,7 @@ class Link:
             frame = data[off:off + size]
             if verify is not None and not verify(frame):
                 continue
-            if msgid == TARGET_ID:  # a position target, from whoever: targets.py decides
+            if msgid in TARGET_IDS:  # a position target, from whoever: targets.py decides
                 out.extend(self._parse(frame, verified=True))
                 continue
             if sysid != self.ap_sys or compid != self.ap_comp:
@@ -481,7 +484,7 @@ class Link:
             if w is not None:
                 w.write(buf)
             hdr = m.get_header()
-            if mid == TARGET_ID:  # a position target, from whoever: targets.py decides
+            if mid in TARGET_IDS:  # a position target, from whoever: targets.py decides
                 self.counters["targets"] += 1
                 accepted.append(m)
                 continue

@@ -52,7 +52,7 @@ from .sdnotify import Notifier
 from .setpoint import NonFiniteSetpoint
 from .state import Reboot, StateInput
 from .stats import Quantiles
-from .targets import YAW_RATE_IGNORE, ReferenceInput
+from .targets import YAW_RATE_IGNORE, ReferenceInput, load_trajectory_file
 
 log = logging.getLogger("roam_mav.service")
 
@@ -164,7 +164,8 @@ class Service:
         # the reference at run time: mission or streamed targets, fence, governor (targets.py)
         self.refs = ReferenceInput(scfg.reference, (scfg.link.system_id, scfg.link.component_id),
                                    (scfg.link.autopilot_system, scfg.link.autopilot_component),
-                                   self.ts, scfg.state.max_position_m, cfg.vehicle.gravity_m_s2)
+                                   self.ts, scfg.state.max_position_m, cfg.vehicle.gravity_m_s2,
+                                   load_trajectory_file(scfg))
         governor_warm_up()
         self.stale_s = scfg.state.stale_periods * self.ts
         self.eng = Engagement(self.ap.engage_config(scfg.engage), self.stale_s,
@@ -384,7 +385,8 @@ class Service:
     # -- receive -----------------------------------------------------------------------------
     def dispatch(self, m, t_rx: float) -> None:
         mt = m.get_type()
-        if mt == "SET_POSITION_TARGET_LOCAL_NED":  # from a planner or the ground station
+        if mt in ("SET_POSITION_TARGET_LOCAL_NED", "TRAJECTORY_REPRESENTATION_WAYPOINTS"):
+            # from a planner or the ground station (targets.py decides)
             self.on_target(m)
             return
         self.eng.on_autopilot_message(t_rx)  # the link passes the autopilot's messages only
@@ -984,7 +986,7 @@ class Service:
             "state": dict(self.state.counters),
             "controller_gaps": {"gaps": self.ctrl.gaps, "resyncs": self.ctrl.resyncs},
             "hover_thrust": None if self.hover is None else self.hover.summary(),
-            "reference": dict(self.refs.counters),
+            "reference": self.refs.summary(),
         }
 
 

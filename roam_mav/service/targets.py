@@ -38,17 +38,32 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..configio import ConfigError
 from ..frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, frd_to_flu, ned_to_enu, rot_zyx
 from ..paths import HoverPath, Path, acceleration_of_attitude
 from ..reference.fence import Fence, FencedPath
 from ..reference.governor import GovernedPath, GovernorLimits
-from .config import ReferenceConfig, parse_source
+from ..reference.trajectory import (
+    Trajectory,
+    TrajectoryFileError,
+    TrajectoryPath,
+    load_csv,
+    ned_rows_to_enu,
+    splice,
+    trim,
+)
+from .config import ReferenceConfig, ServiceConfig, parse_source
 
 MAV_FRAME_LOCAL_NED = 1
 MAV_FRAME_BODY_NED = 8
 IGNORE_POS, IGNORE_VEL, IGNORE_ACC = (1, 2, 4), (8, 16, 32), (64, 128, 256)
 FORCE_SET, YAW_IGNORE, YAW_RATE_IGNORE = 512, 1024, 2048
 SEV_WARNING, SEV_INFO = 4, 6
+# TRAJECTORY_REPRESENTATION_WAYPOINTS: a point's command (MAV_CMD_NAV_WAYPOINT, or none given:
+# 0 / UINT16_MAX as PX4's avoidance interface sent), and the time_usec above which it is Unix time
+TRAJ_COMMANDS = (0, 16, 65535)
+BOOT_TIME_MAX_US = 10 ** 15  # 31.7 years since boot; a Unix time (since 1970) is above
+TRAJ_TEXTS = ("nonfinite", "malformed", "too_far", "time_base", "unsupported", "stale")
 
 
 @dataclass
@@ -70,18 +85,30 @@ class Refused(Exception):
         self.kind = kind
 
 
+def check_address(target_system: int, target_component: int, own: tuple[int, int]) -> None:
+    """:class:`Refused` unless a target is addressed to ``own``, system *and* component (a
+    broadcast reaches the autopilot too, which would fly it itself)."""
+    if (target_system, target_component) != own:
+        kind = "broadcast" if target_system == 0 or target_component == 0 else "not_addressed"
+        raise Refused(kind, f"target for {target_system}/{target_component}")
+
+
+def check_source(m, sources, autopilot: tuple[int, int] | None) -> None:
+    """:class:`Refused` unless ``m`` comes from one of ``sources`` and not from the autopilot
+    (every reference input: targets and trajectories)."""
+    src = (m.get_srcSystem(), m.get_srcComponent())
+    if src == autopilot or not any(s == src[0] and (c is None or c == src[1]) for s, c in sources):
+        raise Refused("foreign_source", f"target from {src[0]}/{src[1]} not in reference.sources")
+
+
 def decode(m, own: tuple[int, int], sources, x: np.ndarray | None, t_s: float,
            max_position_m: float, autopilot: tuple[int, int] | None = None) -> Target:
     """SET_POSITION_TARGET_LOCAL_NED ``m`` -> :class:`Target`, or :class:`Refused`.
     ``sources``: parsed ``reference.sources`` ((sys, comp or None), 'own' resolved);
     ``x``: the latest state (attitude for MAV_FRAME_BODY_NED); ``autopilot``'s own messages
     are never targets."""
-    if (m.target_system, m.target_component) != own:
-        kind = "broadcast" if m.target_system == 0 or m.target_component == 0 else "not_addressed"
-        raise Refused(kind, f"target for {m.target_system}/{m.target_component}")
-    src = (m.get_srcSystem(), m.get_srcComponent())
-    if src == autopilot or not any(s == src[0] and (c is None or c == src[1]) for s, c in sources):
-        raise Refused("foreign_source", f"target from {src[0]}/{src[1]} not in reference.sources")
+    check_address(m.target_system, m.target_component, own)
+    check_source(m, sources, autopilot)
     mask = int(m.type_mask)
     if mask & FORCE_SET:
         raise Refused("unsupported", "target: force setpoints unsupported")
@@ -133,6 +160,64 @@ def decode(m, own: tuple[int, int], sources, x: np.ndarray | None, t_s: float,
     return Target(t_s, out["pos"], out["vel"], out["acc"], yaw, yaw_rate)
 
 
+def decode_trajectory(m, sources, max_position_m: float, dt_s: float,
+                      autopilot: tuple[int, int] | None = None) -> Trajectory:
+    """TRAJECTORY_REPRESENTATION_WAYPOINTS ``m`` -> :class:`Trajectory` (vehicle time, world
+    ENU), or :class:`Refused`. The message has no target fields: only its sender is checked
+    (``reference.sources``, never the autopilot). Time base: ``time_usec`` is the vehicle's
+    time since boot (the clock of its time_boot_ms) of point 0; the message carries no time per
+    point, so point i is at ``time_usec + i dt_s`` (``reference.trajectory_dt_s``). The first
+    ``valid_points`` (1..5) points count; a point's position must be finite, its velocity and
+    acceleration all three finite or all NaN (not given; an acceleration only with a
+    velocity), its yaw and yaw rate finite or NaN; its command MAV_CMD_NAV_WAYPOINT (16), 0 or
+    UINT16_MAX; a position beyond ``max_position_m`` is too far. The frame is
+    MAV_FRAME_LOCAL_NED (the message's own)."""
+    check_source(m, sources, autopilot)
+    n = int(m.valid_points)
+    if not 1 <= n <= 5:
+        raise Refused("malformed", f"trajectory valid_points {n}, not 1..5")
+    if int(m.time_usec) >= BOOT_TIME_MAX_US:
+        raise Refused("time_base", "trajectory time_usec is not boot time")
+
+    def rows(*names):
+        return np.array([[float(v) for v in getattr(m, k)[:n]] for k in names]).T
+
+    pos, vel, acc = rows("pos_x", "pos_y", "pos_z"), rows("vel_x", "vel_y", "vel_z"), \
+        rows("acc_x", "acc_y", "acc_z")
+    yaw, yaw_rate = rows("pos_yaw")[:, 0], rows("vel_yaw")[:, 0]
+    for i in range(n):
+        if not np.all(np.isfinite(pos[i])):
+            raise Refused("nonfinite", f"trajectory point {i} position not finite")
+        for name, a in (("velocity", vel[i]), ("acceleration", acc[i])):
+            fin = np.isfinite(a)
+            if np.any(np.isinf(a)) or (np.any(fin) and not np.all(fin)):
+                raise Refused("nonfinite", f"trajectory point {i} {name} part NaN")
+        if np.all(np.isfinite(acc[i])) and not np.all(np.isfinite(vel[i])):
+            raise Refused("unsupported", f"trajectory point {i}: acceleration without velocity")
+        if math.isinf(yaw[i]) or math.isinf(yaw_rate[i]):
+            raise Refused("nonfinite", f"trajectory point {i} yaw not finite")
+        if int(m.command[i]) not in TRAJ_COMMANDS:
+            raise Refused("unsupported", f"trajectory point {i} command {int(m.command[i])}")
+        if np.any(np.abs(pos[i]) > max_position_m):
+            raise Refused("too_far", f"trajectory point {i} beyond state.max_position_m")
+    t = int(m.time_usec) / 1e6 + dt_s * np.arange(n)
+    yaw_enu = (math.pi / 2 - yaw + math.pi) % (2 * math.pi) - math.pi  # NaN stays NaN
+    return Trajectory(t, ned_rows_to_enu(pos), ned_rows_to_enu(vel), ned_rows_to_enu(acc),
+                      yaw_enu, -yaw_rate)
+
+
+def load_trajectory_file(scfg: ServiceConfig) -> Trajectory | None:
+    """``reference.trajectory_file`` (relative to the config file), or None; a file that cannot
+    be flown is a :class:`ConfigError` naming the file, the line and the column."""
+    name = scfg.reference.trajectory_file
+    if not name:
+        return None
+    try:
+        return load_csv(scfg.resolve(name), scfg.state.max_position_m)
+    except TrajectoryFileError as e:
+        raise ConfigError("reference.trajectory_file", str(e), scfg.source or None) from None
+
+
 class TargetPath(Path):
     """A target extrapolated from its feed-forward: per axis p + v tau + a tau^2 / 2 from its
     mission time ``t0``; an axis without position starts where ``base_pos`` (the governor's
@@ -169,7 +254,8 @@ class ReferenceInput:
     ``Controller.path`` when it changes (else None); STATUSTEXTs wait in :attr:`texts`."""
 
     def __init__(self, cfg: ReferenceConfig, own: tuple[int, int], autopilot: tuple[int, int],
-                 ts: float, max_position_m: float, g: float = 9.81):
+                 ts: float, max_position_m: float, g: float = 9.81,
+                 trajectory: Trajectory | None = None):
         self.cfg = cfg
         self.g = g
         self.own = own
@@ -191,6 +277,12 @@ class ReferenceInput:
         self.mission_time = None            # vehicle time -> mission time (Engagement's)
         self._fence_seen = 0
         self.next_echo = -math.inf
+        # input = trajectory: the file's trajectory (its own times and positions, ENU) and the
+        # queue (vehicle time) that messages splice into (roam_mav/reference/trajectory.py)
+        self.traj_file = trajectory
+        self.queue: Trajectory | None = None
+        self.traj_counters: Counter = Counter()
+        self._traj_ended = False
 
     # -- helpers -----------------------------------------------------------------------------
     def _text(self, kind: str, text: str, t_s: float, severity: int = SEV_WARNING) -> None:
@@ -248,6 +340,19 @@ class ReferenceInput:
         self.next_echo = -math.inf
         if self.cfg.input == "mission":
             src = mission
+        elif self.cfg.input == "trajectory":
+            if self.traj_file is not None:  # the file, from mission time 0 (in vehicle time)
+                off = np.asarray(anchor_enu, float) if self.cfg.trajectory_origin == "engage" \
+                    else np.zeros(3)
+                self.queue = self.traj_file.shifted(t_s - t, off)
+                self.traj_counters["file_queued"] += 1
+            self._traj_ended = False
+            if self.queue is not None and self.queue.t_end >= t_s - self.cfg.timeout_s:
+                src = self._traj_path(float(x[11]))
+                self.following = True
+            else:
+                src = HoverPath(x[:3], float(x[11]))
+                self.following = False
         else:
             src = None
             tg = self.last
@@ -267,6 +372,8 @@ class ReferenceInput:
     def on_target(self, m, x: np.ndarray | None, t_s: float | None) -> Path | None:
         """A SET_POSITION_TARGET_LOCAL_NED (from anyone); ``t_s`` the latest state's vehicle
         time. The new path when it changes the reference flown."""
+        if m.get_type() == "TRAJECTORY_REPRESENTATION_WAYPOINTS":
+            return self.on_trajectory(m, x, t_s)
         self.counters["received"] += 1
         if t_s is None:
             self.counters["no_state"] += 1
@@ -306,19 +413,76 @@ class ReferenceInput:
             return None
         t = self.mission_time(t_s)
         pos, vel, acc, yaw = self._now_state(t)
-        src = TargetPath(tg, t, pos, vel, yaw)
+        return self._follow(TargetPath(tg, t, pos, vel, yaw), t, x, t_s,
+                            "target stream: following", (pos, vel, acc, yaw))
+
+    def _follow(self, src: Path, t: float, x, t_s: float, text: str, now=None) -> Path:
+        """A new source at mission time t: the governor goes on from its reference, or from
+        the measured state ``x`` when the source jumps (further than ``jump_m`` from where the
+        previous one is at t); ``now``: the governor's reference at t, if known."""
+        pos, vel, acc, yaw = self._now_state(t) if now is None else now
         jump = False
         if self.source is not None:
             p_new = FencedPath(src, self.fence).eval(np.array([t]))[0][0]
             p_old = self.source.eval(np.array([t]))[0][0]
             jump = float(np.linalg.norm(p_new - p_old)) > self.cfg.jump_m
         if not self.following:
-            self._text("stream", "target stream: following", t_s, SEV_INFO)
+            self._text("stream", text, t_s, SEV_INFO)
         self.following = True
         if jump and x is not None:
             self.counters["jumps"] += 1
             return self._govern(src, t, x[:3], x[3:6], self.measured_accel(x), yaw)
         return self._govern(src, t, pos, vel, acc, yaw)
+
+    def _traj_path(self, yaw: float) -> TrajectoryPath:
+        """The queue as a path in mission time (yaw held at ``yaw`` until a point gives one);
+        its stop after the last point within 0.8 x the governor's limits."""
+        shift = self._t_s_now - self.mission_time(self._t_s_now)
+        return TrajectoryPath(self.queue, shift, yaw, 0.8 * self.cfg.accel_max_m_s2,
+                              0.8 * self.cfg.jerk_max_m_s3)
+
+    def on_trajectory(self, m, x: np.ndarray | None, t_s: float | None) -> Path | None:
+        """A TRAJECTORY_REPRESENTATION_WAYPOINTS (from anyone): decoded, spliced into the queue
+        at its first point's time; the new path when it changes the reference flown."""
+        c = self.traj_counters
+        c["received"] += 1
+        if t_s is None:
+            c["no_state"] += 1
+            return None
+        self._t_s_now = t_s
+        try:
+            tr = decode_trajectory(m, self.sources, self.max_position_m,
+                                   self.cfg.trajectory_dt_s, self.autopilot)
+            if tr.t_end < t_s - self.cfg.timeout_s:
+                raise Refused("stale", f"trajectory ended {t_s - tr.t_end:.1f} s ago")
+        except Refused as e:
+            c[e.kind] += 1
+            if e.kind in TRAJ_TEXTS:
+                self._text("traj_" + e.kind, str(e), t_s)
+            return None
+        if self.engaged and np.any(self.fence.clamp(tr.pos)[3]):
+            c["fence_clamped"] += 1
+            self._text("traj_fence", "trajectory outside the fence: clamped", t_s)
+        c["accepted"] += 1
+        self.queue, how = splice(self.queue, tr)
+        c[how] += 1
+        self.queue = trim(self.queue, t_s - 1.0)
+        self._traj_ended = False
+        if not self.engaged or self.cfg.input != "trajectory":
+            if self.engaged:
+                c["ignored_input"] += 1
+            return None
+        t = self.mission_time(t_s)
+        now = self._now_state(t)
+        return self._follow(self._traj_path(now[3]), t, x, t_s, "trajectory: following", now)
+
+    def summary(self) -> dict:
+        """The counters for the summary: the targets', and the trajectories' under
+        ``trajectory``."""
+        out = dict(self.counters)
+        if self.traj_counters or self.cfg.input == "trajectory":
+            out["trajectory"] = dict(self.traj_counters)
+        return out
 
     def on_tick(self, t_s: float | None) -> Path | None:
         """Vehicle time ``t_s`` (the latest state's): the stream's timeout, the fence's counter
@@ -329,9 +493,16 @@ class ReferenceInput:
         src = self.source
         if isinstance(src, FencedPath) and src.clamped > self._fence_seen:
             self._fence_seen = src.clamped
-            if self.cfg.input == "mission":
+            if self.cfg.input in ("mission", "trajectory"):
                 self.counters["fence_clamped"] += 1
-                self._text("fence", "mission outside the fence: clamped", t_s)
+                self._text("fence", f"{self.cfg.input} outside the fence: clamped", t_s)
+        if self.cfg.input == "trajectory":
+            if (self.following and self.queue is not None and not self._traj_ended
+                    and t_s > self.queue.t_end):
+                self._traj_ended = True
+                self.traj_counters["ended"] += 1
+                self._text("traj_end", "trajectory ended: hold its last point", t_s, SEV_INFO)
+            return None
         if self.cfg.input != "stream" or not self.following or self.last is None:
             return None
         if t_s - self.last.t_s <= self.cfg.timeout_s:
