@@ -176,3 +176,72 @@ def test_demo_stream_figure_eight_from_a_planner_process_flies_like_the_config(t
             assert r["planner_targets"] >= 0.9 * 12 * r["rate_hz"], r
             c = r["reference_counters"]
             assert c.get("timeouts") == 1 and c.get("jumps", 0) == 0, c
+        if r["source"] == "trajectory":  # TRAJECTORY_REPRESENTATION_WAYPOINTS, 2 a tick
+            c = r["reference_counters"]
+            tc = c["trajectory"]
+            assert r["planner_targets"] >= 0.9 * 12 * r["rate_hz"] * 2, r
+            assert tc["accepted"] == tc["received"] >= r["planner_targets"] - 4, tc
+            assert tc["spliced"] == tc["accepted"] - tc["replaced"] and tc["replaced"] <= 2, tc
+            assert tc.get("ended") == 1 and c.get("jumps", 0) == 0, c
+
+
+def test_trajectory_file_is_flown_from_the_engage_position_and_its_end_held(tmp_path):
+    """reference.input = "trajectory" with a CSV file (t, NED p, v, a, yaw; 0.25 s points of
+    6 s of the figure-eight, from the engage position): the reference the MPC tracks (REF_NED)
+    is the file's interpolation once the governor is on it (from ~4 s: the file starts in
+    motion, the governor at rest), the vehicle follows it, and after the last point it stops
+    smoothly (passing it by 0.3 m) and holds it, said once."""
+    from roam_mav.paths import Figure8Path
+    from roam_mav.reference.trajectory import TrajectoryPath, load_csv
+
+    fig = Figure8Path((0.0, 0.0, 0.0), (1.0, 0.5), 12.0)
+    ts = np.arange(0.0, 6.0 + 1e-9, 0.25)
+    p, v, a, _ = fig.eval(ts)
+    ned = np.array([[0, 1, 0], [1, 0, 0], [0, 0, -1]])  # ENU -> NED
+    lines = ["t,x,y,z,vx,vy,vz,ax,ay,az,yaw"]
+    for k, t in enumerate(ts):
+        pn, vn, an = ned @ p[k], ned @ v[k], ned @ a[k]
+        lines.append(",".join(f"{c:.9f}" for c in (t, *pn, *vn, *an, 0.0)))
+    (tmp_path / "fig8.csv").write_text("\n".join(lines) + "\n")
+    cfg = tmp_path / "service_traj.toml"
+    cfg.write_text('base = "service_demo"\n\n[reference]\ninput = "trajectory"\n'
+                   'trajectory_file = "fig8.csv"\n')
+    with Flight("roam", tmp_path / "file", service_config=str(cfg)) as f:
+        f.start()
+        f.takeoff()
+        f.wait_engaged(60)
+        f.fly(11.0)
+        assert f.stop_service() == 0
+        tlog = f.tlog()
+    s = series(tlog)
+    ref, pos = s["ref"], s["pos"]
+    t0 = ref[0, 0]
+    anchor = ref[0, 1:]  # the governor starts at the engage state: the file's origin
+    truth = TrajectoryPath(load_csv(tmp_path / "fig8.csv"))
+    tt = ref[:, 0] - t0
+    ned_truth = truth.eval(tt)[0][:, [1, 0, 2]] * [1, 1, -1] + anchor
+    # the governor on the file from ~4 s (it starts at rest where the vehicle is, the file at
+    # 0.74 m/s), through the last point (6 s) and its stop (to 9 s)
+    on = (tt > 4.0) & (tt < 9.5)
+    ref_err = np.linalg.norm(ref[on, 1:] - ned_truth[on], axis=1).max()
+    pos = pos[(pos[:, 0] >= t0 + 4.0) & (pos[:, 0] <= t0 + 9.5)]
+    pos = pos[np.unique(pos[:, 0], return_index=True)[1]]
+    tr_at = truth.eval(pos[:, 0] - t0)[0][:, [1, 0, 2]] * [1, 1, -1] + anchor
+    track = np.linalg.norm(pos[:, 1:] - tr_at, axis=1)
+    last = ned @ p[-1] + anchor
+    end = s["pos"][s["pos"][:, 0] >= t0 + 10.0]
+    hold = np.linalg.norm(end[:, 1:] - last, axis=1).max()
+    fg = figures(tlog, cfg, window_s=11.0)
+    print(f"trajectory file: REF_NED from the file's interpolation max {ref_err:.4f} m; vehicle "
+          f"from the file mean {track.mean():.4f} max {track.max():.4f} m; hold at the last point "
+          f"{hold:.3f} m; thrust-limit run {fg['max_thrust_run_s']:.2f} s")
+    assert ref_err < 0.01, ref_err
+    assert track.max() < 0.1, track.max()
+    assert hold < 0.05, hold
+    assert fg["max_thrust_run_s"] <= 0.1
+    summ = json.loads((tlog.parent / f"{tlog.stem}.summary.json").read_text())
+    tc = summ["reference"]["trajectory"]
+    assert tc["file_queued"] == 1 and tc["ended"] == 1, tc
+    texts = [t for sysid, comp, t in statustexts(tlog) if (sysid, comp) == (1, 191)]
+    assert sum("trajectory ended" in t for t in texts) == 1, texts
+    assert summ["counters"].get("step_errors", 0) == 0, summ["counters"]

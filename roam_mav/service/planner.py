@@ -15,6 +15,13 @@ slower than ``--wait-speed``, anchors the path there (the same path and anchorin
 service's ``mission.kind``: :func:`roam_mav.service.mission.make_mission`, ``anchored``) and
 streams position, velocity and acceleration (``--fields pva``) or position only (``p``) with
 the yaw, until SIGTERM; ``--json`` then gets the last target sent (NED) and the count.
+
+``--message trajectory``: instead of one target per tick, TRAJECTORY_REPRESENTATION_WAYPOINTS
+(for ``reference.input = "trajectory"``): ``--chunks`` messages of 5 points each, spaced
+``--dt`` s (the service's ``reference.trajectory_dt_s``), the first point at the tick's vehicle
+time (time_usec, since boot) and each message after the previous one's points (the service
+splices each at its start: 2 x 5 points at 0.2 s look 1.8 s ahead, more than the MPC's
+horizon). ``--json``'s last target is then the last point sent.
 """
 
 from __future__ import annotations
@@ -37,6 +44,23 @@ ML = mavutil.mavlink
 PATHPLANNER = 195
 
 
+def send_trajectory(conn, path, t_vehicle: float, t_path: float, dt: float, fields: str):
+    """One TRAJECTORY_REPRESENTATION_WAYPOINTS: 5 points of ``path`` from its time ``t_path``
+    (vehicle time ``t_vehicle``, the message's time_usec), ``dt`` apart; NED rows sent."""
+    p, v, a, yaw = path.eval(t_path + dt * np.arange(5))
+    pn = np.array([enu_to_ned(r) for r in p])
+    vn = np.array([enu_to_ned(r) for r in v])
+    an = np.array([enu_to_ned(r) for r in a])
+    if fields == "p":
+        vn[:] = an[:] = np.nan
+    yn = [euler_enu_to_ned(0.0, 0.0, float(y))[2] for y in yaw]
+    nan5 = [float("nan")] * 5
+    conn.mav.trajectory_representation_waypoints_send(
+        int(round(t_vehicle * 1e6)), 5, *(list(map(float, col)) for col in (*pn.T, *vn.T, *an.T)),
+        yn, nan5, [ML.MAV_CMD_NAV_WAYPOINT] * 5)
+    return pn
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="python -m roam_mav.service.planner",
                                  description=__doc__.split("\n\n")[0])
@@ -51,9 +75,13 @@ def main(argv=None) -> int:
     ap.add_argument("--wait-altitude", type=float, default=2.0)
     ap.add_argument("--wait-speed", type=float, default=0.4)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--message", choices=("target", "trajectory"), default="target",
+                    help="SET_POSITION_TARGET_LOCAL_NED or TRAJECTORY_REPRESENTATION_WAYPOINTS")
+    ap.add_argument("--dt", type=float, default=0.2, help="trajectory: point spacing (s)")
+    ap.add_argument("--chunks", type=int, default=2, help="trajectory: messages per tick")
     args = ap.parse_args(argv)
-    if not args.rate > 0:
-        print("planner: --rate must be > 0", file=sys.stderr)
+    if not args.rate > 0 or not args.dt > 0 or args.chunks < 1:
+        print("planner: --rate and --dt must be > 0, --chunks >= 1", file=sys.stderr)
         return 2
     scfg = load_service_config(args.service_config)
     scfg = dataclasses.replace(scfg, mission=dataclasses.replace(scfg.mission, kind=args.path))
@@ -100,6 +128,15 @@ def main(argv=None) -> int:
         state["next"] += 1.0 / args.rate
         if state["next"] < t:  # fell behind (a gap): on from now
             state["next"] = t + 1.0 / args.rate
+        if args.message == "trajectory":
+            for c in range(args.chunks):
+                t_c = t + c * 5 * args.dt
+                pts = send_trajectory(conn, state["anchored"], t_c, t_c - state["t0"], args.dt,
+                                      args.fields)
+                state["sent"] += 1
+                state["last"] = [float(v) for v in pts[-1]]
+                state["t_last"] = t_c + 4 * args.dt
+            continue
         p, v, a, yaw = state["anchored"].eval(np.array([t - state["t0"]]))
         pn, vn, an = enu_to_ned(p[0]), enu_to_ned(v[0]), enu_to_ned(a[0])
         yaw_ned = euler_enu_to_ned(0.0, 0.0, float(yaw[0]))[2]

@@ -9,7 +9,10 @@ SITL forwards to the companion's as PX4 does):
 * ``roam stream 10 Hz pva`` and ``baseline stream 10 Hz pva``: position, velocity and
   acceleration at 10 Hz of vehicle time (``reference.input = "stream"``);
 * ``roam config``: the same figure-eight as ``mission.kind = "figure8"``;
-* ``roam stream 2 Hz p``: position only at 2 Hz.
+* ``roam stream 2 Hz p``: position only at 2 Hz;
+* ``roam trajectory 10 Hz``: the same figure as TRAJECTORY_REPRESENTATION_WAYPOINTS
+  (``reference.input = "trajectory"``): at 10 Hz two messages of 5 points 0.2 s apart
+  (position, velocity, acceleration, yaw), 1.8 s ahead, spliced into the service's queue.
 
 After ``--duration`` s engaged the planner is stopped (SIGTERM): the service's
 ``reference.timeout_s`` later it says so (STATUSTEXT) and holds at the last target (until then
@@ -20,7 +23,9 @@ hold over the last 2 s of the 6 s after the stop. Figures from each tlog alone: 
 the engagement, the longest run of setpoints at the thrust limit (faultbench's definition),
 the distance to the last target while holding. Must hold (issue 13): ROAM's streamed NPE avg
 within 1.5x of the config flight's and at or below the baseline's; at 2 Hz no thrust-limit
-run over 0.1 s; the hold within 0.5 m with the STATUSTEXT.
+run over 0.1 s; the hold within 0.5 m with the STATUSTEXT. The trajectory: its NPE avg within
+1.5x of the config flight's and at or below the baseline's; after the planner stops the queue
+plays out (1.8 s), stops smoothly and holds its last point (within 0.5 m, "trajectory ended").
 """
 
 from __future__ import annotations
@@ -40,20 +45,22 @@ FLIGHTS = (  # (name, controller, input, rate Hz, fields)
     ("baseline stream 10 Hz pva", "baseline", "stream", 10.0, "pva"),
     ("roam config", "roam", "mission", None, None),
     ("roam stream 2 Hz p", "roam", "stream", 2.0, "p"),
+    ("roam trajectory 10 Hz", "roam", "trajectory", 10.0, "pva"),
 )
+HOLD_S = {"stream": 6.0, "trajectory": 9.0}  # the trajectory: 1.8 s queued, then its stop
 
 
 def _service_config(run_dir: Path, source: str) -> Path:
     cfg = run_dir / f"service_{source}.toml"
     body = 'base = "service_demo"\n\n'
-    body += ('[reference]\ninput = "stream"\n' if source == "stream"
+    body += (f'[reference]\ninput = "{source}"\n' if source in ("stream", "trajectory")
              else '[mission]\nkind = "figure8"\n')
     cfg.write_text(body)
     return cfg
 
 
 def fly_one(name: str, controller: str, source: str, rate: float | None, fields: str | None,
-            duration_s: float, out: Path, seed: int = 0, hold_s: float = 6.0) -> dict:
+            duration_s: float, out: Path, seed: int = 0, hold_s: float | None = None) -> dict:
     from ..analyze.core import analyze_tlog
     from .faultbench import limits_from_config, saturation, setpoints_from_tlog
 
@@ -62,11 +69,13 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
     cfg = _service_config(run_dir, source)
     planner = None
     extra_sitl = []
-    if source == "stream":
+    if source in HOLD_S:
+        hold_s = HOLD_S[source] if hold_s is None else hold_s
         port = free_udp_port()
+        msg = ["--message", "trajectory"] if source == "trajectory" else []
         planner = Proc([sys.executable, "-m", "roam_mav.service.planner", "--connect",
                         f"udpin:127.0.0.1:{port}", "--rate", str(rate), "--fields", fields,
-                        "--json", str(run_dir / "planner.json")], run_dir / "planner.log")
+                        "--json", str(run_dir / "planner.json"), *msg], run_dir / "planner.log")
         extra_sitl = ["--link", f"udpout:127.0.0.1:{port}"]
     t_wall = time.monotonic()
     row: dict = {"controller": controller, "source": source, "rate_hz": rate, "fields": fields}
@@ -117,7 +126,7 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
         "max_thrust_run_s": sat["max_thrust_run_s"],
         "max_saturation_run_s": sat["max_saturation_run_s"],
         "reference_counters": summ.get("reference", {}),
-        "stream_lost_text": any("lost" in t for t in texts),
+        "stream_lost_text": any("lost" in t or "trajectory ended" in t for t in texts),
         "tlog": str(tlog), "wall_s": time.monotonic() - t_wall,
     })
     return row
@@ -135,8 +144,12 @@ def _statustexts(tlog) -> list[str]:
 
 
 def checks(rows: dict) -> dict:
-    r, b, c, slow = (rows.get(n[0]) for n in FLIGHTS)
+    r, b, c, slow, traj = (rows.get(n[0]) for n in FLIGHTS)
     out = {}
+    if traj and c:
+        out["roam_trajectory_within_1.5x_config"] = traj["npe_avg_m"] <= 1.5 * c["npe_avg_m"]
+    if traj and b:
+        out["roam_trajectory_at_or_below_baseline"] = traj["npe_avg_m"] <= b["npe_avg_m"]
     if r and c:
         out["roam_stream_within_1.5x_config"] = r["npe_avg_m"] <= 1.5 * c["npe_avg_m"]
     if r and b:
