@@ -118,6 +118,7 @@ def main(argv=None) -> int:
             speed = float(np.linalg.norm([m.vx, m.vy, m.vz]))
             if -m.z >= args.wait_altitude and speed <= args.wait_speed:
                 state["anchored"] = anchored(path, ned_to_enu([m.x, m.y, m.z]))
+                state["anchor_ned"] = [float(m.x), float(m.y), float(m.z)]
                 state["t0"] = t
                 state["next"] = t
                 print(f"planner: anchored at N{m.x:.2f} E{m.y:.2f} D{m.z:.2f}, t = {t:.2f} s; "
@@ -151,7 +152,8 @@ def main(argv=None) -> int:
     if args.json:
         with open(args.json, "w") as fh:
             json.dump({"sent": state["sent"], "last_target_ned": state["last"],
-                       "t_last_s": state["t_last"], "t_start_s": state["t0"]}, fh)
+                       "t_last_s": state["t_last"], "t_start_s": state["t0"],
+                       "anchor_ned": state.get("anchor_ned")}, fh)
     conn.close()
     return 0
 

@@ -30,6 +30,7 @@ plays out (1.8 s), stops smoothly and holds its last point (within 0.5 m, "traje
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -110,6 +111,12 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
     finally:
         if planner is not None:
             planner.stop()
+    if planner is not None:
+        pj = json.loads((run_dir / "planner.json").read_text())
+        anchor, t_path0 = pj.get("anchor_ned"), pj.get("t_start_s")
+    else:
+        anchor = t_path0 = None
+    row["path_error_avg_m"] = path_error(tlog, duration_s, anchor, t_path0)
     fa = analyze_tlog(tlog, keep_series=True)
     s = fa.series
     npe_t, npe = s.t_npe, s.npe
@@ -130,6 +137,43 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
         "tlog": str(tlog), "wall_s": time.monotonic() - t_wall,
     })
     return row
+
+
+def path_error(tlog, duration_s: float, anchor_ned=None, t0_s: float | None = None,
+               settle_s: float = 5.0) -> float | None:
+    """Mean distance (m) of the vehicle from the figure-eight itself (not the governed
+    reference), at the same time, from ``settle_s`` after the engagement to ``duration_s``:
+    the planner's path from its anchor and start, or (None) the config's from the engage
+    position and time (the first REF_NED). What the preview of the future changes."""
+    from pymavlink import mavutil
+
+    from .. import telemetry as tm
+    from ..frames import enu_to_ned
+    from .config import load_service_config
+    from .mission import anchored, make_mission
+
+    m = mavutil.mavlink_connection(str(tlog))
+    pos, ref0 = [], None
+    while (msg := m.recv_match(type=["LOCAL_POSITION_NED", "DEBUG_VECT"])) is not None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            pos.append((msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z))
+        elif msg.name == tm.REF_NED and ref0 is None:
+            ref0 = (msg.time_usec / 1e6, msg.x, msg.y, msg.z)
+    if ref0 is None or not pos:
+        return None
+    t_eng = ref0[0]
+    if anchor_ned is None:
+        anchor_ned, t0_s = ref0[1:], t_eng
+    scfg = load_service_config("service_demo")
+    scfg = dataclasses.replace(scfg, mission=dataclasses.replace(scfg.mission, kind="figure8"))
+    path = anchored(make_mission(scfg, scfg.controller_config()),
+                    np.array([anchor_ned[1], anchor_ned[0], -anchor_ned[2]]))
+    P = np.array(pos)
+    P = P[(P[:, 0] >= t_eng + settle_s) & (P[:, 0] <= t_eng + duration_s)]
+    if not len(P):
+        return None
+    want = np.array([enu_to_ned(p) for p in path.eval(P[:, 0] - t0_s)[0]])
+    return float(np.mean(np.linalg.norm(P[:, 1:] - want, axis=1)))
 
 
 def _statustexts(tlog) -> list[str]:
@@ -164,14 +208,16 @@ def checks(rows: dict) -> dict:
 
 
 def table(rows: dict) -> str:
-    head = ("flight", "NPE avg (m)", "NPE end (m)", "thrust-limit run (s)", "saturation run (s)",
-            "stop excursion (m)", "hold dist (m)", "targets")
+    head = ("flight", "NPE avg (m)", "NPE end (m)", "from the path (m)", "thrust-limit run (s)",
+            "saturation run (s)", "stop excursion (m)", "hold dist (m)", "targets")
     lines = [head]
     for n, r in rows.items():
         hd = r.get("hold_distance_m")
         ex = r.get("stop_excursion_m")
+        pe = r.get("path_error_avg_m")
         lines.append((n, f"{r['npe_avg_m']:.4f}", f"{r['npe_terminal_m']:.4f}",
-                      f"{r['max_thrust_run_s']:.2f}", f"{r['max_saturation_run_s']:.2f}",
+                      "-" if pe is None else f"{pe:.4f}", f"{r['max_thrust_run_s']:.2f}",
+                      f"{r['max_saturation_run_s']:.2f}",
                       "-" if ex is None else f"{ex:.3f}", "-" if hd is None else f"{hd:.3f}",
                       str(r.get("planner_targets", "-"))))
     w = [max(len(x[i]) for x in lines) for i in range(len(head))]
