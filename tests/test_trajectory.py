@@ -122,6 +122,12 @@ def test_yaw_the_short_way_round_held_where_not_given():
     yaw = path.eval(np.array([0.0, 0.5, 1.0, 1.5, 3.0]))[3]
     step = 2 * math.pi - 6.0
     np.testing.assert_allclose(yaw, [3.0, 3.0 + step / 2, 3.0 + step, 3.0 + step, 3.0 + step])
+    # yaw and yaw rate at both ends: the cubic Hermite, exact for a cubic
+    tk = np.array([0.0, 0.7, 1.5])
+    yk, rk = 0.2 + 0.5 * tk - 0.3 * tk ** 3, 0.5 - 0.9 * tk ** 2
+    cub = TrajectoryPath(Trajectory(tk, np.zeros((3, 3)), None, None, yk, rk))
+    tt = np.linspace(0.0, 1.49, 30)
+    np.testing.assert_allclose(cub.eval(tt)[3], 0.2 + 0.5 * tt - 0.3 * tt ** 3, atol=1e-12)
     # nothing given: the base yaw
     np.testing.assert_allclose(TrajectoryPath(Trajectory([0.0, 1.0], np.zeros((2, 3)), None, None,
                                                          None, None), base_yaw=0.5).eval(

@@ -140,28 +140,31 @@ def trim(traj: Trajectory, t_from: float) -> Trajectory:
     return traj if i <= 0 else traj.take(slice(i, None))
 
 
-def hermite(h: float, p0, v0, a0, p1, v1, a1, order: int) -> np.ndarray:
-    """(6, 3) coefficients c_k of sum c_k tau^k on [0, h] through (p0, v0, a0) at 0 and
-    (p1, v1, a1) at h: order 5 (quintic, all given), 3 (cubic, p and v) or 1 (linear)."""
-    p0, p1 = np.asarray(p0, float), np.asarray(p1, float)
-    c = np.zeros((6, 3))
+def hermite(h, p0, v0, a0, p1, v1, a1, order) -> np.ndarray:
+    """(M, 6, 3) coefficients c_k of sum c_k tau^k on [0, h] through (p0, v0, a0) at 0 and
+    (p1, v1, a1) at h, per segment (h (M,), the rest (M, 3)): order 5 (quintic, all given), 3
+    (cubic, p and v; a unused) or 1 (linear, p only), per segment or one for all."""
+    h = np.asarray(h, float).reshape(-1, 1)
+    m = len(h)
+
+    def rows(v):
+        return np.broadcast_to(np.nan_to_num(np.asarray(v, float)), (m, 3))
+
+    p0, p1 = rows(p0), rows(p1)
     dp = p1 - p0
-    c[0] = p0
-    if order == 1:
-        c[1] = dp / h
-        return c
-    V0, V1 = np.asarray(v0, float) * h, np.asarray(v1, float) * h
-    if order == 3:
-        s = [p0, V0, 3 * dp - 2 * V0 - V1, -2 * dp + V0 + V1]
-    else:
-        A0, A1 = np.asarray(a0, float) * h * h, np.asarray(a1, float) * h * h
-        s = [p0, V0, A0 / 2,
-             10 * dp - 6 * V0 - 4 * V1 - (3 * A0 - A1) / 2,
-             -15 * dp + 8 * V0 + 7 * V1 + (3 * A0 - 2 * A1) / 2,
-             6 * dp - 3 * V0 - 3 * V1 - (A0 - A1) / 2]
-    for k, sk in enumerate(s):
-        c[k] = sk / h ** k
-    return c
+    V0, V1 = rows(v0) * h, rows(v1) * h
+    A0, A1 = rows(a0) * h * h, rows(a1) * h * h
+    order = np.broadcast_to(np.asarray(order), (m,))[:, None]
+    q, c3 = order == 5, order == 3
+    s = np.zeros((m, 6, 3))
+    s[:, 0] = p0
+    s[:, 1] = np.where(order == 1, dp, V0)
+    s[:, 2] = np.where(q, A0 / 2, np.where(c3, 3 * dp - 2 * V0 - V1, 0.0))
+    s[:, 3] = np.where(q, 10 * dp - 6 * V0 - 4 * V1 - (3 * A0 - A1) / 2,
+                       np.where(c3, -2 * dp + V0 + V1, 0.0))
+    s[:, 4] = np.where(q, -15 * dp + 8 * V0 + 7 * V1 + (3 * A0 - 2 * A1) / 2, 0.0)
+    s[:, 5] = np.where(q, 6 * dp - 3 * V0 - 3 * V1 - (A0 - A1) / 2, 0.0)
+    return s / (h[:, :, None] ** np.arange(6)[None, :, None])
 
 
 _K = np.arange(6)
@@ -183,22 +186,32 @@ def _poly(C: np.ndarray, tau: np.ndarray):
     return pos, vel, acc, jerk
 
 
+_STOP_T = 0.5 * 1.25 ** np.arange(40)   # the stop's candidate durations (0.5 s .. 3 h)
+_STOP_S = np.linspace(0.0, 1.0, 41)      # where each is checked (fractions of it)
+# the stop from (v, a) to rest at the same point over T, in s = tau / T: its acceleration is
+# v / T f_v(s) + a f_a(s) and its jerk v / T^2 g_v(s) + a / T g_a(s), with f, g the second and
+# third derivatives of the quintic Hermite's weights of V0 = v T and A0 = a T^2
+_W_V = np.polynomial.Polynomial([0, 1, 0, -6, 8, -3])
+_W_A = np.polynomial.Polynomial([0, 0, 0.5, -1.5, 1.5, -0.5])
+_F_V, _F_A = _W_V.deriv(2)(_STOP_S), _W_A.deriv(2)(_STOP_S)
+_G_V, _G_A = _W_V.deriv(3)(_STOP_S), _W_A.deriv(3)(_STOP_S)
+
+
 def stop_segment(p, v, a, stop_accel: float, stop_jerk: float):
-    """(T, (6, 3) coefficients): the quintic from (p, v, a) back to (p, 0, 0) within the limits."""
+    """(T, (6, 3) coefficients): the quintic from (p, v, a) back to (p, 0, 0) over the shortest
+    candidate T whose acceleration and jerk stay within the limits (all checked at once)."""
     v = np.nan_to_num(np.asarray(v, float))
     a = np.nan_to_num(np.asarray(a, float))
     if not (np.any(v) or np.any(a)):
         return 0.0, None
-    s = np.linspace(0.0, 1.0, 41)
-    T = 0.5
-    for _ in range(40):
-        C = hermite(T, p, v, a, p, np.zeros(3), np.zeros(3), 5)
-        _, _, acc, jerk = _poly(np.repeat(C[None], len(s), axis=0), s * T)
-        if (np.linalg.norm(acc, axis=1).max() <= stop_accel
-                and np.linalg.norm(jerk, axis=1).max() <= stop_jerk):
-            break
-        T *= 1.25
-    return T, C
+    T = _STOP_T[:, None, None]
+    acc = v * _F_V[None, :, None] / T + a * _F_A[None, :, None]
+    jerk = v * _G_V[None, :, None] / T ** 2 + a * _G_A[None, :, None] / T
+    ok = np.flatnonzero((np.linalg.norm(acc, axis=2).max(axis=1) <= stop_accel)
+                        & (np.linalg.norm(jerk, axis=2).max(axis=1) <= stop_jerk))
+    k = int(ok[0]) if len(ok) else len(_STOP_T) - 1
+    T = float(_STOP_T[k])
+    return T, hermite(T, p, v, a, p, np.zeros(3), np.zeros(3), 5)[0]
 
 
 class TrajectoryPath(Path):
@@ -212,32 +225,26 @@ class TrajectoryPath(Path):
         n = len(traj)
         hv, ha = traj.has_vel(), traj.has_acc()
         order = np.where(ha, 5, np.where(hv, 3, 1))
-        self.C = np.zeros((max(n - 1, 0), 6, 3))
-        for i in range(n - 1):
-            o = int(min(order[i], order[i + 1]))
-            self.C[i] = hermite(traj.t[i + 1] - traj.t[i], traj.pos[i], traj.vel[i], traj.acc[i],
-                                traj.pos[i + 1], traj.vel[i + 1], traj.acc[i + 1], o)
-        # yaw: filled forward, unwrapped along the points
+        h = np.diff(traj.t)
+        self.C = (hermite(h, traj.pos[:-1], traj.vel[:-1], traj.acc[:-1], traj.pos[1:],
+                          traj.vel[1:], traj.acc[1:], np.minimum(order[:-1], order[1:]))
+                  if n > 1 else np.zeros((0, 6, 3)))
+        # yaw: filled forward (base_yaw before the first given), unwrapped along the points
         given = np.isfinite(traj.yaw)
-        filled = np.empty(n)
-        last = float(base_yaw)
-        for i in range(n):
-            if given[i]:
-                last = float(traj.yaw[i])
-            filled[i] = last
+        idx = np.maximum.accumulate(np.where(given, np.arange(n), -1))
+        filled = np.where(idx >= 0, traj.yaw[np.maximum(idx, 0)], float(base_yaw))
         unw = filled[0] + np.concatenate([[0.0], np.cumsum(_wrap(np.diff(filled)))])
         self.yaw_knots = unw
+        # per segment: linear, or the cubic Hermite where both ends give a yaw and its rate
         rate_ok = given & np.isfinite(traj.yaw_rate)
-        self.Y = np.zeros((max(n - 1, 0), 4))
-        for i in range(n - 1):
-            h = traj.t[i + 1] - traj.t[i]
-            if rate_ok[i] and rate_ok[i + 1]:
-                c = hermite(h, [unw[i]] * 3, [traj.yaw_rate[i]] * 3, None, [unw[i + 1]] * 3,
-                            [traj.yaw_rate[i + 1]] * 3, None, 3)
-                self.Y[i] = c[:4, 0]
-            else:
-                self.Y[i, 0] = unw[i]
-                self.Y[i, 1] = (unw[i + 1] - unw[i]) / h
+        both = rate_ok[:-1] & rate_ok[1:]
+        d = np.diff(unw)
+        r0 = np.where(both, np.nan_to_num(traj.yaw_rate[:-1]), 0.0)
+        r1 = np.where(both, np.nan_to_num(traj.yaw_rate[1:]), 0.0)
+        hs = np.where(h > 0, h, 1.0)
+        self.Y = np.column_stack([unw[:-1], np.where(both, r0, d / hs),
+                                  np.where(both, (3 * d - 2 * r0 * hs - r1 * hs) / hs ** 2, 0.0),
+                                  np.where(both, (-2 * d + r0 * hs + r1 * hs) / hs ** 3, 0.0)])
         self.yaw = float(unw[0])
         end_v = traj.vel[-1] if hv[-1] else np.zeros(3)
         end_a = traj.acc[-1] if ha[-1] else np.zeros(3)
