@@ -366,3 +366,34 @@ def test_trajectories_are_counted_and_ignored_on_another_input():
     _, x = engaged(ri)
     assert ri.on_target(circle_chunk(100.0), x, 100.0) is None
     assert ri.traj_counters["ignored_input"] == 1 and "received" not in ri.counters
+
+
+def test_random_waypoint_messages_never_raise_nor_make_a_reference_not_finite():
+    rng = np.random.default_rng(3)
+    ri = make()
+    path, x = engaged(ri)
+    specials = np.array([NAN, math.inf, -math.inf, 1e30, -1e30, 0.0, 1.0, -2.0, 5.0])
+    for k in range(300):
+        t_s = 100.0 + 0.05 * k
+
+        def col():
+            return [float(rng.choice(specials)) if rng.random() < 0.02 else float(rng.normal(0, 3))
+                    for _ in range(5)]
+
+        tx = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+        t_us = int(rng.choice([0, int(t_s * 1e6), int(t_s * 1e6), int((t_s + 30) * 1e6), 2 ** 63,
+                               1_700_000_000 * 10 ** 6]))
+        m = mavlink.MAVLink_trajectory_representation_waypoints_message(
+            t_us, int(rng.integers(1, 6) if rng.random() < 0.9 else rng.integers(0, 256)),
+            *(col() for _ in range(11)),
+            [int(rng.choice([16, 16, 16, 0, 65535, int(rng.integers(0, 65536))])) for _ in range(5)])
+        msg_ = mavlink.MAVLink(None).parse_buffer(bytes(m.pack(tx)))[0]
+        new = ri.on_target(msg_, x, t_s)
+        path = new or path
+        ri.on_tick(t_s)
+        pos, vel, acc, yaw = path.eval(np.linspace(0.05 * k, 0.05 * k + 1.0, 51))
+        assert np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(yaw))
+    c = ri.traj_counters
+    assert c["accepted"] >= 10, c  # some were taken (and flown) between the refused
+    assert c["received"] == 300 and c["accepted"] + sum(
+        c[k] for k in ("nonfinite", "malformed", "too_far", "time_base", "unsupported", "stale")) == 300, c
