@@ -1,5 +1,6 @@
-"""Position targets at run time: SET_POSITION_TARGET_LOCAL_NED in, the reference the MPC flies
-out (without sockets; :class:`roam_mav.service.service.Service` carries it out on the link).
+"""Position targets at run time: SET_POSITION_TARGET_LOCAL_NED (and trajectories) in, the
+reference the MPC flies out (without sockets; :class:`roam_mav.service.service.Service`
+carries it out on the link).
 
 Decoding (:func:`decode`, PX4's semantics, /work/shared/MAVLINK_NOTES.md "Position targets"):
 
@@ -23,6 +24,12 @@ arrived. Every source goes through the geofence (clamped, counted, a STATUSTEXT)
 reference governor (:mod:`roam_mav.reference.governor`), which starts from the measured state
 at the engagement and at a jump of the target. Times are vehicle time (the states'
 time_boot_ms) mapped to mission time, so that lockstep and real time agree.
+
+Trajectories (``reference.input = "trajectory"``): TRAJECTORY_REPRESENTATION_WAYPOINTS
+(:func:`decode_trajectory`: the same sender check, :func:`check_source`; the message has no
+target fields) and the ``reference.trajectory_file`` CSV feed one queue
+(:mod:`roam_mav.reference.trajectory`: interpolation, splice, the hold after the last point),
+which is the governor's source like any other (:meth:`ReferenceInput.on_trajectory`).
 
 Failure paths: a refused target changes nothing (the reference flown goes on); the stream
 stopping for ``reference.timeout_s`` is a smooth stop (the governor's deceleration) and a hold
