@@ -397,3 +397,18 @@ def test_random_waypoint_messages_never_raise_nor_make_a_reference_not_finite():
     assert c["accepted"] >= 10, c  # some were taken (and flown) between the refused
     assert c["received"] == 300 and c["accepted"] + sum(
         c[k] for k in ("nonfinite", "malformed", "too_far", "time_base", "unsupported", "stale")) == 300, c
+
+
+def test_roam_mav_run_with_a_bad_file_exits_2_with_one_line_naming_it(tmp_path):
+    import subprocess
+    import sys
+
+    (tmp_path / "bad.csv").write_text("t,x,y,z,vx,vy,vz\n0,0,0,0,0,0,0\n1,1,0,0,0,abc,0\n")
+    (tmp_path / "svc.toml").write_text('base = "service"\n[reference]\ninput = "trajectory"\n'
+                                       'trajectory_file = "bad.csv"\n')
+    r = subprocess.run([sys.executable, "-m", "roam_mav.cli", "run", "--config",
+                        str(tmp_path / "svc.toml"), "--log-dir", str(tmp_path / "logs")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "bad.csv:3: column vy: 'abc' is not a finite number" in lines[0], lines
