@@ -9,7 +9,10 @@ SITL forwards to the companion's as PX4 does):
 * ``roam stream 10 Hz pva`` and ``baseline stream 10 Hz pva``: position, velocity and
   acceleration at 10 Hz of vehicle time (``reference.input = "stream"``);
 * ``roam config``: the same figure-eight as ``mission.kind = "figure8"``;
-* ``roam stream 2 Hz p``: position only at 2 Hz.
+* ``roam stream 2 Hz p``: position only at 2 Hz;
+* ``roam trajectory 10 Hz``: the same figure as TRAJECTORY_REPRESENTATION_WAYPOINTS
+  (``reference.input = "trajectory"``): at 10 Hz two messages of 5 points 0.2 s apart
+  (position, velocity, acceleration, yaw), 1.8 s ahead, spliced into the service's queue.
 
 After ``--duration`` s engaged the planner is stopped (SIGTERM): the service's
 ``reference.timeout_s`` later it says so (STATUSTEXT) and holds at the last target (until then
@@ -20,11 +23,14 @@ hold over the last 2 s of the 6 s after the stop. Figures from each tlog alone: 
 the engagement, the longest run of setpoints at the thrust limit (faultbench's definition),
 the distance to the last target while holding. Must hold (issue 13): ROAM's streamed NPE avg
 within 1.5x of the config flight's and at or below the baseline's; at 2 Hz no thrust-limit
-run over 0.1 s; the hold within 0.5 m with the STATUSTEXT.
+run over 0.1 s; the hold within 0.5 m with the STATUSTEXT. The trajectory: its NPE avg within
+1.5x of the config flight's and at or below the baseline's; after the planner stops the queue
+plays out (1.8 s), stops smoothly and holds its last point (within 0.5 m, "trajectory ended").
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import sys
@@ -40,20 +46,22 @@ FLIGHTS = (  # (name, controller, input, rate Hz, fields)
     ("baseline stream 10 Hz pva", "baseline", "stream", 10.0, "pva"),
     ("roam config", "roam", "mission", None, None),
     ("roam stream 2 Hz p", "roam", "stream", 2.0, "p"),
+    ("roam trajectory 10 Hz", "roam", "trajectory", 10.0, "pva"),
 )
+HOLD_S = {"stream": 6.0, "trajectory": 9.0}  # the trajectory: 1.8 s queued, then its stop
 
 
 def _service_config(run_dir: Path, source: str) -> Path:
     cfg = run_dir / f"service_{source}.toml"
     body = 'base = "service_demo"\n\n'
-    body += ('[reference]\ninput = "stream"\n' if source == "stream"
+    body += (f'[reference]\ninput = "{source}"\n' if source in ("stream", "trajectory")
              else '[mission]\nkind = "figure8"\n')
     cfg.write_text(body)
     return cfg
 
 
 def fly_one(name: str, controller: str, source: str, rate: float | None, fields: str | None,
-            duration_s: float, out: Path, seed: int = 0, hold_s: float = 6.0) -> dict:
+            duration_s: float, out: Path, seed: int = 0, hold_s: float | None = None) -> dict:
     from ..analyze.core import analyze_tlog
     from .faultbench import limits_from_config, saturation, setpoints_from_tlog
 
@@ -62,11 +70,13 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
     cfg = _service_config(run_dir, source)
     planner = None
     extra_sitl = []
-    if source == "stream":
+    if source in HOLD_S:
+        hold_s = HOLD_S[source] if hold_s is None else hold_s
         port = free_udp_port()
+        msg = ["--message", "trajectory"] if source == "trajectory" else []
         planner = Proc([sys.executable, "-m", "roam_mav.service.planner", "--connect",
                         f"udpin:127.0.0.1:{port}", "--rate", str(rate), "--fields", fields,
-                        "--json", str(run_dir / "planner.json")], run_dir / "planner.log")
+                        "--json", str(run_dir / "planner.json"), *msg], run_dir / "planner.log")
         extra_sitl = ["--link", f"udpout:127.0.0.1:{port}"]
     t_wall = time.monotonic()
     row: dict = {"controller": controller, "source": source, "rate_hz": rate, "fields": fields}
@@ -101,6 +111,12 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
     finally:
         if planner is not None:
             planner.stop()
+    if planner is not None:
+        pj = json.loads((run_dir / "planner.json").read_text())
+        anchor, t_path0 = pj.get("anchor_ned"), pj.get("t_start_s")
+    else:
+        anchor = t_path0 = None
+    row["path_error_avg_m"] = path_error(tlog, duration_s, anchor, t_path0)
     fa = analyze_tlog(tlog, keep_series=True)
     s = fa.series
     npe_t, npe = s.t_npe, s.npe
@@ -117,10 +133,47 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
         "max_thrust_run_s": sat["max_thrust_run_s"],
         "max_saturation_run_s": sat["max_saturation_run_s"],
         "reference_counters": summ.get("reference", {}),
-        "stream_lost_text": any("lost" in t for t in texts),
+        "stream_lost_text": any("lost" in t or "trajectory ended" in t for t in texts),
         "tlog": str(tlog), "wall_s": time.monotonic() - t_wall,
     })
     return row
+
+
+def path_error(tlog, duration_s: float, anchor_ned=None, t0_s: float | None = None,
+               settle_s: float = 5.0) -> float | None:
+    """Mean distance (m) of the vehicle from the figure-eight itself (not the governed
+    reference), at the same time, from ``settle_s`` after the engagement to ``duration_s``:
+    the planner's path from its anchor and start, or (None) the config's from the engage
+    position and time (the first REF_NED). What the preview of the future changes."""
+    from pymavlink import mavutil
+
+    from .. import telemetry as tm
+    from ..frames import enu_to_ned
+    from .config import load_service_config
+    from .mission import anchored, make_mission
+
+    m = mavutil.mavlink_connection(str(tlog))
+    pos, ref0 = [], None
+    while (msg := m.recv_match(type=["LOCAL_POSITION_NED", "DEBUG_VECT"])) is not None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            pos.append((msg.time_boot_ms / 1000.0, msg.x, msg.y, msg.z))
+        elif msg.name == tm.REF_NED and ref0 is None:
+            ref0 = (msg.time_usec / 1e6, msg.x, msg.y, msg.z)
+    if ref0 is None or not pos:
+        return None
+    t_eng = ref0[0]
+    if anchor_ned is None:
+        anchor_ned, t0_s = ref0[1:], t_eng
+    scfg = load_service_config("service_demo")
+    scfg = dataclasses.replace(scfg, mission=dataclasses.replace(scfg.mission, kind="figure8"))
+    path = anchored(make_mission(scfg, scfg.controller_config()),
+                    np.array([anchor_ned[1], anchor_ned[0], -anchor_ned[2]]))
+    P = np.array(pos)
+    P = P[(P[:, 0] >= t_eng + settle_s) & (P[:, 0] <= t_eng + duration_s)]
+    if not len(P):
+        return None
+    want = np.array([enu_to_ned(p) for p in path.eval(P[:, 0] - t0_s)[0]])
+    return float(np.mean(np.linalg.norm(P[:, 1:] - want, axis=1)))
 
 
 def _statustexts(tlog) -> list[str]:
@@ -135,8 +188,12 @@ def _statustexts(tlog) -> list[str]:
 
 
 def checks(rows: dict) -> dict:
-    r, b, c, slow = (rows.get(n[0]) for n in FLIGHTS)
+    r, b, c, slow, traj = (rows.get(n[0]) for n in FLIGHTS)
     out = {}
+    if traj and c:
+        out["roam_trajectory_within_1.5x_config"] = traj["npe_avg_m"] <= 1.5 * c["npe_avg_m"]
+    if traj and b:
+        out["roam_trajectory_at_or_below_baseline"] = traj["npe_avg_m"] <= b["npe_avg_m"]
     if r and c:
         out["roam_stream_within_1.5x_config"] = r["npe_avg_m"] <= 1.5 * c["npe_avg_m"]
     if r and b:
@@ -151,14 +208,16 @@ def checks(rows: dict) -> dict:
 
 
 def table(rows: dict) -> str:
-    head = ("flight", "NPE avg (m)", "NPE end (m)", "thrust-limit run (s)", "saturation run (s)",
-            "stop excursion (m)", "hold dist (m)", "targets")
+    head = ("flight", "NPE avg (m)", "NPE end (m)", "from the path (m)", "thrust-limit run (s)",
+            "saturation run (s)", "stop excursion (m)", "hold dist (m)", "targets")
     lines = [head]
     for n, r in rows.items():
         hd = r.get("hold_distance_m")
         ex = r.get("stop_excursion_m")
+        pe = r.get("path_error_avg_m")
         lines.append((n, f"{r['npe_avg_m']:.4f}", f"{r['npe_terminal_m']:.4f}",
-                      f"{r['max_thrust_run_s']:.2f}", f"{r['max_saturation_run_s']:.2f}",
+                      "-" if pe is None else f"{pe:.4f}", f"{r['max_thrust_run_s']:.2f}",
+                      f"{r['max_saturation_run_s']:.2f}",
                       "-" if ex is None else f"{ex:.3f}", "-" if hd is None else f"{hd:.3f}",
                       str(r.get("planner_targets", "-"))))
     w = [max(len(x[i]) for x in lines) for i in range(len(head))]
