@@ -13,10 +13,10 @@ import sys
 
 COMMANDS = {
     "reproduce": ("roam_mav.reproduce", "the paper's experiment: Table I, Fig. 3, Fig. 4"),
-    "bench": ("roam_mav.bench", "benchmarks: observer, QP backends, controller step, warm starts"),
+    "bench": ("roam_mav.harness.bench", "benchmarks: observer, QP backends, controller step, warm starts"),
     "train": ("roam_mav.warmstart.train", "train the RL warm-start policy"),
     "run": ("roam_mav.service.run", "the companion service: fly a vehicle over MAVLink"),
-    "demo": ("roam_mav.service.demo", "SITL + service over loopback UDP, the paper's path"),
+    "demo": ("roam_mav.harness.demo", "SITL + service over loopback UDP, the paper's path"),
     "analyze": ("roam_mav.analyze", "flight analysis from a tlog, PX4 ULog or DataFlash log"),
     "config": ("roam_mav.configcmd", "config show [PRESET|FILE]: a configuration, each value's file"),
     "identify": ("roam_mav.identify.cli", "fit the vehicle model to flight logs (tlog, ULog, .BIN)"),

@@ -48,7 +48,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "--set faults.motor_failure_index=1")
     ap.add_argument("--loss", type=float, help="packet-loss probability on every link")
     ap.add_argument("--delay", type=float, help="extra link latency in seconds")
-    ap.add_argument("--bench", action="store_true", help="run the speed benchmark (python -m sitl.bench)")
+    ap.add_argument("--bench", action="store_true",
+                    help="run the speed benchmark (python -m roam_mav.harness.sitlbench)")
     ap.add_argument("--print-airframe", nargs="?", const="toml", choices=("toml", "json"),
                     help="print the airframe's true values (mass, thrust range and curve, motor "
                     "lag, attitude and rate loop gains, and the derived hover throttle, thrust "

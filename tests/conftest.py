@@ -55,7 +55,7 @@ def sitl_start():
     """``start(*args, config=..., lockstep=True) -> (client, process)``: a ``roam-sitl``
     process and a ground-station client on it, after its first HEARTBEAT; all closed after the
     test."""
-    from sitl.testing import Client, SitlProcess
+    from roam_mav.harness.sitlproc import Client, SitlProcess
 
     made = []
 

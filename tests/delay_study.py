@@ -1,5 +1,5 @@
 """Where a long loop delay's cost comes from (issue 10): the attitude preset flown in process on
-the SITL's plant (``sitl.closedloop.fly``, the paper's path and disturbance, 20 s, seeds 0-2)
+the SITL's plant (``roam_mav.harness.closedloop.fly``, the paper's path and disturbance, 20 s, seeds 0-2)
 with 0, 2 + 3 and 5 + 5 periods of loop delay, compensated, and the disturbance the MPC is fed
 replaced as the row says:
 
@@ -29,7 +29,7 @@ import tempfile
 
 import numpy as np
 
-import sitl.closedloop as cl
+import roam_mav.harness.closedloop as cl
 from roam_mav.config import load_config
 from roam_mav.controller import Controller
 

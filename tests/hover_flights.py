@@ -1,4 +1,4 @@
-"""SITL flights over real UDP (roam_mav.service.demo.fly: roam-sitl and roam-mav as processes)
+"""SITL flights over real UDP (roam_mav.harness.demo.fly: roam-sitl and roam-mav as processes)
 on an airframe whose hover throttle is off the controller's config, with and without the
 online hover-thrust estimate (roam_mav.service.hover): the figures of the README's "Hover
 thrust" and the helpers of tests/test_service_e2e.py.
@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from pymavlink import mavutil
 
-from roam_mav.service.demo import ROOT, fly
+from roam_mav.harness.demo import ROOT, fly
 from sitl.config import load_sitl_config
 
 

@@ -1,4 +1,4 @@
-"""SITL flights over real UDP (roam_mav.service.demo.Flight: roam-sitl and roam-mav as
+"""SITL flights over real UDP (roam_mav.harness.demo.Flight: roam-sitl and roam-mav as
 processes) for the reference governor and the position-target input (issue 13): the figures
 of the README's "References at run time" and the helpers of tests/test_reference_e2e.py.
 
@@ -25,8 +25,8 @@ import numpy as np
 from pymavlink import mavutil
 
 from roam_mav import telemetry as tm
-from roam_mav.service.demo import Flight
-from roam_mav.service.faultbench import limits_from_config, saturation, setpoints_from_tlog
+from roam_mav.harness.demo import Flight
+from roam_mav.harness.faultbench import limits_from_config, saturation, setpoints_from_tlog
 
 ML = mavutil.mavlink
 

@@ -9,7 +9,7 @@ from pymavlink import mavutil
 
 from roam_mav import telemetry as tm
 from roam_mav.analyze import analyze_tlog, main, npe_from_samples
-from roam_mav.analyze.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL, FlightLog, circle_flight
+from roam_mav.harness.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL, FlightLog, circle_flight
 from roam_mav.metrics import PathDistance
 
 FS = tm.FAILSAFE_CODES
@@ -287,7 +287,7 @@ def test_lockstep_clock_ratio_is_noted(tmp_path):
 
 
 def test_bench_runs_and_reports_time_and_rss(tmp_path, capsys):
-    from roam_mav.analyze import bench
+    from roam_mav.harness import analyzebench as bench
 
     assert bench.main(["--minutes", "0.05", "--dir", str(tmp_path)]) == 0
     out = capsys.readouterr().out

@@ -8,7 +8,7 @@ from pymavlink import mavutil
 
 from roam_mav.analyze import TlogError, analyze_tlog, main
 from roam_mav.analyze.reader import scan
-from roam_mav.analyze.synth import circle_flight
+from roam_mav.harness.synth import circle_flight
 
 OFFSET = 0.15
 
@@ -206,7 +206,7 @@ def test_degenerate_logs_give_figures_or_reasons(tmp_path, shape):
     from roam_mav import telemetry as tm
     from roam_mav.analyze.cli import compare_text, summary_text, write_report
     from roam_mav.analyze.plots import make_all
-    from roam_mav.analyze.synth import ARMED, PX4_OFFBOARD, FlightLog
+    from roam_mav.harness.synth import ARMED, PX4_OFFBOARD, FlightLog
 
     fl = FlightLog(tmp_path / "log")
     n = 1 if shape == "one_record" else 5

@@ -19,7 +19,7 @@ from roam_mav.analyze.core import (
 )
 from roam_mav.analyze.extract import Streams
 from roam_mav.analyze.reader import ScanReport, Skip
-from roam_mav.analyze.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL
+from roam_mav.harness.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL
 
 T0 = 1_000_000_000_000_000.0  # us since the epoch
 AP, GCS, SVC = 0x0101, 0xFF00, 0x01BF

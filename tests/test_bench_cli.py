@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from roam_mav import bench
+from roam_mav.harness import bench
 
 
 def test_a_suite_runs_its_modules_command_line(capsys):

@@ -96,3 +96,21 @@ def test_cli_names_the_extra_of_a_missing_module(monkeypatch, capsys):
     fake.main = other
     with pytest.raises(ModuleNotFoundError):  # not an extra: a real bug, not hidden
         cli.main(["fake"])
+
+
+FLIGHT_PATH = """
+import json, sys
+import roam_mav.service.run, roam_mav.service.service, roam_mav.analyze, roam_mav.identify.cli
+import roam_mav.reproduce, sitl.main, sitl.server
+print(json.dumps(sorted(m for m in sys.modules if m.startswith("roam_mav.harness"))))
+"""
+
+
+def test_the_flight_packages_do_not_import_the_harness():
+    """Issue 11, deliverable 7: the demo, the benchmarks, the synthetic tlogs and the
+    ground-station client live in roam_mav.harness; the service, the SITL, analyze, identify
+    and reproduce run without it."""
+    p = subprocess.run([sys.executable, "-c", FLIGHT_PATH], cwd=REPO, capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == []

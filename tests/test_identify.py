@@ -289,7 +289,7 @@ def test_identified_preset_flies_like_the_truth(flights, tmp_path):
     and far below the shipped preset's (measured 0.0071 / 0.0076 / 0.128 m)."""
     import dataclasses
 
-    from sitl.closedloop import fly
+    from roam_mav.harness.closedloop import fly
     from sitl.config import load_sitl_config
 
     cfg, _, _, r = flights["slow-loops"]

@@ -3,7 +3,7 @@
 mission.kind = "identify" as two processes over loopback UDP; roam-mav identify on the
 service's tlog against the SITL's truth (sitl.airframe.truth); the paper's path flown in
 process with the identified preset. And the manoeuvre's refusal, abort and interruption on the
-real link. The figures: python -m roam_mav.identify.sitlcheck --npe."""
+real link. The figures: python -m roam_mav.harness.sitlcheck --npe."""
 
 from __future__ import annotations
 
@@ -11,8 +11,8 @@ import json
 
 import pytest
 
-from roam_mav.identify.sitlcheck import AIRFRAMES, fly_identification, npe_figures, rows
-from roam_mav.service.demo import Flight
+from roam_mav.harness.demo import Flight
+from roam_mav.harness.sitlcheck import AIRFRAMES, fly_identification, npe_figures, rows
 
 
 @pytest.fixture(scope="module")

@@ -46,7 +46,8 @@ def test_console_script_gets_mavlink2(name):
     assert r.stdout.strip().splitlines()[-1] == "wire 2.0"
 
 
-@pytest.mark.parametrize("module", ["sitl.main", "roam_mav.cli", "roam_mav.analyze", "sitl.bench"])
+@pytest.mark.parametrize("module", ["sitl.main", "roam_mav.cli", "roam_mav.analyze",
+                                    "roam_mav.harness.sitlbench"])
 def test_python_dash_m_gets_mavlink2(module):
     """``python -m MODULE --help`` (runpy imports the package first, as -m does)."""
     r = _run("import runpy, sys\n"

@@ -1,5 +1,5 @@
 """Issue 13 end to end: roam-sitl (lockstep) and roam-mav run as processes over loopback UDP,
-this test the ground station (roam_mav.service.demo.Flight; helpers in
+this test the ground station (roam_mav.harness.demo.Flight; helpers in
 tests/reference_flights.py). The pilot engaging in motion (the governor), a 5 m step of a
 streamed position target, the stream stopping, and refused targets."""
 
@@ -20,8 +20,8 @@ from reference_flights import (
     stream_config,
 )
 
-from roam_mav.service.demo import Flight
-from roam_mav.service.faultbench import limits_from_config, saturation, setpoints_from_tlog
+from roam_mav.harness.demo import Flight
+from roam_mav.harness.faultbench import limits_from_config, saturation, setpoints_from_tlog
 
 
 @pytest.mark.parametrize("velocity_ned", [(0.0, 2.0, 0.0), (0.0, 0.0, -1.0), (0.0, 0.0, 1.0)])
@@ -161,7 +161,7 @@ def test_demo_stream_figure_eight_from_a_planner_process_flies_like_the_config(t
     at 10 Hz (pos, vel, acc); ROAM's NPE is within 1.5x of the same figure from config; at
     2 Hz position only no thrust-limit run over 0.1 s; the stream stopped, the vehicle holds
     within 0.5 m of the last target and the service says so."""
-    from roam_mav.service.streamdemo import FLIGHTS, checks, fly_one
+    from roam_mav.harness.streamdemo import FLIGHTS, checks, fly_one
 
     rows = {}
     for name, ctrl, source, rate, fields in FLIGHTS:

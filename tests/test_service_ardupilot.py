@@ -1,6 +1,6 @@
 """End to end on ArduPilot: roam-sitl --autopilot ardupilot (lockstep) and roam-mav run with
 autopilot.kind = "ardupilot" as two processes over loopback UDP, this test the ground station
-on the SITL's second link (roam_mav.service.demo.Flight). Children are always stopped."""
+on the SITL's second link (roam_mav.harness.demo.Flight). Children are always stopped."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import pytest
 from pymavlink import mavutil
 
 from roam_mav.analyze.core import analyze_tlog
-from roam_mav.service.demo import Flight, fly
+from roam_mav.harness.demo import Flight, fly
 
 FLIGHT_S = 15.0
 LOITER, GUIDED_NOGPS = 5, 20

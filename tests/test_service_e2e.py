@@ -1,5 +1,5 @@
 """End to end: roam-sitl (lockstep) and roam-mav run as two processes over loopback UDP, with
-this test as the ground station on the SITL's second link (roam_mav.service.demo.Flight).
+this test as the ground station on the SITL's second link (roam_mav.harness.demo.Flight).
 Children are always stopped (the Flight context)."""
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from roam_mav.service.demo import ROOT, Flight, figures_from_tlog, fly, in_process
+from roam_mav.harness.demo import ROOT, Flight, figures_from_tlog, fly, in_process
 
 FLIGHT_S = 15.0
 

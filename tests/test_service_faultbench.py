@@ -1,4 +1,4 @@
-"""``roam-mav bench --suite faults`` (roam_mav/service/faultbench.py): the saturation figure on
+"""``roam-mav bench --suite faults`` (roam_mav/harness/faultbench.py): the saturation figure on
 hand-made setpoints and a hand-made tlog, the command line's refusals, and the real suite (SITL
 + service processes over loopback UDP) on clean + 20 % loss for ROAM, a few seconds each."""
 
@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from roam_mav import bench, frames
-from roam_mav.service import faultbench as fb
+from roam_mav import frames
+from roam_mav.harness import bench
+from roam_mav.harness import faultbench as fb
 from roam_mav.service.config import load_service_config
 from roam_mav.tlog import TlogWriter
 

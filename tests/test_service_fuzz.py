@@ -28,7 +28,7 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
-from roam_mav.service.demo import Flight
+from roam_mav.harness.demo import Flight
 
 ML = mavutil.mavlink
 FUZZ_S = 3.0  # vehicle seconds the fuzz lasts at least

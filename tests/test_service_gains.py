@@ -82,7 +82,7 @@ def test_unknown_names_and_late_answers_change_nothing():
 def _fly(tmp_path, controller_toml: str, sitl_args: list, seconds: float):
     from pymavlink import mavutil
 
-    from roam_mav.service.demo import Flight
+    from roam_mav.harness.demo import Flight
     tmp_path.mkdir(parents=True, exist_ok=True)
     ctrl = tmp_path / "controller.toml"
     ctrl.write_text(controller_toml)

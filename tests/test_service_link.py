@@ -18,8 +18,8 @@ import pytest
 from pymavlink import mavutil
 
 from roam_mav import telemetry as tm
+from roam_mav.harness.demo import free_udp_port
 from roam_mav.service.config import load_service_config
-from roam_mav.service.demo import free_udp_port
 from roam_mav.service.service import Service
 
 ML = mavutil.mavlink

@@ -24,8 +24,8 @@ from test_service_link import KEY, ML, Peer, Running, bring_to_engaged, connect
 
 from roam_mav import mavsign
 from roam_mav import telemetry as tm
+from roam_mav.harness.demo import free_udp_port
 from roam_mav.service.config import LinkConfig, SigningConfig
-from roam_mav.service.demo import free_udp_port
 from roam_mav.service.link import Link
 
 HOME = (0.0, 0.0, -2.0)

@@ -10,8 +10,8 @@ import pytest
 
 from roam_mav import modes
 from roam_mav.frames import euler_from_quat, quat_from_euler
+from roam_mav.harness.sitlproc import Client
 from sitl.params import APM_PARAMS
-from sitl.testing import Client
 
 ACCEPTED, FAILED = 0, 4
 # the custom modes, from the one mode table

@@ -1,4 +1,4 @@
-"""The controller on the SITL's vehicle in process (sitl.closedloop): the same figures as the
+"""The controller on the SITL's vehicle in process (roam_mav.harness.closedloop): the same figures as the
 model's own plant where the two plants agree, and what the model leaves out where not."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 
 from roam_mav.config import load_config
+from roam_mav.harness.closedloop import fly
 from roam_mav.metrics import PathDistance
 from roam_mav.sim import SimLink, simulate
-from sitl.closedloop import fly
 from sitl.config import load_sitl_config
 
 DUR = 12.0

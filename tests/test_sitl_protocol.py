@@ -12,9 +12,9 @@ import pytest
 from pymavlink import mavutil
 
 from roam_mav.frames import quat_from_euler
+from roam_mav.harness.sitlproc import ROOT, Client, SitlProcess
 from sitl.config import LinkFaultConfig
 from sitl.link import Link
-from sitl.testing import ROOT, Client, SitlProcess
 
 HOVER = 0.65 * 9.81 / 12.75
 POSCTL, OFFBOARD, HOLD, LAND = 3 << 16, 6 << 16, (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
@@ -398,9 +398,10 @@ def test_parameters_and_a_land_failsafe_set_through_them(start):
 
 
 def test_bench_prints_plant_and_lockstep_figures():
-    """Smoke test of ``python -m sitl.bench`` (the figures, not the speed: that is the bench's job)."""
-    r = subprocess.run([sys.executable, "-m", "sitl.bench", "--sim-s", "1"], cwd=ROOT, capture_output=True,
-                       text=True, timeout=120)
+    """Smoke test of ``python -m roam_mav.harness.sitlbench`` (the figures, not the speed: that
+    is the bench's job)."""
+    r = subprocess.run([sys.executable, "-m", "roam_mav.harness.sitlbench", "--sim-s", "1"], cwd=ROOT,
+                       capture_output=True, text=True, timeout=120)
     assert "plant alone: per period median" in r.stdout and "lockstep over UDP: per period median" in r.stdout
     assert "p99" in r.stdout and "targets:" in r.stdout
     assert r.returncode in (0, 1), r.stderr
@@ -409,7 +410,7 @@ def test_bench_prints_plant_and_lockstep_figures():
 def test_frames_the_autopilot_does_not_act_on_are_not_decoded():
     import socket
 
-    from roam_mav.service.demo import free_udp_port
+    from roam_mav.harness.demo import free_udp_port
 
     port = free_udp_port()
     link = Link(f"udpin:127.0.0.1:{port}", 0, 1, 1, LinkFaultConfig(), 0, lambda: 0.0)

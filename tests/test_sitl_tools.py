@@ -11,7 +11,7 @@ import time
 import pytest
 from pymavlink import mavutil
 
-from sitl.testing import Client, SitlProcess
+from roam_mav.harness.sitlproc import Client, SitlProcess
 
 HOVER = 0.65 * 9.81 / 12.75
 

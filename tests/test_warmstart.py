@@ -282,7 +282,7 @@ def test_shipped_checkpoint_matches_its_preset(preset):
 def test_bench_layout():
     """The ``warmstart`` bench section's layout, on a short run (the real figures come from
     ``roam-mav bench``)."""
-    from roam_mav.warmstart.bench import anytime_bench, checks, preset_bench
+    from roam_mav.harness.warmstartbench import anytime_bench, checks, preset_bench
 
     r = preset_bench("tuned", backends=("daqp",), duration=0.4)
     for stage in ("early", "whole"):

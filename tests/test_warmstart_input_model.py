@@ -185,7 +185,7 @@ def test_attitude_policy_warm_starts_the_controller(att_ckpt, cfg_files):
 
 def test_bench_measures_a_checkpoint_that_is_not_shipped(att_ckpt, cfg_files):
     """What decides whether a checkpoint is worth shipping: the warm-start bench on its config."""
-    from roam_mav.warmstart.bench import preset_bench
+    from roam_mav.harness.warmstartbench import preset_bench
 
     r = preset_bench(str(cfg_files["attitude"]), backends=("daqp",), duration=0.2,
                      checkpoint=str(att_ckpt))

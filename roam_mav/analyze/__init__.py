@@ -18,7 +18,7 @@ Library API::
 The nearest-point distance is one definition, ``roam_mav.metrics.PathDistance``: ``npe_from_samples``,
 ``reproduce`` and the service's live RM_NPE (against the reference it flew around the sample) all
 compute it; they differ only in which reference points the polyline runs through.
-Benchmark: ``python -m roam_mav.analyze.bench`` (one hour at 50 Hz; ``--tlog PATH`` for a real one).
+Benchmark: ``python -m roam_mav.harness.analyzebench`` (one hour at 50 Hz; ``--tlog PATH`` for a real one).
 """
 
 from __future__ import annotations

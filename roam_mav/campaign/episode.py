@@ -167,7 +167,7 @@ def _run_sim(spec: EpisodeSpec, seed: int) -> dict:
 
 
 def _run_sitl(spec: EpisodeSpec, seed: int) -> dict:
-    from sitl.closedloop import fly
+    from roam_mav.harness.closedloop import fly
 
     from ..metrics import PathDistance
     from ..paths import make_path
@@ -186,7 +186,7 @@ def _run_sitl(spec: EpisodeSpec, seed: int) -> dict:
 
 def _run_service(spec: EpisodeSpec, seed: int) -> dict:
     """End to end: ``roam-sitl --lockstep`` and ``roam-mav run`` as two processes over loopback
-    UDP (``roam_mav.service.demo.fly``: take off, auto-engage, fly ``duration_s``, stop); the
+    UDP (``roam_mav.harness.demo.fly``: take off, auto-engage, fly ``duration_s``, stop); the
     service flies the spec's controller preset (written with its overrides as a preset file
     under a temporary directory, beside the service config that names it); the figures are the
     analyzer's, from the service's tlog."""

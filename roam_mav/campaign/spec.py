@@ -50,10 +50,10 @@ class EpisodeSpec:
     preset: str = field("attitude", doc="the controller's preset (a name or a .toml path)")
     overrides: dict = field({}, doc="config keys over the preset (a table, as in a preset file)")
     engine: str = field("sim", doc="the plant: sim, the in-process simulation (roam_mav.sim); "
-                        "sitl, the SITL's vehicle in process (sitl.closedloop.fly: attitude "
+                        "sitl, the SITL's vehicle in process (roam_mav.harness.closedloop.fly: attitude "
                         "presets, whole-period delays, no mismatch or noise keys); service, "
                         "end to end: roam-sitl and roam-mav run as processes over loopback UDP "
-                        "(roam_mav.service.demo.fly; the SITL's world, no delay keys: its figures "
+                        "(roam_mav.harness.demo.fly; the SITL's world, no delay keys: its figures "
                         "are NPE average and terminal after engagement, from the tlog)",
                         choices=("sim", "sitl", "service"))
     duration_s: float = field(12.0, doc="simulated time", positive=True)

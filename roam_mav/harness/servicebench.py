@@ -1,4 +1,4 @@
-"""Service benchmarks: ``python -m roam_mav.service.bench [--json PATH]``.
+"""Service benchmarks: ``python -m roam_mav.harness.servicebench [--json PATH]``.
 
 1. lockstep: SITL + service over loopback UDP, the paper's path for ``--duration`` s of sim
    time: sim time / wall time of the engaged flight (target >= 20x) and the service's
@@ -36,17 +36,17 @@ import os
 import time
 from pathlib import Path
 
-from .demo import ROOT, fly
+from roam_mav.harness.demo import ROOT, fly
 
 
 def paced_step(cfg, controller: str, steps: int = 500) -> dict:
     """The controller step (wall clock, us) on the same states, back to back and paced."""
     import numpy as np
 
-    from ..controller import Controller
-    from ..metrics import percentile_summary
-    from ..paths import make_path
-    from ..sim import simulate
+    from roam_mav.controller import Controller
+    from roam_mav.metrics import percentile_summary
+    from roam_mav.paths import make_path
+    from roam_mav.sim import simulate
 
     ts = cfg.mpc.ts_s
     X = simulate(cfg, controller, duration_s=steps * ts).x[:-1]
@@ -73,14 +73,14 @@ def restart_figures(out: Path, controller: str = "roam") -> dict:
     """Section 4: kill -9 an engaged service, start it 1 s later, time its comeback."""
     import signal
 
-    from .demo import Flight
+    from roam_mav.harness.demo import Flight
 
     def tlog_times(path: Path) -> tuple[float | None, float | None, float | None]:
         """Epoch s of the first SET_ATTITUDE_TARGET sent, of the first RM_FS saying engaged
         (sent as the phase changes) and of the last record."""
         from pymavlink import mavutil
 
-        from .. import telemetry as tm
+        from roam_mav import telemetry as tm
 
         m = mavutil.mavlink_connection(str(path))
         first_sp = engaged = last = None
@@ -131,7 +131,7 @@ def rss_kb(pid: int) -> int:
 
 def soak_figures(out: Path, hours: float, controller: str = "roam") -> dict:
     """Section 5: RSS of service and SITL over a long lockstep flight."""
-    from .demo import Flight
+    from roam_mav.harness.demo import Flight
 
     duration = hours * 3600.0
     rows = []
@@ -161,7 +161,7 @@ def soak_figures(out: Path, hours: float, controller: str = "roam") -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m roam_mav.service.bench")
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.harness.servicebench")
     ap.add_argument("--duration", type=float, default=30.0)
     ap.add_argument("--realtime-duration", type=float, default=20.0)
     ap.add_argument("--controller", default="roam", choices=("roam", "baseline"))
@@ -197,7 +197,7 @@ def main(argv=None) -> int:
     ls = fly(args.controller, args.duration, out / "lockstep", quiet=True, nice=args.nice)
     rt = fly(args.controller, args.realtime_duration, out / "realtime", quiet=True, lockstep=False,
              nice=args.nice)
-    from .config import load_service_config
+    from roam_mav.service.config import load_service_config
 
     scfg = load_service_config("service_demo")
     preset = scfg.controller_preset

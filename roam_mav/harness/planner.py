@@ -1,8 +1,8 @@
-"""``python -m roam_mav.service.planner``: a planner as its own process, streaming a reference
+"""``python -m roam_mav.harness.planner``: a planner as its own process, streaming a reference
 to the companion service as SET_POSITION_TARGET_LOCAL_NED (what ``roam-mav demo --reference
 stream`` runs beside the SITL and the service).
 
-    python -m roam_mav.service.planner --connect udpin:127.0.0.1:PORT [--rate 10]
+    python -m roam_mav.harness.planner --connect udpin:127.0.0.1:PORT [--rate 10]
         [--fields pva|p] [--service-config service_demo] [--path figure8] [--json PATH]
 
 It listens on its own link of the autopilot (the SITL sends its telemetry there and forwards
@@ -36,9 +36,9 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
-from ..frames import enu_to_ned, euler_enu_to_ned, ned_to_enu
-from .config import load_service_config
-from .mission import anchored, make_mission
+from roam_mav.frames import enu_to_ned, euler_enu_to_ned, ned_to_enu
+from roam_mav.service.config import load_service_config
+from roam_mav.service.mission import anchored, make_mission
 
 ML = mavutil.mavlink
 PATHPLANNER = 195
@@ -62,7 +62,7 @@ def send_trajectory(conn, path, t_vehicle: float, t_path: float, dt: float, fiel
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m roam_mav.service.planner",
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.harness.planner",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--connect", required=True, help="udpin:HOST:PORT (the autopilot sends here)")
     ap.add_argument("--rate", type=float, default=10.0, help="targets per second of vehicle time")

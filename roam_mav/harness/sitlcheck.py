@@ -1,16 +1,16 @@
-"""``python -m roam_mav.identify.sitlcheck``: the identification manoeuvre checked against the
+"""``python -m roam_mav.harness.sitlcheck``: the identification manoeuvre checked against the
 SITL's truth on the altered airframes of issue 12.
 
 For each airframe (``sitl.airframe.VARIANTS``: mass +30 %, maximum thrust -20 %, attitude and
 rate loops twice as slow): ``roam-sitl --lockstep`` (calm air, the airframe through ``--set``)
 and ``roam-mav run`` (service_demo with ``mission.kind = "identify"``) as two processes over
-loopback UDP (``roam_mav.service.demo.Flight``): take off, engage, fly the manoeuvre, stop;
+loopback UDP (``roam_mav.harness.demo.Flight``): take off, engage, fly the manoeuvre, stop;
 then ``roam-mav identify`` on the service's tlog, and the figures beside the truth
 (``roam-sitl --print-airframe``'s). With ``--npe``: the paper's path flown in process
-(``sitl.closedloop``, the paper's disturbance) on the same airframe with the identified preset,
+(``roam_mav.harness.closedloop``, the paper's disturbance) on the same airframe with the identified preset,
 with a preset of the true values, and with the shipped ``attitude`` preset.
 
-    python -m roam_mav.identify.sitlcheck [--airframes mass+30 thrust-20 slow-loops] [--npe]
+    python -m roam_mav.harness.sitlcheck [--airframes mass+30 thrust-20 slow-loops] [--npe]
         [--out DIR] [--json PATH]
 """
 
@@ -39,13 +39,12 @@ def service_config(run_dir: Path) -> Path:
 def fly_identification(name: str, out_dir: Path, quiet: bool = True) -> dict:
     """One manoeuvre flight on the airframe ``name`` through the real service; the tlog and the
     identification's JSON."""
+    from roam_mav.harness.demo import Flight
+    from roam_mav.identify.cli import main as identify_main
     from roam_mav.service.config import load_service_config
-    from roam_mav.service.demo import Flight
     from roam_mav.service.manoeuvre import Manoeuvre
     from sitl import airframe
     from sitl.config import load_sitl_config
-
-    from .cli import main as identify_main
 
     run = Path(out_dir) / name
     run.mkdir(parents=True, exist_ok=True)
@@ -113,8 +112,8 @@ def within(r: dict) -> bool:
 def true_preset_text(truth: dict) -> str:
     """A preset of the airframe's true values, written the way ``identify`` writes its preset
     (``preset_text``), so that the two differ only in the figures."""
-    from .cli import preset_text
-    from .core import Identification
+    from roam_mav.identify.cli import preset_text
+    from roam_mav.identify.core import Identification
 
     v, d, il = truth["vehicle"], truth["derived"], truth["inner_loop"]
 
@@ -143,8 +142,8 @@ def npe_figures(r: dict, out_dir: Path, duration_s: float = 30.0) -> dict:
     """The paper's path (the paper's disturbance) in process on the airframe: identified, true
     and shipped presets."""
     from roam_mav.config import load_config
+    from roam_mav.harness.closedloop import fly
     from sitl import airframe
-    from sitl.closedloop import fly
 
     scfg = airframe.config(r["airframe"])  # the sitl preset: the paper's disturbance
     true_p = Path(out_dir) / r["airframe"] / "true.toml"
@@ -173,7 +172,7 @@ def table(results: list[dict]) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m roam_mav.identify.sitlcheck",
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.harness.sitlcheck",
                                  description=__doc__.split("\n\n")[0])
     ap.add_argument("--airframes", nargs="+", default=list(AIRFRAMES),
                     help=f"airframes of sitl.airframe.VARIANTS (default: {' '.join(AIRFRAMES)})")
@@ -182,7 +181,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="run directory (default out/sitlcheck/<UTC time>)")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args(argv)
-    from roam_mav.service.demo import ROOT
+    from roam_mav.harness.demo import ROOT
     from sitl.airframe import VARIANTS
 
     bad = [a for a in args.airframes if a not in VARIANTS]

@@ -1,6 +1,6 @@
 """Benchmark: analyse a synthetic one-hour 50 Hz flight tlog, report wall time and peak RSS.
 
-    python -m roam_mav.analyze.bench [--minutes 60] [--rate 50] [--dir /tmp/roam-bench] [--plots]
+    python -m roam_mav.harness.analyzebench [--minutes 60] [--rate 50] [--dir /tmp/roam-bench] [--plots]
 
 The tlog (cached in ``--dir``) carries the service's full message mix at the control rate,
 packed by pymavlink and written by our TlogWriter: per step LOCAL_POSITION_NED, ATTITUDE,
@@ -26,7 +26,7 @@ def _rss_mb() -> float:
 
 
 def _generate(path: Path, minutes: float, rate: float) -> None:
-    from .synth import circle_flight
+    from roam_mav.harness.synth import circle_flight
 
     tmp = path.parent / "gen"
     tmp.mkdir(parents=True, exist_ok=True)
@@ -43,8 +43,8 @@ def _run(path: Path, plots_dir: str | None) -> dict:
     """Inside the measuring subprocess."""
     import numpy as np
 
-    from .core import analyze_streams
-    from .extract import extract
+    from roam_mav.analyze.core import analyze_streams
+    from roam_mav.analyze.extract import extract
 
     base = _rss_mb()
     t0 = time.perf_counter()
@@ -70,8 +70,8 @@ def _run(path: Path, plots_dir: str | None) -> dict:
         "duration_s": fa.duration_s,
     }
     if plots_dir:
-        from .cli import write_report
-        from .plots import make_all
+        from roam_mav.analyze.cli import write_report
+        from roam_mav.analyze.plots import make_all
 
         figs = make_all([fa], plots_dir)
         write_report([fa], figs, Path(plots_dir))
@@ -82,7 +82,8 @@ def _run(path: Path, plots_dir: str | None) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m roam_mav.analyze.bench", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.harness.analyzebench",
+                                 description=__doc__.split("\n")[0])
     ap.add_argument("--minutes", type=float, default=60.0)
     ap.add_argument("--rate", type=float, default=50.0)
     ap.add_argument("--dir", default="/tmp/roam-bench")
@@ -102,7 +103,7 @@ def main(argv=None) -> int:
         path = d / f"bench_{a.minutes:g}min_{a.rate:g}hz.tlog"
         if not path.exists():
             _generate(path, a.minutes, a.rate)
-    cmd = [sys.executable, "-m", "roam_mav.analyze.bench", "--run", str(path)]
+    cmd = [sys.executable, "-m", "roam_mav.harness.analyzebench", "--run", str(path)]
     if a.plots:
         cmd += ["--plots-dir", str(d / "report")]
     r = subprocess.run(cmd, capture_output=True, text=True, check=False)

@@ -1,4 +1,4 @@
-"""Speed benchmark of the SITL: ``python -m sitl.bench`` (or ``roam-sitl --bench``).
+"""Speed benchmark of the SITL: ``python -m roam_mav.harness.sitlbench`` (or ``roam-sitl --bench``).
 
 1. plant alone: the in-process vehicle (physics + inner loop + mixer + rotors + disturbance)
    hovering in OFFBOARD, one control period (0.02 s) per step;
@@ -22,7 +22,7 @@ import time
 
 import numpy as np
 
-from .config import load_sitl_config
+from sitl.config import load_sitl_config
 
 
 def _fmt(name: str, per_step_s: np.ndarray, period: float, wall: float, sim: float) -> str:
@@ -34,7 +34,7 @@ def _fmt(name: str, per_step_s: np.ndarray, period: float, wall: float, sim: flo
 
 
 def bench_plant(config: str | None, sim_s: float) -> tuple[float, str]:
-    from .env import QuadrotorEnv
+    from sitl.env import QuadrotorEnv
     cfg = load_sitl_config(config)
     env = QuadrotorEnv(cfg)
     env.reset(seed=0)
@@ -101,7 +101,8 @@ def bench_lockstep(config: str | None, sim_s: float) -> tuple[float, str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m sitl.bench", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.harness.sitlbench",
+                                 description=__doc__.split("\n")[0])
     ap.add_argument("--config", default=None, help="SITL config: a TOML file or a preset name "
                     "(default: the sitl preset)")
     ap.add_argument("--sim-s", type=float, default=30.0, help="simulated seconds per benchmark")

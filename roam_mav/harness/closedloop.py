@@ -31,16 +31,15 @@ import numpy as np
 from roam_mav import frames
 from roam_mav.config import RoamConfig
 from roam_mav.controller import Controller
+from roam_mav.harness.faultbench import limits_of, saturation
 from roam_mav.metrics import PathDistance
 from roam_mav.paths import make_path
 from roam_mav.service.bridge import SetpointBridge
 from roam_mav.service.config import HoverThrustConfig, SetpointConfig
-from roam_mav.service.faultbench import limits_of, saturation
 from roam_mav.service.hover import HoverThrustEstimator
-
-from .config import SitlConfig, load_sitl_config
-from .env import QuadrotorEnv
-from .vehicle import HOLD, OFFBOARD
+from sitl.config import SitlConfig, load_sitl_config
+from sitl.env import QuadrotorEnv
+from sitl.vehicle import HOLD, OFFBOARD
 
 SETTLE_S = 2.0  # the NPE average leaves out the move onto the path
 

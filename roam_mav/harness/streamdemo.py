@@ -1,5 +1,5 @@
 """``roam-mav demo --reference stream``: the reference streamed at run time by a separate
-planner process (:mod:`roam_mav.service.planner`) as SET_POSITION_TARGET_LOCAL_NED, against
+planner process (:mod:`roam_mav.harness.planner`) as SET_POSITION_TARGET_LOCAL_NED, against
 the same figure-eight flown from the service's config.
 
 Flights (each the demo's: roam-sitl --lockstep and roam-mav run as processes over loopback UDP,
@@ -39,7 +39,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .demo import Flight, Proc, free_udp_port
+from roam_mav.harness.demo import Flight, Proc, free_udp_port
 
 FLIGHTS = (  # (name, controller, input, rate Hz, fields)
     ("roam stream 10 Hz pva", "roam", "stream", 10.0, "pva"),
@@ -62,8 +62,8 @@ def _service_config(run_dir: Path, source: str) -> Path:
 
 def fly_one(name: str, controller: str, source: str, rate: float | None, fields: str | None,
             duration_s: float, out: Path, seed: int = 0, hold_s: float | None = None) -> dict:
-    from ..analyze.core import analyze_tlog
-    from .faultbench import limits_from_config, saturation, setpoints_from_tlog
+    from roam_mav.analyze.core import analyze_tlog
+    from roam_mav.harness.faultbench import limits_from_config, saturation, setpoints_from_tlog
 
     run_dir = out / name.replace(" ", "_")
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -74,7 +74,7 @@ def fly_one(name: str, controller: str, source: str, rate: float | None, fields:
         hold_s = HOLD_S[source] if hold_s is None else hold_s
         port = free_udp_port()
         msg = ["--message", "trajectory"] if source == "trajectory" else []
-        planner = Proc([sys.executable, "-m", "roam_mav.service.planner", "--connect",
+        planner = Proc([sys.executable, "-m", "roam_mav.harness.planner", "--connect",
                         f"udpin:127.0.0.1:{port}", "--rate", str(rate), "--fields", fields,
                         "--json", str(run_dir / "planner.json"), *msg], run_dir / "planner.log")
         extra_sitl = ["--link", f"udpout:127.0.0.1:{port}"]
@@ -147,10 +147,10 @@ def path_error(tlog, duration_s: float, anchor_ned=None, t0_s: float | None = No
     position and time (the first REF_NED). What the preview of the future changes."""
     from pymavlink import mavutil
 
-    from .. import telemetry as tm
-    from ..frames import enu_to_ned
-    from .config import load_service_config
-    from .mission import anchored, make_mission
+    from roam_mav import telemetry as tm
+    from roam_mav.frames import enu_to_ned
+    from roam_mav.service.config import load_service_config
+    from roam_mav.service.mission import anchored, make_mission
 
     m = mavutil.mavlink_connection(str(tlog))
     pos, ref0 = [], None

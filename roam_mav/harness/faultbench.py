@@ -4,7 +4,7 @@ side by side (issue 10).
     roam-mav bench --suite faults [--faults loss20,delay50ms] [--controllers roam,baseline]
                    [--duration S] [--seed N] [--json PATH] [--out DIR]
 
-Every flight is the demo's (:class:`roam_mav.service.demo.Flight`: ``roam-sitl --lockstep`` and
+Every flight is the demo's (:class:`roam_mav.harness.demo.Flight`: ``roam-sitl --lockstep`` and
 ``roam-mav run`` as processes over loopback UDP, this process the ground station), with the
 SITL's ``[faults.link]`` set by ``--set`` on the companion link (link 0) only; the ground
 station's link stays clean. Same seed for every flight. ``clean`` is always flown: it is the
@@ -49,8 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import frames
-from .. import telemetry as tm
+from roam_mav import frames
+from roam_mav import telemetry as tm
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 DEFAULT_SERVICE_CONFIG = "service_demo"  # a preset (package data)
@@ -142,7 +142,7 @@ class Limits:
 
 def limits_from_config(service_config: str | Path | None = None) -> Limits:
     """The service config's clamps and its controller preset's MPC input bounds."""
-    from .config import load_service_config
+    from roam_mav.service.config import load_service_config
 
     scfg = load_service_config(str(service_config or DEFAULT_SERVICE_CONFIG))
     return limits_of(scfg.setpoint, scfg.controller_config())
@@ -151,7 +151,7 @@ def limits_from_config(service_config: str | Path | None = None) -> Limits:
 def limits_of(sp, cfg) -> Limits:
     """The limits of the setpoint clamps ``sp`` (a SetpointConfig) and the MPC input bounds of
     the controller config ``cfg``."""
-    from .setpoint import ThrustModel
+    from roam_mav.service.setpoint import ThrustModel
 
     mpc = cfg.mpc
     # the thrust map of the service's bridge (bridge.SetpointBridge: SetpointBuilder)
@@ -219,8 +219,8 @@ def setpoints_from_tlog(tlog) -> dict:
     time_boot_ms of the newest autopilot LOCAL_POSITION_NED logged at or before each, as the
     analyzer's vehicle clock), roll and pitch (ENU/FLU, rad) of ``q``, normalized thrust; and
     the position samples' vehicle times (s)."""
-    from ..analyze.extract import _records
-    from ..analyze.reader import scan
+    from roam_mav.analyze.extract import _records
+    from roam_mav.analyze.reader import scan
 
     rep = scan(tlog, collect=(SET_ATTITUDE_TARGET, LOCAL_POSITION_NED))
     c_sp, c_pos = rep.collected[SET_ATTITUDE_TARGET], rep.collected[LOCAL_POSITION_NED]
@@ -257,7 +257,7 @@ def state_delivery(t_pos_s, ts_s: float) -> float | None:
 
 def phase_entries(tlog) -> dict:
     """How often the service entered each RM_FS phase (first logged value counts as entered)."""
-    from ..analyze.extract import extract
+    from roam_mav.analyze.extract import extract
 
     s, _ = extract(tlog)
     fs = s.nvf[tm.FAILSAFE]
@@ -278,8 +278,8 @@ def fly_one(controller: str, fault: str, duration_s: float, out_dir: Path, seed:
             lim: Limits, links_selectable: bool, service_config: str | None = None,
             engage_timeout_s: float = 120.0, lockstep: bool = True) -> dict:
     """One flight of the demo under ``fault``; never raises for a failed flight."""
-    from ..analyze.core import analyze_tlog
-    from .demo import Flight
+    from roam_mav.analyze.core import analyze_tlog
+    from roam_mav.harness.demo import Flight
 
     t_wall0 = time.monotonic()
     extra = sitl_args(fault, links_selectable)

@@ -31,10 +31,9 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-from sitl.testing import Client
-
-from .. import modes
-from ..configio import config_path  # noqa: E402
+from roam_mav import modes
+from roam_mav.configio import config_path  # noqa: E402
+from roam_mav.harness.sitlproc import Client
 
 ROOT = Path(__file__).resolve().parent.parent.parent
 mavlink = mavutil.mavlink
@@ -89,7 +88,7 @@ class Proc:
 
 
 class Gcs(Client):
-    """The ground station end of the SITL's second link (a :class:`sitl.testing.Client` as
+    """The ground station end of the SITL's second link (a :class:`roam_mav.harness.sitlproc.Client` as
     system 255, component 190): the vehicle's heartbeat, sim time and position."""
 
     def __init__(self, signing_key: bytes | None = None):
@@ -329,7 +328,7 @@ def fly(controller: str, duration_s: float, out_dir: Path, seed: int = 0, sitl_c
 
 def figures_from_tlog(tlog: Path) -> dict:
     """The demo's figures from the tlog alone (the analyzer's definitions)."""
-    from ..analyze.core import analyze_tlog
+    from roam_mav.analyze.core import analyze_tlog
 
     fa = analyze_tlog(tlog, keep_series=True)
     s = fa.series
@@ -355,8 +354,8 @@ def figures_from_tlog(tlog: Path) -> dict:
 def in_process(controller: str, duration_s: float, service_config: str | None = None) -> dict:
     """The same controller preset as the demo's service flies, in the in-process simulation
     (``roam-mav reproduce --preset <it>``)."""
-    from ..sim import simulate
-    from .config import load_service_config
+    from roam_mav.service.config import load_service_config
+    from roam_mav.sim import simulate
 
     scfg = load_service_config(service_config or "service_demo")
     cfg = scfg.controller_config()
@@ -392,7 +391,7 @@ def main(argv=None) -> int:
     ap.add_argument("--reference", choices=("config", "stream"), default="config",
                     help="stream: a planner process streams the figure-eight as position targets, "
                     "flown by roam and baseline beside the same figure from config and a 2 Hz "
-                    "position-only stream (roam_mav/service/streamdemo.py; --controller, --signed "
+                    "position-only stream (roam_mav/harness/streamdemo.py; --controller, --signed "
                     "and --no-in-process do not apply); exit 1 when one of its checks fails")
     ap.add_argument("--autopilot", choices=modes.KINDS, default=modes.PX4, help="the SITL's face "
                     "and the service's autopilot.kind (ardupilot: GUIDED_NOGPS, GUID_OPTIONS 8)")
@@ -406,7 +405,7 @@ def main(argv=None) -> int:
     out = Path(args.out) if args.out else ROOT / "out" / "demo" / stamp
     out.mkdir(parents=True, exist_ok=True)
     if args.reference == "stream":
-        from .streamdemo import run
+        from roam_mav.harness.streamdemo import run
 
         if args.signed or args.controller != "both" or args.autopilot != modes.PX4:
             print("roam-mav demo --reference stream: --signed, --controller and --autopilot do "

@@ -20,13 +20,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import load_config
-from .controller import Controller
-from .metrics import percentile_summary
-from .observers import AstSmo, KalmanDisturbanceObserver
-from .paths import make_path
-from .service import faultbench
-from .sim import simulate
+from roam_mav.config import load_config
+from roam_mav.controller import Controller
+from roam_mav.harness import faultbench
+from roam_mav.metrics import percentile_summary
+from roam_mav.observers import AstSmo, KalmanDisturbanceObserver
+from roam_mav.paths import make_path
+from roam_mav.sim import simulate
 
 
 def _summary_us(samples_s) -> dict:
@@ -115,11 +115,11 @@ def format_report(rep: dict) -> str:
 # the other benchmarks, each its module's own command line: ``roam-mav bench --suite NAME
 # [ITS OPTIONS]`` runs ``python -m MODULE [ITS OPTIONS]`` in this process
 SUITES = {
-    "service": ("roam_mav.service.bench", "the service over loopback UDP: lockstep and real-time "
+    "service": ("roam_mav.harness.servicebench", "the service over loopback UDP: lockstep and real-time "
                 "latency, CPU, restart (--restart), soak (--soak HOURS)"),
-    "sitl": ("sitl.bench", "the SITL's plant and lockstep rates"),
-    "analyze": ("roam_mav.analyze.bench", "analyze on a synthetic one-hour tlog (or --tlog PATH)"),
-    "warmstart": ("roam_mav.warmstart.bench", "warm-start sources against cold starts"),
+    "sitl": ("roam_mav.harness.sitlbench", "the SITL's plant and lockstep rates"),
+    "analyze": ("roam_mav.harness.analyzebench", "analyze on a synthetic one-hour tlog (or --tlog PATH)"),
+    "warmstart": ("roam_mav.harness.warmstartbench", "warm-start sources against cold starts"),
 }
 ALL_QUICK = {"controller": ["--quick", "--skip-warmstart"], "service": ["--duration", "5",
              "--realtime-duration", "5"], "sitl": ["--sim-s", "5"], "analyze": ["--minutes", "2"],
@@ -166,7 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="write the figures as JSON here")
     faultbench.add_arguments(ap)
     a = ap.parse_args(argv)
-    rc = faultbench.dispatch(a, ap)  # --suite faults: roam_mav/service/faultbench.py
+    rc = faultbench.dispatch(a, ap)  # --suite faults: roam_mav/harness/faultbench.py
     if rc is not None:
         return rc
     if a.quick:
@@ -180,7 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     print(format_report(rep))
     if not a.skip_warmstart:
         try:
-            from .warmstart.bench import run_warmstart_bench
+            from roam_mav.harness.warmstartbench import run_warmstart_bench
         except ImportError as e:
             print(f"warm-start section skipped: {e}")
         else:

@@ -22,7 +22,7 @@
 ``checks``  the issue's must-hold figures computed from the above, with ``ok`` flags.
 ``host``  load average and CPU count when measured (timings are wall clock on a shared host).
 
-``python -m roam_mav.warmstart.bench --preset PRESET_OR_FILE [--checkpoint PATH] [--duration S]``
+``python -m roam_mav.harness.warmstartbench --preset PRESET_OR_FILE [--checkpoint PATH] [--duration S]``
 measures one config alone (its ``preset_bench`` and ``anytime_bench``, OSQP for the latter)
 with a checkpoint that is not shipped, e.g. a freshly trained one, before deciding to ship it.
 """
@@ -58,16 +58,16 @@ class _Eq13:
     """Not a policy: the unconstrained closed form (Eq. 13) as primal warm start (ablation)."""
 
     def warm_start(self, x, x0, prob, W, d_hat, u_prev):
-        from ..mpc import project_feasible, unconstrained_solution
+        from roam_mav.mpc import project_feasible, unconstrained_solution
 
         U = unconstrained_solution(prob, x, np.asarray(W).reshape(-1), d_hat, u_prev)
         return project_feasible(U, u_prev, prob.lb, prob.ub, prob.du, prob.M), None
 
 
 def _run(cfg, backend, mode, policy, duration, max_iter=None):
-    from ..controller import Controller
-    from ..paths import make_path
-    from ..sim import simulate
+    from roam_mav.controller import Controller
+    from roam_mav.paths import make_path
+    from roam_mav.sim import simulate
 
     ctrl = Controller(cfg, "roam", make_path(cfg.reference), backend=backend, warm_start=mode,
                       policy=policy, accept_inexact=max_iter is not None)
@@ -79,8 +79,8 @@ def _run(cfg, backend, mode, policy, duration, max_iter=None):
 def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None = None,
                  checkpoint: str | None = None) -> dict:
     """``checkpoint``: the policy to measure (None: the preset's shipped one)."""
-    from ..config import load_config
-    from . import load_policy
+    from roam_mav.config import load_config
+    from roam_mav.warmstart import load_policy
 
     # DAQP takes warm starts as an initial active set only when asked to (off in the presets)
     cfg = load_config(preset, {"mpc": {"daqp": {"active_set_warm_start": True}}})
@@ -118,8 +118,8 @@ def preset_bench(preset: str, backends=("osqp", "daqp"), duration: float | None 
 
 def anytime_bench(preset="tuned", backend="osqp", budgets=BUDGETS_OSQP, duration=None,
                   checkpoint: str | None = None) -> tuple:
-    from ..config import load_config
-    from . import load_policy
+    from roam_mav.config import load_config
+    from roam_mav.warmstart import load_policy
 
     cfg = load_config(preset)
     duration = cfg.sim.duration_s if duration is None else duration
@@ -151,7 +151,7 @@ def budget_bench(preset: str = "attitude", backends=("daqp", "osqp"), duration: 
     initial active set), the inexact iterate projected onto the constraints; and with no
     budget. ``<backend>.<budget or "none">.<cold|shift>``: ``npe_avg_m``, the QP iterations'
     median and the solution sources (the steps not solved to tolerance)."""
-    from ..config import load_config
+    from roam_mav.config import load_config
 
     cfg = load_config(preset, {"mpc": {"daqp": {"active_set_warm_start": True}}})
     out = {}
@@ -212,7 +212,7 @@ def main(argv=None) -> int:
     import argparse
     import json
 
-    ap = argparse.ArgumentParser(prog="python -m roam_mav.warmstart.bench")
+    ap = argparse.ArgumentParser(prog="python -m roam_mav.harness.warmstartbench")
     ap.add_argument("--quick", action="store_true")
     ap.add_argument("--out", help="also write the JSON here")
     ap.add_argument("--preset", help="measure this preset alone (preset_bench and anytime_bench)")

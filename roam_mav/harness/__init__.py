@@ -1,0 +1,15 @@
+"""The harness: what runs the product to show and measure it, apart from what flies it
+(issue 11, deliverable 7). Nothing in ``roam_mav.service`` (the companion service), ``sitl``
+(the simulated autopilot) or the controller imports from here.
+
+* :mod:`.demo` (``roam-mav demo``): roam-sitl and the service over loopback UDP, the paper's
+  path, a ground-station client (``Gcs``) that engages and watches; :mod:`.streamdemo` and
+  :mod:`.planner` (``--reference stream``: a planner process streaming targets or trajectories);
+* the benchmarks, all behind ``roam-mav bench --suite controller|faults|service|sitl|analyze|
+  warmstart|all`` (:mod:`.bench`): :mod:`.faultbench`, :mod:`.servicebench`, :mod:`.sitlbench`,
+  :mod:`.analyzebench`, :mod:`.warmstartbench`;
+* :mod:`.synth`: synthetic tlogs for the analyzer's tests and benchmark;
+* :mod:`.sitlproc`: roam-sitl as a real process and a pymavlink client of it (tests, benches);
+* :mod:`.closedloop`: the controller flying the SITL's vehicle in process, without sockets;
+* :mod:`.sitlcheck`: the identification manoeuvre checked against altered SITL airframes.
+"""
