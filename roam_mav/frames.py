@@ -133,3 +133,45 @@ def state_from_odometry_ned(pos_ned, q_ned_frd, vel, rates_frd, vel_in_body: boo
 def tilt_of(roll: float, pitch: float) -> float:
     """Angle between body z and world z for ZYX Euler roll, pitch (rad); the same in both frames."""
     return math.acos(max(-1.0, min(1.0, math.cos(roll) * math.cos(pitch))))
+
+
+# -- global (WGS-84 latitude, longitude, altitude AMSL) <-> local NED ------------------------
+
+EARTH_RADIUS_M = 6371000.0  # PX4's CONSTANTS_RADIUS_OF_EARTH (lib/geo), the sphere below
+
+
+def global_to_ned(lat_deg: float, lon_deg: float, alt_m: float, origin) -> tuple[float, float, float]:
+    """A global position (degrees, m AMSL) in the local NED frame (m) whose origin is
+    ``origin`` = (lat_deg, lon_deg, alt_m): PX4's azimuthal equidistant projection on a sphere
+    of :data:`EARTH_RADIUS_M` (lib/geo map_projection_project), so local positions agree with
+    the autopilot's own; the distance from the origin is the great-circle distance. Down is
+    the origin's altitude minus ``alt_m``. The SITL's global telemetry and the service's
+    mission items both convert here."""
+    lat0, lon0, alt0 = (float(c) for c in origin)
+    la, lo = math.radians(lat_deg), math.radians(lon_deg)
+    la0, lo0 = math.radians(lat0), math.radians(lon0)
+    s0, c0 = math.sin(la0), math.cos(la0)
+    s, c = math.sin(la), math.cos(la)
+    cdl = math.cos(lo - lo0)
+    arg = max(-1.0, min(1.0, s0 * s + c0 * c * cdl))
+    ang = math.acos(arg)
+    k = ang / math.sin(ang) if abs(ang) > 0.0 else 1.0
+    north = k * (c0 * s - s0 * c * cdl) * EARTH_RADIUS_M
+    east = k * c * math.sin(lo - lo0) * EARTH_RADIUS_M
+    return north, east, alt0 - float(alt_m)
+
+
+def ned_to_global(north_m: float, east_m: float, down_m: float, origin) -> tuple[float, float, float]:
+    """The inverse of :func:`global_to_ned`: (lat_deg, lon_deg, alt_m AMSL) of a local NED
+    position (PX4's map_projection_reproject)."""
+    lat0, lon0, alt0 = (float(c) for c in origin)
+    la0, lo0 = math.radians(lat0), math.radians(lon0)
+    x, y = north_m / EARTH_RADIUS_M, east_m / EARTH_RADIUS_M
+    ang = math.hypot(x, y)
+    if ang > 0.0:
+        sa, ca = math.sin(ang), math.cos(ang)
+        la = math.asin(max(-1.0, min(1.0, ca * math.sin(la0) + x * sa * math.cos(la0) / ang)))
+        lo = lo0 + math.atan2(y * sa, ang * math.cos(la0) * ca - x * math.sin(la0) * sa)
+    else:
+        la, lo = la0, lo0
+    return math.degrees(la), (math.degrees(lo) + 180.0) % 360.0 - 180.0, alt0 - float(down_m)
