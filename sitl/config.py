@@ -170,7 +170,9 @@ class AutopilotConfig:
                                  min=0.0)
     disarm_preflight_s: float = field(10.0, doc="disarm when armed this long without taking off "
                                       "(COM_DISARM_PRFLT; 0 = never)", min=0.0)
-    home_lat_deg: float = field(47.397742, doc="home latitude (for GLOBAL_POSITION_INT)",
+    home_lat_deg: float = field(47.397742, doc="latitude of the local NED origin, where the "
+                                "vehicle boots (home; GPS_GLOBAL_ORIGIN, HOME_POSITION, "
+                                "GLOBAL_POSITION_INT, GPS_RAW_INT, global mission items)",
                                 min=-90.0, max=90.0)
     home_lon_deg: float = field(8.545594, doc="home longitude", min=-180.0, max=180.0)
     home_alt_m: float = field(488.0, doc="home altitude AMSL", min=-1000.0, max=10000.0)
@@ -193,6 +195,9 @@ class TelemetryConfig:
                                          "BODY_FRD (older PX4)", choices=("ned", "body_frd"))
     attitude_target_hz: float = field(10.0, doc="ATTITUDE_TARGET", min=0.0)
     home_position_hz: float = field(0.5, doc="HOME_POSITION", min=0.0)
+    gps_global_origin_hz: float = field(0.5, doc="GPS_GLOBAL_ORIGIN (the EKF origin)", min=0.0)
+    gps_raw_int_hz: float = field(5.0, doc="GPS_RAW_INT (a 3D fix)", min=0.0)
+    vfr_hud_hz: float = field(4.0, doc="VFR_HUD", min=0.0)
     ground_truth_hz: float = field(50.0, doc="DEBUG_VECT DTRU_LIN / DTRU_ANG (simulation only)",
                                    min=0.0)
 

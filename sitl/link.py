@@ -21,9 +21,12 @@ from roam_mav.mavwire import split_frames
 from .config import LinkFaultConfig
 
 # what the autopilot acts on (sitl.server.Server.dispatch): HEARTBEAT, PARAM_REQUEST_READ,
-# PARAM_REQUEST_LIST, PARAM_SET, COMMAND_INT, COMMAND_LONG, SET_ATTITUDE_TARGET; any other
-# frame of a well-formed datagram is counted ("ignored") and not decoded
-HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82, 84))  # 84: forwarded (server.py)
+# PARAM_REQUEST_LIST, PARAM_SET, COMMAND_INT, COMMAND_LONG, SET_ATTITUDE_TARGET, the mission
+# protocol (MISSION_ITEM 39, _REQUEST 40, _REQUEST_LIST 43, _COUNT 44, _CLEAR_ALL 45, _ACK 47,
+# _REQUEST_INT 51, _ITEM_INT 73: sitl/mission.py) and what it forwards (server.FORWARDED:
+# SET_POSITION_TARGET_LOCAL_NED 84, STATUSTEXT 253, MISSION_CURRENT 42, MISSION_ITEM_REACHED
+# 46); any other frame of a well-formed datagram is counted ("ignored") and not decoded
+HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82, 84, 39, 40, 43, 44, 45, 47, 51, 73, 253, 42, 46))
 
 
 class _FaultyWriter:

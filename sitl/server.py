@@ -27,6 +27,8 @@ from . import params
 from . import telemetry as tm
 from .config import SitlConfig, check_fault_links
 from .link import Link
+from .mission import HANDLED as MISSION_MESSAGES
+from .mission import MissionStore
 from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, make_vehicle
 
 M = mavlink
@@ -34,6 +36,10 @@ SEVERITY_NAMES = {0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WAR
                   6: "INFO", 7: "DEBUG"}
 CMD_TAKEOFF, CMD_LAND, CMD_DO_SET_MODE, CMD_ARM = 22, 21, 176, 400
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
+# what another component sends that goes on to every other link, as PX4's `mavlink start ... -f`
+# forwarding does (PX4 forwards everything not addressed to it; these are what a ground
+# station shows of a companion, and a planner's or ground station's target for it)
+FORWARDED = ("SET_POSITION_TARGET_LOCAL_NED", "STATUSTEXT", "MISSION_CURRENT", "MISSION_ITEM_REACHED")
 
 
 def signing_key(cfg: SitlConfig) -> bytes | None:
@@ -72,6 +78,7 @@ class SitlServer:
         for link in self.links:
             link.new_period = lambda m: self._new_period(m.time_boot_ms)
         self.streams = [tm.Streams(cfg.telemetry) for _ in self.links]
+        self.mission = MissionStore()  # the mission protocol's autopilot side (sitl/mission.py)
         self.period_us = int(round(cfg.timing.lockstep_period_s * 1e6))
         self.stop = False
         self._last_hb_wall = 0.0
@@ -148,15 +155,24 @@ class SitlServer:
                 link.mav.statustext_send(M.MAV_SEVERITY_WARNING, f"Rejected: {v.last_reject}"[:50].encode())
             # a delayed setpoint moved time when it arrived (Link.recv): not again when released
             return ok and not link.released_delayed and self._new_period(msg.time_boot_ms)
-        if mtype == "SET_POSITION_TARGET_LOCAL_NED":
-            # forwarded to the other links, as PX4's `mavlink start ... -f` does (a ground
-            # station's or planner's target reaches the companion); not flown here: this SITL
-            # takes attitude setpoints only
+        if mtype in FORWARDED:
+            # forwarded to the other links (FORWARDED); a position target is not flown here:
+            # this SITL takes attitude setpoints only
             buf = bytes(msg.get_msgbuf())
             for i, other in enumerate(self.links):
                 if i != link_i:
                     other._out(buf)
-            v.counters["position_targets_forwarded"] = v.counters.get("position_targets_forwarded", 0) + 1
+            key = ("position_targets_forwarded" if mtype == "SET_POSITION_TARGET_LOCAL_NED"
+                   else "messages_forwarded")
+            v.counters[key] = v.counters.get(key, 0) + 1
+            return False
+        if mtype in MISSION_MESSAGES:
+            if not self._for_us(msg):
+                v.counters["foreign_messages"] += 1
+                return False
+            for reply in self.mission.handle(link_i, msg, time.monotonic()):
+                link.mav.send(reply)
+            self._mission_events()
             return False
         if mtype in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             if not self._for_us(msg):
@@ -171,6 +187,17 @@ class SitlServer:
             self._command(link_i, msg)
             return False
         return False
+
+    def _mission_events(self) -> None:
+        while self.mission.events:
+            self.log(f"[{self.vehicle.t:9.3f}] {self.mission.events.pop(0)}")
+
+    def _mission_tick(self) -> None:
+        """An upload that stalled: its request again (wall clock: the protocol's timeouts)."""
+        if self.mission.uploads:
+            for i, reply in self.mission.tick(time.monotonic()):
+                self.links[i].mav.send(reply)
+            self._mission_events()
 
     def _param_value(self, link, name: str) -> None:
         cfg = self.vehicle.cfg
@@ -267,6 +294,7 @@ class SitlServer:
     def poll(self, stop_on_setpoint: bool) -> bool:
         """Read and dispatch everything waiting on every link. True if a fresh setpoint came."""
         fresh = False
+        self._mission_tick()
         n = len(self.links)
         first = self._poll_first
         for i in [(first + j) % n for j in range(n)]:

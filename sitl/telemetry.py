@@ -3,8 +3,14 @@
 Rates are per link and in sim time; SET_MESSAGE_INTERVAL (511) changes them on the link the
 command came from. Within one sim instant messages go out in the fixed order of ``STREAMS``
 (HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE, ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
-GLOBAL_POSITION_INT, ODOMETRY, ATTITUDE_TARGET, HOME_POSITION, DEBUG_VECT). All timestamps
-are sim time: time_boot_ms = t_us // 1000, time_usec = t_us.
+GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, ODOMETRY, ATTITUDE_TARGET, HOME_POSITION,
+GPS_GLOBAL_ORIGIN, DEBUG_VECT). All timestamps are sim time: time_boot_ms = t_us // 1000,
+time_usec = t_us.
+
+Global positions: the local NED origin (where the vehicle boots, home) is at
+``autopilot.home_lat_deg/home_lon_deg/home_alt_m`` (GPS_GLOBAL_ORIGIN, the EKF origin), and
+every global position is converted by :func:`roam_mav.frames.ned_to_global` (PX4's
+projection), the inverse of what the service uses to read global mission items.
 
 Ground truth (SIMULATION ONLY, no real autopilot sends these): DEBUG_VECT "DTRU_LIN" (x, y, z =
 the true linear disturbance, world ENU, m/s^2) and "DTRU_ANG" (angular, body FLU, rad/s^2),
@@ -19,6 +25,7 @@ import math
 from pymavlink.dialects.v20 import common as mavlink
 
 from roam_mav import telemetry as names
+from roam_mav.frames import ned_to_global
 
 from .config import TelemetryConfig
 
@@ -26,6 +33,7 @@ M = mavlink
 HEARTBEAT, SYS_STATUS, EXTENDED_SYS_STATE = 0, 1, 245
 ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 30, 31, 32, 33
 ODOMETRY, ATTITUDE_TARGET, HOME_POSITION, DEBUG_VECT, AUTOPILOT_VERSION = 331, 83, 242, 250, 148
+GPS_RAW_INT, VFR_HUD, GPS_GLOBAL_ORIGIN = 24, 74, 49
 
 # message id -> TelemetryConfig field with its default rate, in sending order
 STREAMS = {
@@ -36,9 +44,12 @@ STREAMS = {
     ATTITUDE_QUATERNION: "attitude_quaternion_hz",
     LOCAL_POSITION_NED: "local_position_ned_hz",
     GLOBAL_POSITION_INT: "global_position_int_hz",
+    GPS_RAW_INT: "gps_raw_int_hz",
+    VFR_HUD: "vfr_hud_hz",
     ODOMETRY: "odometry_hz",
     ATTITUDE_TARGET: "attitude_target_hz",
     HOME_POSITION: "home_position_hz",
+    GPS_GLOBAL_ORIGIN: "gps_global_origin_hz",
     DEBUG_VECT: "ground_truth_hz",
 }
 # one-shot messages that REQUEST_MESSAGE (512) can ask for besides the streams
@@ -53,7 +64,6 @@ SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
            | M.MAV_SYS_STATUS_SENSOR_BATTERY)
 CAPABILITIES = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT | M.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
-EARTH_R = 6378137.0
 NAN_COV = [math.nan] + [0.0] * 20
 
 
@@ -106,7 +116,7 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
                            v.mode.custom_mode, v.system_status())
         return True
     s = v.measured() if mid in (ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED,
-                                GLOBAL_POSITION_INT, ODOMETRY) else None
+                                GLOBAL_POSITION_INT, GPS_RAW_INT, VFR_HUD, ODOMETRY) else None
     if mid == ATTITUDE:
         r = s["rates"]
         mav.attitude_send(tb, s["rpy"][0], s["rpy"][1], s["rpy"][2], r[0], r[1], r[2])
@@ -118,12 +128,26 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
         mav.local_position_ned_send(tb, p[0], p[1], p[2], u[0], u[1], u[2])
     elif mid == GLOBAL_POSITION_INT:
         p, u = s["pos"], s["vel"]
-        lat = ap.home_lat_deg + math.degrees(p[0] / EARTH_R)
-        lon = ap.home_lon_deg + math.degrees(p[1] / (EARTH_R * math.cos(math.radians(ap.home_lat_deg))))
+        lat, lon, alt = ned_to_global(p[0], p[1], p[2], origin(v))
         hdg = int(round(math.degrees(s["rpy"][2]) * 100)) % 36000
         mav.global_position_int_send(tb, int(round(lat * 1e7)), int(round(lon * 1e7)),
-                                     int(round((ap.home_alt_m - p[2]) * 1000)), int(round(-p[2] * 1000)),
+                                     int(round(alt * 1000)), int(round((v.home_ned[2] - p[2]) * 1000)),
                                      _i16(u[0] * 100), _i16(u[1] * 100), _i16(u[2] * 100), hdg)
+    elif mid == GPS_RAW_INT:
+        # a healthy 3D fix (PX4's gps driver figures: HDOP 0.5, 12 satellites, 0.3 m horizontal)
+        p, u = s["pos"], s["vel"]
+        lat, lon, alt = ned_to_global(p[0], p[1], p[2], origin(v))
+        gs = math.hypot(u[0], u[1])
+        cog = int(round(math.degrees(math.atan2(u[1], u[0])) * 100)) % 36000 if gs > 0.2 else 65535
+        mav.gps_raw_int_send(t_us, M.GPS_FIX_TYPE_3D_FIX, int(round(lat * 1e7)), int(round(lon * 1e7)),
+                             int(round(alt * 1000)), 50, 80, int(round(gs * 100)), cog, 12,
+                             int(round(alt * 1000)), 300, 500, 200, 0, 0)
+    elif mid == VFR_HUD:
+        p, u = s["pos"], s["vel"]
+        gs = math.hypot(u[0], u[1])
+        hdg = int(round(math.degrees(s["rpy"][2]))) % 360
+        mav.vfr_hud_send(gs, gs, hdg, int(round(100 * min(1.0, max(0.0, v.att_sp_thrust)))),
+                         ap.home_alt_m - p[2], -u[2])
     elif mid == ODOMETRY:
         p, u, q, r = s["pos"], s["vel"], s["q"], s["rates"]
         if v.cfg.telemetry.odometry_velocity_frame == "ned":
@@ -160,9 +184,13 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
                                  v.att_sp_thrust)
     elif mid == HOME_POSITION:
         h = v.home_ned
-        mav.home_position_send(int(round(ap.home_lat_deg * 1e7)), int(round(ap.home_lon_deg * 1e7)),
-                               int(round(ap.home_alt_m * 1000)), h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0],
-                               0.0, 0.0, 0.0, t_us)
+        lat, lon, alt = ned_to_global(h[0], h[1], h[2], origin(v))
+        mav.home_position_send(int(round(lat * 1e7)), int(round(lon * 1e7)), int(round(alt * 1000)),
+                               h[0], h[1], h[2], [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
+    elif mid == GPS_GLOBAL_ORIGIN:
+        o = origin(v)
+        mav.gps_global_origin_send(int(round(o[0] * 1e7)), int(round(o[1] * 1e7)),
+                                   int(round(o[2] * 1000)), t_us)
     elif mid == DEBUG_VECT:
         d = v.plant.true_disturbance()
         mav.debug_vect_send(names.DTRU_LIN.encode(), t_us, float(d[0]), float(d[1]), float(d[2]))
@@ -176,6 +204,12 @@ def send_message(mav, mid: int, v, sysid: int = 1) -> bool:
     else:
         return False
     return True
+
+
+def origin(v) -> tuple[float, float, float]:
+    """The local NED origin (the EKF origin) of vehicle ``v``: lat, lon (deg), alt (m AMSL)."""
+    ap = v.cfg.autopilot
+    return ap.home_lat_deg, ap.home_lon_deg, ap.home_alt_m
 
 
 def _i16(x: float) -> int:

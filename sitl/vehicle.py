@@ -50,6 +50,7 @@ ACCEPTED = R.MAV_RESULT_ACCEPTED
 DENIED = R.MAV_RESULT_DENIED
 UNSUPPORTED = R.MAV_RESULT_UNSUPPORTED
 FAILED = R.MAV_RESULT_FAILED
+TEMPORARILY_REJECTED = R.MAV_RESULT_TEMPORARILY_REJECTED
 
 TYPE_IGNORE_ROLL_RATE = 1
 TYPE_IGNORE_PITCH_RATE = 2
@@ -298,8 +299,10 @@ class Vehicle:
             self.event(R.MAV_SEVERITY_WARNING, f"Mode {int(main)}/{int(sub)} not available in SITL")
             return DENIED
         if mode is OFFBOARD and not self.stream_ok():
+            # PX4's commander answers a refused transition TEMPORARILY_REJECTED: the switch may
+            # succeed once the setpoint stream is there
             self.event(R.MAV_SEVERITY_CRITICAL, "Switching to Offboard is currently not available")
-            return DENIED
+            return TEMPORARILY_REJECTED
         if mode is TAKEOFF and not self.armed:
             self.takeoff_target = None
         self.failsafe = False
@@ -312,9 +315,13 @@ class Vehicle:
             return DENIED
         a = self.cfg.autopilot
         h = (alt_amsl - a.home_alt_m) if math.isfinite(alt_amsl) else a.takeoff_alt_m
-        if not 0.5 <= h <= 100.0:
+        if h > 100.0:
             self.event(R.MAV_SEVERITY_CRITICAL, f"Takeoff denied: height {h:.1f} m")
             return DENIED
+        if h < a.takeoff_alt_m:
+            # PX4's navigator (takeoff.cpp): a takeoff below MIS_TAKEOFF_ALT is raised to it
+            self.event(R.MAV_SEVERITY_CRITICAL, f"Using minimum takeoff altitude: {a.takeoff_alt_m:.2f} m")
+            h = a.takeoff_alt_m
         self.failsafe = False
         self.set_mode(TAKEOFF)
         self._start_takeoff(h)

@@ -264,13 +264,13 @@ def test_offboard_needs_more_than_one_second_of_a_stream_above_2hz():
     assert v.command_arm(1, 0) == 0 and v.mode.name == "POSCTL"
     v.advance(3.0)
     assert v.plant.p[2] == pytest.approx(-2.5, abs=0.2)       # took off to takeoff_alt_m
-    assert v.command_set_mode(1, 6, 0) == 2                    # DENIED: no stream
+    assert v.command_set_mode(1, 6, 0) == 1                    # TEMPORARILY_REJECTED: no stream
     hover_stream(v, 0.9)
-    assert v.command_set_mode(1, 6, 0) == 2                    # DENIED: not yet > 1 s
+    assert v.command_set_mode(1, 6, 0) == 1                    # TEMPORARILY_REJECTED: < 1 s
     for _ in range(10):                                        # 1 Hz: not a stream
         v.set_attitude_target(7, (1, 0, 0, 0), (0, 0, 0), 0.5)
         v.advance(1.0)
-    assert v.command_set_mode(1, 6, 0) == 2
+    assert v.command_set_mode(1, 6, 0) == 1                    # TEMPORARILY_REJECTED: 1 Hz
     hover_stream(v, 1.1)
     assert v.command_set_mode(1, 6, 0) == 0 and v.mode.name == "OFFBOARD"
     assert v.mode.custom_mode == 0x60000

@@ -18,7 +18,7 @@ from sitl.testing import ROOT, Client, SitlProcess
 
 HOVER = 0.65 * 9.81 / 12.75
 POSCTL, OFFBOARD, HOLD, LAND = 3 << 16, 6 << 16, (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
-ACCEPTED, DENIED, UNSUPPORTED, FAILED = 0, 2, 3, 4
+ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
 
 @pytest.fixture
@@ -99,7 +99,8 @@ def test_every_command_gets_its_ack(start):
     assert c.command(512, 12345).result == DENIED
     assert c.command(520, 1).result == ACCEPTED
     assert c.command(31000, 1).result == UNSUPPORTED              # unknown command
-    assert c.command(176, 1, 6).result == DENIED                  # OFFBOARD before any stream
+    # OFFBOARD before any stream: TEMPORARILY_REJECTED, as PX4's commander answers it
+    assert c.command(176, 1, 6).result == TEMPORARILY_REJECTED
     assert any("Offboard" in t for t in c.texts)
     assert c.command(176, 0, 3).result == DENIED                  # no custom-mode flag
     assert c.command(176, 1, 1).result == DENIED                  # MANUAL: no RC in SITL
@@ -129,10 +130,10 @@ def test_every_command_gets_its_ack(start):
 
 def test_offboard_granted_after_stream_then_failsafe_on_loss(start):
     c, p = start("--set", "autopilot.takeoff_alt_m=1.0", "--set", "timing.lockstep_timeout_s=0.005")
-    assert c.command(176, 1, 6).result == DENIED
+    assert c.command(176, 1, 6).result == TEMPORARILY_REJECTED
     assert c.command(400, 1).result == ACCEPTED
     stream(c, 40)                                               # 0.8 s: not yet > 1 s
-    assert c.command(176, 1, 6).result == DENIED
+    assert c.command(176, 1, 6).result == TEMPORARILY_REJECTED
     stream(c, 30)
     assert c.command(176, 1, 6).result == ACCEPTED
     stream(c, 1)
