@@ -8,9 +8,9 @@ from __future__ import annotations
 import math
 import time
 
-from pymavlink import mavutil
+# the MAVLink 2 module itself, whoever imported pymavlink.mavutil first (MAVLINK20)
+from pymavlink.dialects.v20 import common as ML
 
-ML = mavutil.mavlink
 GLOBAL = (ML.MAV_FRAME_GLOBAL, ML.MAV_FRAME_GLOBAL_INT, ML.MAV_FRAME_GLOBAL_RELATIVE_ALT,
           ML.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 

@@ -271,13 +271,43 @@ class IdentifyConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class MissionAutopilotConfig:
+    """``mission.kind = "autopilot"``: the autopilot's mission, read over the mission protocol
+    and flown through the reference governor (roam_mav/service/mission_client.py)."""
+    acceptance_radius_m: float = field(0.5, doc="a waypoint whose param2 (acceptance radius) is 0 "
+                                       "or NaN is reached within this distance (m, 3D)",
+                                       positive=True)
+    yaw_tolerance_deg: float = field(12.0, doc="a waypoint that gives a yaw (param4) is reached "
+                                     "only with the yaw within this (PX4 MIS_YAW_ERR)",
+                                     positive=True, max=180.0)
+    list_timeout_s: float = field(1.5, doc="MISSION_REQUEST_LIST asked again when no MISSION_COUNT "
+                                  "came within this (wall time; the protocol's 1500 ms)",
+                                  positive=True)
+    item_timeout_s: float = field(0.25, doc="an item asked again when it has not come within "
+                                  "this (the protocol's 250 ms)", positive=True)
+    retries: int = field(5, doc="requests repeated this often before the read has failed",
+                         min=0, max=50)
+    origin_timeout_s: float = field(3.0, doc="global items wait this long after the read for "
+                                    "GPS_GLOBAL_ORIGIN / HOME_POSITION (asked for at the start)",
+                                    positive=True)
+    reload_s: float = field(5.0, doc="while not engaged the mission is read again this often "
+                            "(wall s), so that a mission uploaded or changed later is the one "
+                            "flown (0: read once)", min=0.0)
+
+
+@dataclass(frozen=True, kw_only=True)
 class MissionConfig:
     kind: str = field("preset", doc="reference: preset (the controller preset's [reference]), "
-                      "paper, hover, figure8, waypoints, or identify (hold with an excitation "
-                      "manoeuvre: [mission.identify]); anchored at the engage position",
-                      choices=("preset", "paper", "hover", "figure8", "waypoints", "identify"))
+                      "paper, hover, figure8, waypoints, identify (hold with an excitation "
+                      "manoeuvre: [mission.identify]), all anchored at the engage position; or "
+                      "autopilot (the autopilot's own mission, its NAV_WAYPOINTs in its local "
+                      "frame: [mission.autopilot])",
+                      choices=("preset", "paper", "hover", "figure8", "waypoints", "identify",
+                               "autopilot"))
     identify: IdentifyConfig = field(IdentifyConfig, doc="kind = identify: the excitation "
                                      "manoeuvre and its margins")
+    autopilot: MissionAutopilotConfig = field(MissionAutopilotConfig, doc="kind = autopilot: "
+                                              "reading and flying the autopilot's mission")
     waypoint_file: str = field("", doc="waypoints: TOML file (frame, speed_m_s, points), relative "
                                "to this config file")
     duration_s: float = field(0.0, doc="after this long engaged, hold the reference's end point "

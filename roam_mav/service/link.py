@@ -59,8 +59,10 @@ SIGNING_EPOCH_S = mavsign.EPOCH_S
 
 
 # the messages the service acts on: HEARTBEAT, PARAM_VALUE (gains.py), ATTITUDE,
-# LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY
-USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331))  # + ATTITUDE_TARGET: the loop delay's echo
+# LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY, ATTITUDE_TARGET (the loop delay's echo), and for
+# the autopilot's mission (mission_client.py) MISSION_ITEM 39, MISSION_COUNT 44, MISSION_ACK 47,
+# GPS_GLOBAL_ORIGIN 49, MISSION_ITEM_INT 73, HOME_POSITION 242
+USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331, 39, 44, 47, 49, 73, 242))
 TARGET_ID = 84  # SET_POSITION_TARGET_LOCAL_NED: passed on from any sender (targets.py filters)
 # what may make an address the autopilot's (with its ids; signed when signing is required)
 LOCK_IDS = frozenset((0, 30, 32, 331))

@@ -129,7 +129,9 @@ def make_mission(scfg: ServiceConfig, cfg: RoamConfig) -> Path:
                               scfg.source or None)
         path: Path = load_waypoints(scfg.resolve(scfg.mission.waypoint_file),
                                     math.radians(cfg.reference.yaw_deg))
-    elif kind == "identify":  # hold the engage point; the manoeuvre is added to the setpoint
+    elif kind in ("identify", "autopilot"):
+        # identify: hold the engage point, the manoeuvre is added to the setpoint; autopilot:
+        # its waypoints are the source from the engagement on (mission_client.py)
         path = HoverPath((0.0, 0.0, 0.0), math.radians(cfg.reference.yaw_deg))
     else:
         ref = cfg.reference if kind == "preset" else dataclasses.replace(cfg.reference, kind=kind)

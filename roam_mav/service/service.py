@@ -48,6 +48,7 @@ from .internals import Internals
 from .link import Link, load_signing_key, mavlink
 from .manoeuvre import ABORTED, REFUSED, Manoeuvre
 from .mission import anchored, make_mission
+from .mission_client import AutopilotMission
 from .sdnotify import Notifier
 from .setpoint import NonFiniteSetpoint
 from .state import Reboot, StateInput
@@ -55,6 +56,10 @@ from .stats import Quantiles
 from .targets import YAW_RATE_IGNORE, ReferenceInput
 
 log = logging.getLogger("roam_mav.service")
+
+# what the autopilot's mission needs from the autopilot (mission_client.py)
+MISSION_MESSAGES = frozenset(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK",
+                              "GPS_GLOBAL_ORIGIN", "HOME_POSITION"))
 
 # system_status of our HEARTBEAT per phase (the phases: engagement.Phase)
 MAV_STATE = {Phase.IDLE: mavlink.MAV_STATE_STANDBY, Phase.PRIMING: mavlink.MAV_STATE_STANDBY,
@@ -211,7 +216,16 @@ class Service:
                                      read_gains=scfg.autopilot.read_gains)
                       if scfg.autopilot.read_gains or gains_required(kind) else None)
         self.kind_block = None  # the autopilot's HEARTBEAT names another kind than ours
-        self.eng.blocked = None if self.gains is None else self.gains.thrust_block()
+        # mission.kind = "autopilot": the autopilot's mission read, flown, reported
+        # (mission_client.py); no engagement until it is there
+        self.apm = None
+        if scfg.mission.kind == "autopilot":
+            if scfg.reference.input != "mission":
+                raise ConfigError("reference.input", "mission.kind = \"autopilot\" flies the "
+                                  "autopilot's mission: it needs reference.input = \"mission\"", src)
+            self.apm = AutopilotMission(scfg.mission.autopilot, self.target, self.link.mav.send,
+                                        scfg.state.max_position_m, kind == modes.ARDUPILOT)
+        self.eng.blocked = self.block_reason()
         self.gains_pending = None  # attitude P to take once control is not running
         self.bridge.reset()
         self.last_latency_us = 0.0
@@ -362,8 +376,9 @@ class Service:
             self.engage_anchor = x[:3].copy()
         # the mission (or the stream's target) through the fence and the governor, which
         # starts from this state (targets.py)
-        self.ctrl.path = self.refs.engage(anchored(self.mission, self.engage_anchor),
-                                          self.eng.mission_t, x, self.engage_anchor,
+        src = (anchored(self.mission, self.engage_anchor) if self.apm is None
+               else self.apm.engage(kind, x, time.perf_counter()))
+        self.ctrl.path = self.refs.engage(src, self.eng.mission_t, x, self.engage_anchor,
                                           self.eng.mission_time, t_s)
         self.send_ref_texts()
         if self.manoeuvre is not None and kind == "start":  # once a flight, never resumed
@@ -411,6 +426,9 @@ class Service:
             self.delay.on_echo(m.time_boot_ms / 1000.0, m.thrust)
         elif mt == "COMMAND_ACK":
             self.commands.on_ack(m, t_rx)
+        elif self.apm is not None and mt in MISSION_MESSAGES:
+            if not self.apm.on_message(m, t_rx):
+                self.counters["other_msgs"] += 1
         elif mt == "PARAM_VALUE" and self.gains is not None:
             if not self.gains.on_param_value(m.param_id, m.param_value):
                 self.counters["other_msgs"] += 1
@@ -454,6 +472,11 @@ class Service:
                      m.autopilot, mode, "armed" if armed else "disarmed")
             self.request_streams()
             self.request_gains(now)
+            if self.apm is not None:  # the mission, and the origin its global items need
+                self.apm.start(now)
+                for mid in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_HOME_POSITION):
+                    self.commands.push(mavlink.MAV_CMD_REQUEST_MESSAGE, (mid,),
+                                       f"REQUEST_MESSAGE {mavlink.mavlink_map[mid].msgname}")
             if modes.kind_of(m.autopilot) != self.ap.kind:  # its mode numbers mean other modes
                 self.kind_block = (f"autopilot.kind is {self.ap.kind}, the autopilot says "
                                    f"{modes.kind_of(m.autopilot)}")
@@ -528,16 +551,26 @@ class Service:
                 self.gains_pending = p
         self.take_gains()
 
+    def block_reason(self) -> str | None:
+        """Why the service must not fly now (the engagement's rule 4), or None: the autopilot
+        is of another kind, reads our thrust otherwise (gains.thrust_block), or (mission.kind
+        = "autopilot") has no usable mission."""
+        return (self.kind_block or (None if self.gains is None else self.gains.thrust_block())
+                or (None if self.apm is None else self.apm.block))
+
     def thrust_check(self, now: float) -> None:
-        """Fly only while the autopilot is of our kind and reads our thrust as thrust
-        (gains.thrust_block): a change is logged and said in a STATUSTEXT; a block while
+        """Fly only while nothing blocks it (:meth:`block_reason`): a change is logged and said
+        in a STATUSTEXT (the mission's own reasons by the mission's texts); a block while
         engaged stops the stream."""
-        why = self.kind_block or (None if self.gains is None else self.gains.thrust_block())
+        why = self.block_reason()
         if why == self.eng.blocked:
             return
         if why:
             log.error("not engaging: %s", why)
-            self.statustext(f"roam-mav: not engaging: {why}", mavlink.MAV_SEVERITY_CRITICAL)
+            if self.apm is None or why != self.apm.block:
+                self.statustext(f"roam-mav: not engaging: {why}", mavlink.MAV_SEVERITY_CRITICAL)
+        elif self.apm is not None:
+            log.info("engaging allowed (was: %s)", self.eng.blocked)
         else:
             log.info("%s: thrust is read as thrust", self.ap.face.thrust_param or "thrust")
         self.eng.block(now, why)
@@ -837,6 +870,8 @@ class Service:
             self.coast(now)
         eng.on_tick(now)
         self.announce()
+        if self.apm is not None:
+            self.mission_tick(now)
         if eng.phase == Phase.ENGAGED:
             path = self.refs.on_tick(self.state.t_s)
             if path is not None:
@@ -859,6 +894,25 @@ class Service:
         if now >= self.next_status:
             self.next_status = now + self.scfg.logging.status_every_s
             log.info(self.status_line())
+
+    def mission_tick(self, now: float) -> None:
+        """mission.kind = "autopilot": the read's timeouts and re-reads, the block while there
+        is no mission, the waypoint reached (engaged), MISSION_CURRENT, the texts."""
+        apm = self.apm
+        engaged = self.eng.phase == Phase.ENGAGED
+        apm.tick(now, engaged)
+        self.thrust_check(now)  # a mission read, refused or lost changes the block
+        if engaged and self.state.x is not None:
+            src = apm.on_state(self.state.x, self.state.t_s, now)
+            if src is not None:
+                path = self.refs.follow(src, self.state.t_s)
+                if path is not None:
+                    self.ctrl.path = path
+        apm.current_due(now)
+        while apm.texts:
+            text, sev = apm.texts.pop(0)
+            (log.warning if sev <= mavlink.MAV_SEVERITY_WARNING else log.info)("%s", text)
+            self.statustext(text, sev)
 
     def status_line(self) -> str:
         lat = list(self.latency.recent)
@@ -985,6 +1039,7 @@ class Service:
             "controller_gaps": {"gaps": self.ctrl.gaps, "resyncs": self.ctrl.resyncs},
             "hover_thrust": None if self.hover is None else self.hover.summary(),
             "reference": dict(self.refs.counters),
+            "mission": None if self.apm is None else self.apm.summary(),
         }
 
 

@@ -345,6 +345,17 @@ class ReferenceInput:
         hold = np.where(np.isnan(hold), pos, hold)  # axes without a position: where it stops
         return self._govern(HoverPath(hold, yaw), t, pos, vel, acc, yaw)
 
+    def follow(self, source: Path, t_s: float) -> Path | None:
+        """A new source from a path-like input (the next waypoint of the autopilot's mission,
+        mission_client.py) at vehicle time ``t_s``: the governor goes on from where its
+        reference is (no jump: the legs join smoothly). The new path, or None if not engaged."""
+        if not self.engaged or self.path is None:
+            return None
+        self._t_s_now = t_s
+        t = self.mission_time(t_s)
+        pos, vel, acc, yaw = self._now_state(t)
+        return self._govern(source, t, pos, vel, acc, yaw)
+
     def echo(self, t: float, t_s: float):
         """The active target at mission time t for POSITION_TARGET_LOCAL_NED, when due
         (``echo_hz``, vehicle time): (pos_ned, vel_ned, acc_ned, yaw_ned), else None."""
