@@ -219,7 +219,7 @@ class Download:
                 self._ask(now)
             return True
         if t == "MISSION_ACK":
-            self._finish(f"mission read refused by the autopilot (MAV_MISSION_RESULT {m.type})")
+            self._finish(f"mission read refused (MAV_MISSION_RESULT {m.type})")
             return True
         return False
 
@@ -231,7 +231,7 @@ class Download:
             return
         if self.tries > self.retries:
             what = "MISSION_COUNT" if self.count is None else f"item {len(self.items)}"
-            self._finish(f"mission read timed out: no {what} after {self.tries} tries")
+            self._finish(f"mission read timeout: no {what}")
             return
         self._ask(now)
 
@@ -270,10 +270,13 @@ class AutopilotMission:
         self.counters = {"reads": 0, "read_failures": 0, "reached": 0}
 
     # -- reading -----------------------------------------------------------------------------
-    def _say(self, outcome: str, severity: int) -> None:
+    def _say(self, outcome: str, severity: int, then: str | None = None) -> None:
+        """A read's outcome, when it is not the last one's (then ``then``, a second text)."""
         if outcome != self._last_outcome:
             self._last_outcome = outcome
             self.texts.append((f"roam-mav: {outcome}"[:50], severity))
+            if then:
+                self.texts.append((f"roam-mav: {then}"[:50], severity))
 
     def start(self, now: float) -> None:
         """The autopilot is there (its first HEARTBEAT): the first read."""
@@ -324,7 +327,7 @@ class AutopilotMission:
     def _fail(self, why: str, now: float) -> None:
         self.waypoints = None
         self.block = f"no mission: {why}"
-        self._say(f"{why}: not engaging", SEV_CRITICAL)
+        self._say(why, SEV_CRITICAL, "no mission: not engaging")
         self._schedule(now)
 
     def _convert(self, now: float) -> None:
