@@ -166,6 +166,15 @@ def test_an_autopilot_that_never_answers_times_the_read_out():
     assert 6 * 1.5 <= t < 6 * 1.5 + 0.1
 
 
+def test_replies_to_another_component_are_not_this_reads():
+    """A ground station reading the same mission: its MISSION_COUNT and items are not ours."""
+    d = Download((1, 1), lambda m: None, own=(1, 191))
+    d.start(0.0)
+    assert not d.on_message(ML.MAVLink_mission_count_message(255, 190, 3, 0), 0.1)
+    assert d.on_message(ML.MAVLink_mission_count_message(1, 191, 0, 0), 0.1)
+    assert d.done and d.items == []
+
+
 def test_an_empty_mission_reads_as_empty_and_a_refusal_ends_the_read():
     pipe = Pipe(MissionStore())
     d = Download((1, 1), pipe.send)

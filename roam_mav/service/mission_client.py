@@ -161,8 +161,10 @@ class Download:
     order) or ``error`` (a text). ``send(msg)`` puts a pymavlink message on the link."""
 
     def __init__(self, target: tuple[int, int], send, list_timeout_s: float = 1.5,
-                 item_timeout_s: float = 0.25, retries: int = 5):
+                 item_timeout_s: float = 0.25, retries: int = 5, own: tuple[int, int] | None = None):
         self.target = target
+        self.own = own  # our ids: replies addressed to another component (a ground station's
+        # read of the same mission) are not ours; None: not checked
         self.send = send
         self.list_timeout_s = list_timeout_s
         self.item_timeout_s = item_timeout_s
@@ -197,6 +199,10 @@ class Download:
             return False
         t = m.get_type()
         if getattr(m, "mission_type", MISSION) != MISSION:
+            return False
+        if self.own is not None and getattr(m, "target_system", 0) not in (0, self.own[0]):
+            return False
+        if self.own is not None and getattr(m, "target_component", 0) not in (0, self.own[1]):
             return False
         if t == "MISSION_COUNT" and self.count is None:
             self.count = int(m.count)
@@ -244,9 +250,10 @@ class AutopilotMission:
     MISSION_ITEM_REACHED)."""
 
     def __init__(self, cfg, target: tuple[int, int], send, max_position_m: float,
-                 ardupilot: bool = False):
+                 ardupilot: bool = False, own: tuple[int, int] | None = None):
         self.cfg = cfg  # MissionAutopilotConfig
         self.target = target
+        self.own = own
         self.send = send
         self.max_position_m = max_position_m
         self.skip_home = ardupilot
@@ -286,7 +293,7 @@ class AutopilotMission:
     def _begin_read(self, now: float) -> None:
         c = self.cfg
         self.download = Download(self.target, self.send, c.list_timeout_s, c.item_timeout_s,
-                                 c.retries)
+                                 c.retries, self.own)
         self.download.start(now)
         self.counters["reads"] += 1
 

@@ -224,7 +224,8 @@ class Service:
                 raise ConfigError("reference.input", "mission.kind = \"autopilot\" flies the "
                                   "autopilot's mission: it needs reference.input = \"mission\"", src)
             self.apm = AutopilotMission(scfg.mission.autopilot, self.target, self.link.mav.send,
-                                        scfg.state.max_position_m, kind == modes.ARDUPILOT)
+                                        scfg.state.max_position_m, kind == modes.ARDUPILOT,
+                                        (scfg.link.system_id, scfg.link.component_id))
         self.eng.blocked = self.block_reason()
         self.gains_pending = None  # attitude P to take once control is not running
         self.bridge.reset()
