@@ -173,6 +173,10 @@ def test_replies_to_another_component_are_not_this_reads():
     assert not d.on_message(ML.MAVLink_mission_count_message(255, 190, 3, 0), 0.1)
     assert d.on_message(ML.MAVLink_mission_count_message(1, 191, 0, 0), 0.1)
     assert d.done and d.items == []
+    d = Download((1, 1), lambda m: None)
+    d.start(0.0)
+    d.on_message(ML.MAVLink_mission_count_message(1, 191, 65535, 0), 0.1)
+    assert d.done and d.error == "mission of 65535 items: over 1000"
 
 
 def test_an_empty_mission_reads_as_empty_and_a_refusal_ends_the_read():

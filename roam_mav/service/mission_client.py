@@ -160,6 +160,8 @@ class Download:
     message from the autopilot and :meth:`tick` from the loop; ``done`` with ``items`` (in seq
     order) or ``error`` (a text). ``send(msg)`` puts a pymavlink message on the link."""
 
+    MAX_ITEMS = 1000  # a longer list is refused unread (PX4 stores 2000, ArduPilot ~700)
+
     def __init__(self, target: tuple[int, int], send, list_timeout_s: float = 1.5,
                  item_timeout_s: float = 0.25, retries: int = 5, own: tuple[int, int] | None = None):
         self.target = target
@@ -207,7 +209,9 @@ class Download:
         if t == "MISSION_COUNT" and self.count is None:
             self.count = int(m.count)
             self.tries = 0
-            if self.count == 0:
+            if self.count > self.MAX_ITEMS:
+                self._finish(f"mission of {self.count} items: over {self.MAX_ITEMS}")
+            elif self.count == 0:
                 self._finish()
             else:
                 self._ask(now)
