@@ -37,12 +37,15 @@ YAW_DEG = [math.nan, math.nan, math.nan, 90.0, math.nan]
 RADIUS_M = 0.3
 
 
-def mission_items(frame=ML.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT) -> list:
-    items = []
-    for k, (n, e, d) in enumerate(MISSION_NED):
+def mission_items(frame=ML.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, home: bool = False) -> list:
+    """The five waypoints; ``home``: after a home item at seq 0, as ground stations upload to
+    ArduPilot (seqs 1..5 then)."""
+    items = waypoint_items([ORIGIN], frame=ML.MAV_FRAME_GLOBAL_INT) if home else []
+    for k0, (n, e, d) in enumerate(MISSION_NED):
+        k = len(items)  # the seq
         lat, lon, alt = ned_to_global(n, e, d, ORIGIN)
-        items += waypoint_items([(lat, lon, alt - ORIGIN[2])], frame=frame, hold_s=HOLD_S[k],
-                                radius_m=RADIUS_M, yaw_deg=YAW_DEG[k])
+        items += waypoint_items([(lat, lon, alt - ORIGIN[2])], frame=frame, hold_s=HOLD_S[k0],
+                                radius_m=RADIUS_M, yaw_deg=YAW_DEG[k0])
         items[-1].seq = k
         items[-1].current = int(k == 0)
     return items
@@ -80,22 +83,25 @@ def tlog_events(tlog) -> dict:
             "texts": texts}
 
 
-def fly_mission(out: Path, hold_after_s: float = 3.0, timeout_s: float = 120.0) -> dict:
+def fly_mission(out: Path, hold_after_s: float = 3.0, timeout_s: float = 120.0,
+                autopilot: str = "px4") -> dict:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cfg = service_config(out)
     seen = []  # (seq, sim time, source component) of MISSION_ITEM_REACHED at the GCS
-    with Flight("roam", out / "flight", service_config=str(cfg)) as f:
+    apm = autopilot == "ardupilot"
+    last = len(MISSION_NED) - (0 if apm else 1)
+    with Flight("roam", out / "flight", service_config=str(cfg), autopilot=autopilot) as f:
         f.start()
         gcs = f.gcs
         gcs.handlers["MISSION_ITEM_REACHED"] = lambda m: seen.append(
             (m.seq, gcs.sim_t, m.get_srcComponent()))
-        ack = upload(gcs, mission_items())
+        ack = upload(gcs, mission_items(home=apm))
         if ack != ML.MAV_MISSION_ACCEPTED:
             raise RuntimeError(f"mission upload refused: {ack}")
         f.takeoff()
         f.wait_engaged(60)
-        gcs.wait(lambda: any(s == len(MISSION_NED) - 1 for s, _t, _c in seen), timeout_s,
+        gcs.wait(lambda: any(s == last for s, _t, _c in seen), timeout_s,
                  "the last MISSION_ITEM_REACHED")
         t_last = gcs.sim_t
         gcs.wait(lambda: gcs.sim_t > t_last + hold_after_s, 60, "the hold after the mission")
@@ -127,9 +133,11 @@ def fly_mission(out: Path, hold_after_s: float = 3.0, timeout_s: float = 120.0) 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default=None)
+    ap.add_argument("--autopilot", choices=("px4", "ardupilot"), default="px4",
+                    help="the SITL's face (ardupilot: a home item at seq 0, GUIDED_NOGPS)")
     args = ap.parse_args(argv)
     out = Path(args.out or tempfile.mkdtemp(prefix="mission_flights_"))
-    r = fly_mission(out)
+    r = fly_mission(out, autopilot=args.autopilot)
     print("reached (seq, s after the engagement): "
           + ", ".join(f"{s}: {t:.2f}" for s, t in r["reached_s"]))
     print(f"mission flown in {r['mission_s']:.2f} s; final error {r['final_error_m']:.3f} m "

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 
+import pytest
 from mission_flights import MISSION_NED, RADIUS_M, fly_mission
 from mission_gcs import ML, waypoint_items
 from test_service_link import Peer, connect
@@ -23,21 +24,25 @@ from test_service_link import Peer, connect
 from sitl.mission import MissionStore
 
 
-def test_a_5_waypoint_mission_uploaded_by_a_gcs_is_read_and_flown_end_to_end(tmp_path):
-    r = fly_mission(tmp_path)
-    print(f"reached (seq, s after the engagement): {r['reached_s']}; final error "
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_5_waypoint_mission_uploaded_by_a_gcs_is_read_and_flown_end_to_end(tmp_path, autopilot):
+    """PX4: seqs 0..4, OFFBOARD. ArduPilot (the SITL's Copter face, GUIDED_NOGPS): the ground
+    station puts home at seq 0, as it does for ArduPilot; the service flies seqs 1..5."""
+    r = fly_mission(tmp_path, autopilot=autopilot)
+    print(f"{autopilot}: reached (seq, s after the engagement): {r['reached_s']}; final error "
           f"{r['final_error_m']:.3f} m; thrust-limit run {r['max_thrust_run_s']:.2f} s")
     n = len(MISSION_NED)
-    assert r["gcs_reached"] == [(k, 191) for k in range(n)], r["gcs_reached"]
-    assert [s for s, _t in r["reached_s"]] == list(range(n))
+    seqs = list(range(n)) if autopilot == "px4" else list(range(1, n + 1))
+    assert r["gcs_reached"] == [(k, 191) for k in seqs], r["gcs_reached"]
+    assert [s for s, _t in r["reached_s"]] == seqs
     times = [t for _s, t in r["reached_s"]]
     assert times == sorted(times) and times[0] > 0
     assert times[3] - times[2] > 1.0 + 1.5     # item 3 starts after item 2's 1 s hold (+ a 3 m leg)
     assert r["final_error_m"] < RADIUS_M and r["final_error_tlog_m"] < RADIUS_M
     assert r["still_offboard"] and r["rc"] == 0
+    done = f"roam-mav: mission done: holding at item {seqs[-1]}"
     assert "roam-mav: mission: 5 waypoints read" in r["texts"]
-    assert "roam-mav: mission done: holding at item 4" in r["texts"]
-    assert "roam-mav: mission done: holding at item 4" in r["gcs_texts"]   # forwarded
+    assert done in r["texts"] and done in r["gcs_texts"]   # forwarded to the ground station
     assert r["max_thrust_run_s"] <= 0.1
 
 
