@@ -337,6 +337,22 @@ def test_continue_keeps_the_item_and_restart_begins_again():
     assert apm.index == 0 and apm.reached == []
 
 
+def test_a_reread_of_the_same_mission_keeps_its_progress_and_a_changed_one_starts_again():
+    items = waypoint_items([(1.0, 0.0, -2.0), (2.0, 0.0, -2.0)], frame=ML.MAV_FRAME_LOCAL_NED)
+    assert math.isnan(items[0].param4)                   # NaN yaws: NaN != NaN must not matter
+    apm, _ = ready_mission(items)
+    apm.engage("start", x_at((0.0, 0.0, -2.0)), 0.0)
+    apm.on_state(x_at((1.0, 0.0, -2.0)), 1.0, 1.0)
+    assert apm.index == 1
+    apm.pending_items, apm.t_read_done = list(items), 2.0   # the re-read while not engaged
+    apm._convert(2.0)
+    assert apm.index == 1 and apm.reached == [0]
+    items[1].x = 30000                                      # 3 m north now: a new mission
+    apm.pending_items = list(items)
+    apm._convert(3.0)
+    assert apm.index == 0 and apm.reached == []
+
+
 def test_no_mission_blocks_and_says_why_once():
     apm, _ = ready_mission([])
     assert apm.block == "no mission: mission empty"

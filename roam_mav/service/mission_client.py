@@ -109,6 +109,16 @@ class Origin:
         return None
 
 
+def same_waypoints(a: list[Waypoint] | None, b: list[Waypoint] | None) -> bool:
+    """The same mission (a NaN yaw equals a NaN yaw: a re-read of an unchanged mission must
+    not start it again)."""
+    if a is None or b is None or len(a) != len(b):
+        return a is b
+    key = lambda w: (w.seq, w.pos_ned, w.hold_s, w.radius_m,  # noqa: E731
+                     None if math.isnan(w.yaw_ned) else w.yaw_ned)
+    return all(key(x) == key(y) for x, y in zip(a, b, strict=True))
+
+
 def to_waypoints(items: list, origin: Origin, default_radius_m: float, max_position_m: float,
                  skip_home: bool = False) -> list[Waypoint]:
     """The mission's items (MISSION_ITEM_INT or MISSION_ITEM, in seq order) as waypoints in
@@ -356,7 +366,7 @@ class AutopilotMission:
         except MissionRefused as e:
             self._fail(str(e), now)
             return
-        new = wps != self.waypoints
+        new = not same_waypoints(wps, self.waypoints)
         self.waypoints = wps
         self.block = None
         if new:
