@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.bench:
-        from .bench import main as bench_main
+        from roam_mav.harness.sitlbench import main as bench_main
         return bench_main([])
     try:
         overrides = _parse_set(args.set)

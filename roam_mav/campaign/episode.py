@@ -193,7 +193,7 @@ def _run_service(spec: EpisodeSpec, seed: int) -> dict:
     import tempfile
     from pathlib import Path
 
-    from ..service.demo import fly
+    from ..harness.demo import fly
     from .tomlout import dumps
 
     with tempfile.TemporaryDirectory(prefix="roam-episode-") as tmp:
