@@ -18,7 +18,7 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parent.parent.parent  # the checkout (roam_mav/harness/ -> /)
 
 
 class Client:
