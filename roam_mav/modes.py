@@ -235,7 +235,9 @@ class Face:
     their value (ArduPilot's C cast). ``rates_feed_forward``: body rates sent beside an
     attitude are added to the attitude P's rate setpoint (ArduPilot); PX4 ignores them.
     ``refused``: the COMMAND_ACK result of a refused mode
-    change, arm or takeoff."""
+    change, arm or takeoff. ``heartbeat_on_mode_change``: a HEARTBEAT goes to every link as
+    soon as the mode changes, whatever changed it (ArduCopter's ``Copter::set_mode``); else
+    the mode is seen at the next periodic one, up to a second later (PX4's 1 Hz stream)."""
 
     kind: str
     mav_autopilot: int
@@ -253,6 +255,7 @@ class Face:
     rates_feed_forward: bool  # body rates beside an attitude are added to its attitude P's
     refused: int
     flight_sw_version: int   # AUTOPILOT_VERSION: major << 24 | minor << 16 | patch << 8 | type
+    heartbeat_on_mode_change: bool = False
 
     def thrust_is_thrust(self, options: float | None) -> bool | None:
         """Whether SET_ATTITUDE_TARGET.thrust is read as thrust given the value of
@@ -284,5 +287,6 @@ FACES: dict[str, Face] = {
                     thrust_param="GUID_OPTIONS", thrust_bit=8, hover_param="MOT_THST_HOVER",
                     hover_from_param=True, param_bytewise=False, rates_feed_forward=True,
                     refused=_MAV_RESULT_FAILED,
-                    flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | 255),
+                    flight_sw_version=(4 << 24) | (5 << 16) | (7 << 8) | 255,
+                    heartbeat_on_mode_change=True),
 }

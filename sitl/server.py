@@ -107,6 +107,22 @@ class SitlServer:
                 tm.send_message(link.mav, mid, v, self.sysid)
             link.flush()
         self._drain_events()
+        self._mode_heartbeat()
+
+    def _mode_heartbeat(self) -> None:
+        """A HEARTBEAT to every link right after a mode change, on a face that sends one
+        (``Face.heartbeat_on_mode_change``: ArduCopter); a client then sees the new mode at
+        once, not at the next periodic heartbeat."""
+        v = self.vehicle
+        if v.mode is self._last_mode:
+            return
+        first = self._last_mode is None
+        self._last_mode = v.mode
+        if first or not v.face.heartbeat_on_mode_change:
+            return
+        for link in self.links:
+            tm.send_message(link.mav, tm.HEARTBEAT, v, self.sysid)
+            link.flush()
 
     def _wall_heartbeat(self) -> None:
         now = time.monotonic()
@@ -251,6 +267,7 @@ class SitlServer:
         link.mav.command_ack_send(cmd, res, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
         if after is not None:
             tm.send_message(link.mav, after, v, self.sysid)
+        self._mode_heartbeat()
 
     def _new_period(self, time_boot_ms: int) -> bool:
         """Lockstep's clock: a setpoint moves time one period unless it names (time_boot_ms, the

@@ -115,6 +115,23 @@ def test_identity_modes_arming_and_takeoff_as_arducopter(start):
     assert z(c) > -0.05
 
 
+def test_a_mode_change_is_told_by_a_heartbeat_at_once(start):
+    """As ArduCopter's set_mode: a HEARTBEAT in the new mode right after the change (with its
+    ACK), not at the next 1 Hz one, so a companion sees a pilot's switch within the period."""
+    c, _p = start()
+    c.wait(lambda: "LOCAL_POSITION_NED" in c.last, 5, "telemetry")
+    for number in (GUIDED, LOITER, GUIDED_NOGPS, LOITER):
+        c.pump(0.3)  # away from the last periodic heartbeat
+        c.record, c.log = True, []
+        assert c.command(176, 1, number).result == ACCEPTED
+        c.wait(lambda n=number: any(t == "HEARTBEAT" and m.custom_mode == n for t, m in c.log), 3,
+               f"a HEARTBEAT in mode {number}")
+        c.record = False
+        hb_at = next(i for i, (t, m) in enumerate(c.log) if t == "HEARTBEAT" and m.custom_mode == number)
+        periods = [m.time_boot_ms for t, m in c.log[:hb_at] if t == "LOCAL_POSITION_NED"]
+        assert len(set(periods)) <= 1, f"mode {number} told {len(set(periods))} periods late"
+
+
 def test_attitude_targets_as_guided_reads_them(start):
     c, _p = start()
     c.wait(lambda: "ATTITUDE" in c.last, 5, "telemetry")
