@@ -1,6 +1,6 @@
-"""Standard MAVLink tools treat roam-sitl as a PX4 vehicle (real process, real UDP, real time).
-
-pymavlink's mavutil and MAVSDK-Python (``mavsdk`` >= 4, in the dev extra).
+"""Standard MAVLink tools treat roam-sitl as the vehicle it poses as (real process, real UDP,
+real time): pymavlink's mavutil and MAVSDK-Python (``mavsdk`` >= 4) a PX4, MAVProxy the
+ArduPilot face an ArduCopter (both tools in the dev extra).
 """
 
 from __future__ import annotations
@@ -166,3 +166,92 @@ def test_mavsdk_action_takeoff_and_land(realtime_sitl):
     asyncio.run(asyncio.wait_for(fly(), 60))
     assert p.close() == 0
     assert "Disarmed by auto disarm on land" in p.output
+
+
+class MavproxyProcess:
+    """``mavproxy.py`` (PyPI MAVProxy, in the dev extra) as a subprocess on ``udpin``, driven
+    through its standard input as a person types at its prompt; its output read by a thread."""
+
+    def __init__(self, port: int, state_dir):
+        import subprocess
+        import sys
+        import threading
+
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "MAVProxy.mavproxy", f"--master=udpin:127.0.0.1:{port}",
+             f"--state-basedir={state_dir}"],
+            cwd=state_dir, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+            text=True, bufsize=1)
+        self.out = ""
+        self._lock = threading.Lock()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            with self._lock:
+                self.out += line
+
+    def type(self, line: str) -> int:
+        """Type ``line`` at the prompt; the output's length before it (``wait``'s start)."""
+        with self._lock:
+            n = len(self.out)
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        return n
+
+    def wait(self, pattern: str, since: int = 0, timeout: float = 20.0):
+        import re
+
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            with self._lock:
+                m = re.search(pattern, self.out[since:])
+            if m:
+                return m
+            if self.proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise TimeoutError(f"MAVProxy never printed {pattern!r}; it printed:\n{self.out[-3000:]}")
+
+    def close(self):
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()   # end of input: MAVProxy stops
+                self.proc.wait(10)
+            except Exception:  # noqa: BLE001
+                self.proc.kill()
+                self.proc.wait()
+        self._reader.join(5)
+
+
+def test_mavproxy_sees_an_arducopter_switches_to_guided_and_shows_guid_options(realtime_sitl, tmp_path):
+    """MAVProxy 1.8.75 (the issue's tool), from its prompt: it sees the ArduPilot face as an
+    ArduCopter (autopilot 3, quad, Copter's mode names: its prompt says STABILIZE), ``mode
+    GUIDED`` switches it (the vehicle's HEARTBEAT then says custom mode 4) and ``param show
+    GUID_OPTIONS`` prints the vehicle's value."""
+    import importlib.util
+
+    if importlib.util.find_spec("MAVProxy") is None:
+        pytest.skip("MAVProxy is not installed (pip install MAVProxy; the dev extra has it)")
+    port, p = realtime_sitl("--autopilot", "ardupilot", "--set", "autopilot.guid_options=8")
+    mp = MavproxyProcess(port, tmp_path)
+    try:
+        mp.wait(r"Detected vehicle 1:1")
+        mp.wait(r"STABILIZE>")                       # ArduCopter's mode 0 by name
+        n = mp.type("status HEARTBEAT")
+        hb = mp.wait(r"HEARTBEAT \{type : (\d+), autopilot : (\d+), base_mode : \d+, "
+                     r"custom_mode : (\d+)", n)
+        assert hb.groups() == ("2", "3", "0")        # quadrotor, ARDUPILOTMEGA, STABILIZE
+        n = mp.type("mode GUIDED")
+        mp.wait(r"DO_SET_MODE: ACCEPTED", n)
+        mp.wait(r"Mode GUIDED", n)
+        n = mp.type("status HEARTBEAT")
+        assert mp.wait(r"HEARTBEAT \{[^}]*custom_mode : (\d+)", n).group(1) == "4"
+        # the parameters: MAVProxy first tries MAVFTP (the SITL has none), then PARAM_REQUEST_LIST
+        mp.wait(r"Received \d+ parameters", timeout=30)
+        n = mp.type("param show GUID_OPTIONS")
+        assert float(mp.wait(r"GUID_OPTIONS\s+(\S+)", n).group(1)) == 8.0
+    finally:
+        mp.close()
+    assert p.close() == 0
