@@ -4,6 +4,7 @@ on the SITL's second link (roam_mav.service.demo.Flight). Children are always st
 
 from __future__ import annotations
 
+import math
 import signal
 from pathlib import Path
 
@@ -12,6 +13,7 @@ from pymavlink import mavutil
 
 from roam_mav.analyze.core import analyze_tlog
 from roam_mav.service.demo import Flight, fly
+from sitl.config import load_sitl_config
 
 FLIGHT_S = 15.0
 LOITER, GUIDED_NOGPS = 5, 20
@@ -159,20 +161,33 @@ def test_stream_loss_guid_timeout_levels_and_holds_the_altitude(tmp_path):
                     mavutil.mavlink.MAVLINK_MSG_ID_ATTITUDE, 1e5)
         f.stop_service(signal.SIGKILL)
         t_kill = gcs.sim_t
-        seen = []
+        seen, vz = [], []
         gcs.handlers["ATTITUDE"] = lambda m: seen.append(
             (m.time_boot_ms / 1000.0 - t_kill, m.roll, m.pitch, gcs.pos[2]))
+        on_position = gcs.handlers["LOCAL_POSITION_NED"]
+
+        def on_lpn(m):
+            on_position(m)
+            vz.append((m.time_boot_ms / 1000.0 - t_kill, m.vz))
+
+        gcs.handlers["LOCAL_POSITION_NED"] = on_lpn
         gcs.wait(lambda: gcs.sim_t > t_kill + 7.0, 90, "7 s without setpoints")
         assert gcs.mode().name == "GUIDED_NOGPS" and gcs.hb.base_mode & 128
-    # until GUID_TIMEOUT (3 s) it flies the last setpoint (its thrust held: it may drift up
-    # or down), then it levels and holds the altitude it has
-    # where it stops (its stopping distance from the speed it had then: under 0.5 m); the
-    # paper's disturbance makes its own altitude hold wander by about +-0.1 m
+    # until GUID_TIMEOUT (3 s) it flies the last setpoint (its thrust held: under the paper's
+    # disturbance it climbs or sinks at up to ~2.5 m/s by then, how fast depends on the
+    # disturbance's phase at the kill), then it levels and holds the altitude it has
     late = [s for s in seen if s[0] > 3.5]
     assert len(late) > 20
     assert all(abs(r) < 0.05 and abs(p) < 0.05 for _, r, p, _ in late)   # level
+    # it stops: within the stopping distance of its altitude loop from the speed it had at the
+    # timeout (v / omega_n, omega_n = sqrt(vel_p pos_p), which bounds the overshoot of any
+    # damping; measured 0.16-0.29 v) plus the hold's wander under the disturbance (+-0.1 m)
+    loop = load_sitl_config().position_loop
     z_timeout = next(z for t, _, _, z in seen if t >= 3.0)
-    assert max(abs(z - z_timeout) for *_, z in late) < 0.5               # it stops
+    v_timeout = abs(next(v for t, v in vz if t >= 3.0))
+    stop_m = v_timeout / math.sqrt(loop.vel_p[2] * loop.pos_p[2]) + 0.15
+    assert max(abs(z - z_timeout) for *_, z in late) < stop_m, (v_timeout, stop_m)
+    assert max(abs(v) for t, v in vz if t > 4.5) < 0.4                    # stopped
     held = [z for t, *_, z in seen if t > 4.5]
     assert max(held) - min(held) < 0.3                                    # and holds
 
