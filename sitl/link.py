@@ -28,7 +28,7 @@ from .config import LinkFaultConfig
 # MISSION_CURRENT 42, MISSION_ITEM_REACHED 46); any other frame of a well-formed datagram is
 # counted ("ignored") and not decoded
 HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82, 84, 332, 39, 40, 43, 44, 45, 47, 51, 73, 253,
-                         42, 46))
+                         42, 46, 111))  # 111: TIMESYNC, answered (server.py)
 
 
 class _FaultyWriter:

@@ -159,6 +159,12 @@ class SitlServer:
                 self.log(f"[{v.t:9.3f}] link {link_i}: peer system {peer[0]} component {peer[1]} "
                          f"(type {msg.type})")
             return False
+        if mtype == "TIMESYNC":
+            # answered at once, ts1 echoed and tc1 our clock (ns, never 0), as PX4's and
+            # ArduPilot's mavlink do for a request (tc1 = 0); an answer (tc1 != 0) is not ours
+            if msg.tc1 == 0:
+                link.mav.timesync_send(int(v.t * 1e9) + 1, msg.ts1)
+            return False
         if mtype == "SET_ATTITUDE_TARGET":
             if not self._for_us(msg):
                 v.counters["foreign_messages"] += 1

@@ -71,3 +71,28 @@ def test_a_fraction_of_a_period_is_kept_not_rounded():
     est.reset()
     assert est.loop_s is None and est.delay_s == 0.0
     assert est.last_loop_s == pytest.approx(0.104)
+
+
+def test_the_round_trip_counts_only_answers_to_our_own_requests():
+    """TIMESYNC (delay.RoundTrip): a request's ts1 answered once is a sample; a request from
+    the peer (tc1 = 0), an unknown, replayed or forged ts1 and an absurd time are not."""
+    from roam_mav.service.delay import RoundTrip
+
+    rt = RoundTrip()
+    assert rt.rtt_s is None
+    a = rt.request(10.0)
+    b = rt.request(10.0)  # the same clock reading: still a distinct request
+    assert b > a
+    assert not rt.on_timesync(0, a, 10.2)           # a request, not an answer
+    assert rt.on_timesync(123, a, 10.2)
+    assert not rt.on_timesync(123, a, 10.25)        # replayed
+    assert not rt.on_timesync(123, a + 7, 10.2)     # never asked
+    assert rt.rtt_s == pytest.approx(0.2)
+    assert rt.on_timesync(99, b, 10.05)
+    assert rt.rtt_s == pytest.approx(0.05)          # the smallest of the last KEEP
+    c = rt.request(20.0)
+    assert not rt.on_timesync(1, c, 5.0)            # negative round trip
+    assert rt.answers == 2 and rt.unmatched == 3
+    for k in range(RoundTrip.PENDING + 3):          # bounded: old requests are forgotten
+        rt.request(30.0 + k)
+    assert len(rt.pending) == RoundTrip.PENDING

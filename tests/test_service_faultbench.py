@@ -163,3 +163,42 @@ def test_the_real_suite_clean_and_20_percent_loss(tmp_path, capsys):
     assert clean["state_delivery"] == 1.0
     assert 0.7 < loss["state_delivery"] < 0.9
     assert doc["checks"]["loss20"]["roam_ratio_max"] == 2.0
+
+
+def test_a_long_delay_is_compensated_from_the_first_engaged_step(tmp_path):
+    """Issue 10: the loop delay was measured only from the echoes of engaged setpoints, so the
+    first 0.3 s of a flight on a 100 ms (each way) link were compensated as no delay: the
+    observer took the delay for a disturbance (20 rad/s^2 angular, 4.8 m/s^2 vertical within
+    0.16 s) and the vehicle went 1.4 m off its path. The TIMESYNC round trip, measured from
+    the start, is compensated until the echoes come."""
+    from pymavlink import mavutil
+
+    out = tmp_path / "faults.json"
+    rc = bench.main(["--suite", "faults", "--faults", "delay100ms", "--controllers", "roam",
+                     "--duration", "3", "--realtime", "--engage-timeout", "30",
+                     "--out", str(tmp_path / "run"), "--json", str(out)])
+    assert rc == 0
+    r = json.loads(out.read_text())["faults"]["delay100ms"]["roam"]
+    assert r["status"] == "ok", r["reason"]
+    tlog = next((tmp_path / "run" / "roam" / "delay100ms" / "tlogs").glob("*.tlog"))
+    summary = json.loads(tlog.with_suffix(".summary.json").read_text())
+    assert 180.0 <= summary["timesync_rtt_ms"] <= 260.0, summary["timesync_rtt_ms"]
+    m = mavutil.mavlink_connection(str(tlog))
+    t_engaged, t_v, worst = None, None, {"DHAT_LIN": 0.0, "DHAT_ANG": 0.0}
+    while (msg := m.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT", "DEBUG_VECT"])) is not None:
+        if msg.get_type() == "LOCAL_POSITION_NED":
+            t_v = msg.time_boot_ms
+        elif msg.get_type() == "STATUSTEXT" and "engaged" in msg.text and t_engaged is None:
+            t_engaged = t_v
+        elif (msg.get_type() == "DEBUG_VECT" and t_engaged is not None and t_v is not None
+              and t_v - t_engaged <= 1000 and msg.name in worst):
+            worst[msg.name] = max(worst[msg.name], abs(msg.x), abs(msg.y), abs(msg.z))
+    assert t_engaged is not None
+    print(f"round trip {summary['timesync_rtt_ms']:.0f} ms; over the first second |d_hat| max "
+          f"{worst['DHAT_LIN']:.2f} m/s^2 linear (fed to the MPC), {worst['DHAT_ANG']:.2f} "
+          f"rad/s^2 angular; NPE avg {r['npe_avg_m']:.4f} m, max {r['npe_max_m']:.3f} m")
+    # the paper's disturbance is 0.75 m/s^2 and 0.5 rad/s^2 at most; the angular channels (not
+    # fed: the autopilot's rate loop rejects them) carry the model's own error under the delay
+    assert worst["DHAT_LIN"] < 2.0
+    assert worst["DHAT_ANG"] < 10.0
+    assert r["npe_max_m"] < 0.5

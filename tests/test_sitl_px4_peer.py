@@ -123,3 +123,19 @@ def test_a_companions_statustext_and_mission_progress_reach_the_ground_station(s
         gcs.wait(lambda: "roam-mav: hello" in gcs.texts, 3, "the forwarded STATUSTEXT")
     finally:
         gcs.close()
+
+
+@pytest.mark.parametrize("face", ["px4", "ardupilot"])
+def test_timesync_requests_are_answered_with_ts1_echoed(start, face):
+    """A TIMESYNC request (tc1 = 0) is answered at once with ts1 echoed and tc1 the vehicle's
+    clock, as PX4's and ArduPilot's mavlink do: the service's round trip before an engagement
+    (roam_mav.service.delay.RoundTrip); an answer sent to it (tc1 != 0) is not answered."""
+    c, _p = start("--autopilot", face)
+    c.mav.timesync_send(0, 123456789)
+    c.wait(lambda: "TIMESYNC" in c.last, 3, "the TIMESYNC answer")
+    a = c.last["TIMESYNC"]
+    assert a.ts1 == 123456789 and a.tc1 > 0
+    del c.last["TIMESYNC"]
+    c.mav.timesync_send(5, 987654321)   # an answer, not a request
+    time.sleep(0.3)
+    assert "TIMESYNC" not in c.last

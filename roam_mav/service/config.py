@@ -189,6 +189,9 @@ class DelayConfig:
     window_s: float = field(2.0, doc="the loop delay is the smallest echo sample in this much "
                             "autopilot time", positive=True)
     echo_hz: float = field(10.0, doc="ATTITUDE_TARGET rate asked for (0: do not ask)", min=0.0)
+    timesync_hz: float = field(2.0, doc="TIMESYNC requests a second, from the start: the link's "
+                               "round trip, compensated until the first echo of an engagement "
+                               "(0: none, fixed_s until then)", min=0.0)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -13,6 +13,14 @@ the report time instead (ArduPilot) gives samples up to one report interval long
 smallest comes close as the phase between reports and setpoints drifts. No clock
 synchronisation is needed, and it works the same in lockstep and in real time.
 
+Before the first echo of an engagement (an echo needs the autopilot to fly our setpoints),
+the link's round trip stands in: TIMESYNC requests (tc1 = 0, ts1 = our clock), which PX4 and
+ArduPilot answer at once with ts1 echoed (``RoundTrip``), sent from the service's start. The
+echoes take over once there are any (at 100 ms each way, 0.3 s after the engagement); until
+this existed the first 0.3 s of such a flight were compensated as no delay at all, the observer
+read the loop delay as a disturbance (20 rad/s^2 in 0.16 s) and the vehicle went 1.4 m off
+its path before it recovered (``roam-mav bench --suite faults --realtime``, delay100ms).
+
 The delay compensated is that figure itself, not rounded to whole periods (the controller
 splits a fraction of a period between two inputs): at 50 ms of one-way delay each way the SITL
 measured 104 ms, 5.2 periods; compensated as 6 periods (the ceiling, what this did before) the
@@ -81,3 +89,48 @@ class DelayEstimator:
     def periods(self) -> float:
         """The delay to compensate in control periods (a fraction of one included)."""
         return self.delay_s / self.ts
+
+
+class RoundTrip:
+    """The link's round trip from TIMESYNC: ``request(now)`` gives the ts1 to send (our clock,
+    ns; tc1 = 0 asks for an answer), ``on_timesync(tc1, ts1, now)`` takes an answer (tc1 != 0:
+    the peer's clock; ts1: ours echoed). Only answers to requests still outstanding count (the
+    last ``PENDING``), each once, so a stray, replayed or forged answer cannot shorten the
+    figure; ``rtt_s`` is the smallest of the last ``KEEP`` round trips (queueing only lengthens
+    one), None before any."""
+
+    PENDING = 8
+    KEEP = 8
+
+    def __init__(self):
+        self.pending: deque = deque(maxlen=self.PENDING)  # ts1 of the requests outstanding (ns)
+        self.samples: deque = deque(maxlen=self.KEEP)     # round trips (s)
+        self.answers = 0
+        self.unmatched = 0
+
+    def request(self, now_s: float) -> int:
+        ts1 = int(now_s * 1e9)
+        if self.pending and ts1 <= self.pending[-1]:
+            ts1 = self.pending[-1] + 1  # unique, increasing
+        self.pending.append(ts1)
+        return ts1
+
+    def on_timesync(self, tc1: int, ts1: int, now_s: float) -> bool:
+        """True when it was the answer to one of our requests (and a sample)."""
+        if tc1 == 0:
+            return False  # a request from the peer: not ours to measure with
+        if ts1 not in self.pending:
+            self.unmatched += 1
+            return False
+        self.pending.remove(ts1)
+        rtt = now_s - ts1 * 1e-9
+        if not 0.0 <= rtt < 10.0:
+            self.unmatched += 1
+            return False
+        self.answers += 1
+        self.samples.append(rtt)
+        return True
+
+    @property
+    def rtt_s(self) -> float | None:
+        return min(self.samples) if self.samples else None

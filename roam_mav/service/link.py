@@ -63,7 +63,7 @@ SIGNING_EPOCH_S = mavsign.EPOCH_S
 # LOCAL_POSITION_NED, COMMAND_ACK, ODOMETRY, ATTITUDE_TARGET (the loop delay's echo), and for
 # the autopilot's mission (mission_client.py) MISSION_ITEM 39, MISSION_COUNT 44, MISSION_ACK 47,
 # GPS_GLOBAL_ORIGIN 49, MISSION_ITEM_INT 73, HOME_POSITION 242
-USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331, 39, 44, 47, 49, 73, 242))
+USED_IDS = frozenset((0, 22, 30, 32, 77, 83, 331, 39, 44, 47, 49, 73, 242, 111))  # + TIMESYNC (delay.py)
 # SET_POSITION_TARGET_LOCAL_NED and TRAJECTORY_REPRESENTATION_WAYPOINTS: passed on from any
 # sender on the peer's address (targets.py filters)
 TARGET_IDS = frozenset((84, 332))

@@ -39,7 +39,7 @@ from ..tlog import TlogWriter
 from .autopilot import Autopilot
 from .bridge import SetpointBridge
 from .config import ServiceConfig
-from .delay import DelayEstimator
+from .delay import DelayEstimator, RoundTrip
 from .engagement import CONTROL, NEUTRAL, Engagement, Phase
 from .gains import AutopilotGains
 from .gains import required as gains_required
@@ -173,6 +173,8 @@ class Service:
         self._settle()
         self._warm = self._warm_up()
         self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
+        self.rtt = RoundTrip()  # TIMESYNC: the loop delay until the first echo (delay.py)
+        self.next_timesync = 0.0
         self.delay_compensated_s = 0.0  # the loop delay the last control step compensated
         self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
         key = load_signing_key(scfg.signing, scfg.source or None,
@@ -413,6 +415,9 @@ class Service:
             self.on_heartbeat(m, t_rx)
         elif mt == "ATTITUDE_TARGET":
             self.delay.on_echo(m.time_boot_ms / 1000.0, m.thrust)
+        elif mt == "TIMESYNC":
+            if not self.rtt.on_timesync(m.tc1, m.ts1, time.perf_counter()):
+                self.counters["other_msgs"] += 1
         elif mt == "COMMAND_ACK":
             self.commands.on_ack(m, t_rx)
         elif self.apm is not None and mt in MISSION_MESSAGES:
@@ -735,11 +740,15 @@ class Service:
         return U + np.tile(du, len(U) // len(du))
 
     def delay_s(self) -> float:
-        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes), else the fixed one."""
+        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes; before the first
+        echo of an engagement the link's TIMESYNC round trip), else the fixed one."""
         d = self.scfg.delay
         if d.mode == "fixed":
             return d.fixed_s
-        return self.delay.delay_s if self.delay.loop_s is not None else d.fixed_s
+        if self.delay.loop_s is not None:
+            return self.delay.delay_s
+        rtt = self.rtt.rtt_s
+        return rtt if rtt is not None else d.fixed_s
 
     def coast(self, now: float) -> None:
         """The state due has not come (1.5 periods and more since the last step): engaged, the
@@ -826,6 +835,10 @@ class Service:
             if self.eng.phase != Phase.ENGAGED:
                 self.send_fs()
         self.notifier.watchdog()
+        dc = self.scfg.delay
+        if dc.mode == "measured" and dc.timesync_hz > 0 and now >= self.next_timesync:
+            self.next_timesync = now + 1.0 / dc.timesync_hz
+            self.link.mav.timesync_send(0, self.rtt.request(time.perf_counter()))
         self.commands.tick(now)
         self.gains_due(now)
         self.take_gains()
@@ -1003,6 +1016,9 @@ class Service:
             "loop_latency_us": self.latency.summary(),
             "loop_latency_cpu_us": self.latency_cpu.summary(),
             "loop_delay_ms": None if loop is None else loop * 1000.0,
+            # the link's round trip (TIMESYNC), compensated until an engagement's first echo
+            "timesync_rtt_ms": None if self.rtt.rtt_s is None else self.rtt.rtt_s * 1000.0,
+            "timesync_answers": self.rtt.answers, "timesync_unmatched": self.rtt.unmatched,
             # what the last control step compensated (the figure lives past the stop's reset)
             "delay_compensated_periods": round(self.delay_compensated_s / self.ts, 3),
             "cpu_s": cpu, "wall_s": wall, "cpu_fraction": cpu / wall if wall > 0 else None,
