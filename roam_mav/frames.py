@@ -148,17 +148,23 @@ def global_to_ned(lat_deg: float, lon_deg: float, alt_m: float, origin) -> tuple
     the origin's altitude minus ``alt_m``. The SITL's global telemetry and the service's
     mission items both convert here."""
     lat0, lon0, alt0 = (float(c) for c in origin)
-    la, lo = math.radians(lat_deg), math.radians(lon_deg)
-    la0, lo0 = math.radians(lat0), math.radians(lon0)
+    north, east = global_to_ne(lat_deg, lon_deg, lat0, lon0)
+    return float(north), float(east), alt0 - float(alt_m)
+
+
+def global_to_ne(lat_deg, lon_deg, lat0_deg: float, lon0_deg: float):
+    """North and east (m) of latitudes and longitudes (degrees, scalars or arrays) about the
+    origin (lat0_deg, lon0_deg): the projection of :func:`global_to_ned`, the one the flight
+    logs' GLOBAL_POSITION_INT is placed with too (roam_mav.logs, roam_mav.analyze)."""
+    la, lo = np.radians(np.asarray(lat_deg, float)), np.radians(np.asarray(lon_deg, float))
+    la0, lo0 = math.radians(float(lat0_deg)), math.radians(float(lon0_deg))
     s0, c0 = math.sin(la0), math.cos(la0)
-    s, c = math.sin(la), math.cos(la)
-    cdl = math.cos(lo - lo0)
-    arg = max(-1.0, min(1.0, s0 * s + c0 * c * cdl))
-    ang = math.acos(arg)
-    k = ang / math.sin(ang) if abs(ang) > 0.0 else 1.0
-    north = k * (c0 * s - s0 * c * cdl) * EARTH_RADIUS_M
-    east = k * c * math.sin(lo - lo0) * EARTH_RADIUS_M
-    return north, east, alt0 - float(alt_m)
+    s, c = np.sin(la), np.cos(la)
+    cdl = np.cos(lo - lo0)
+    ang = np.arccos(np.clip(s0 * s + c0 * c * cdl, -1.0, 1.0))
+    sin_ang = np.sin(ang)
+    k = np.divide(ang, sin_ang, out=np.ones_like(ang), where=ang > 0.0)
+    return k * (c0 * s - s0 * c * cdl) * EARTH_RADIUS_M, k * c * np.sin(lo - lo0) * EARTH_RADIUS_M
 
 
 def ned_to_global(north_m: float, east_m: float, down_m: float, origin) -> tuple[float, float, float]:

@@ -261,7 +261,9 @@ def test_global_position_only_still_gives_a_trajectory(tmp_path):
     fa = analyze_tlog(fl.close())
     assert fa.position_source.startswith("GLOBAL_POSITION_INT") and fa.position_samples == 50
     n = fa.series.pos[:, 0]
-    assert n[-1] == pytest.approx(49 * 1e-4 * math.pi / 180 * 6378137.0, rel=1e-9)
+    # along a meridian PX4's projection (roam_mav.frames, its sphere) is the arc itself
+    from roam_mav.frames import EARTH_RADIUS_M
+    assert n[-1] == pytest.approx(49 * 1e-4 * math.pi / 180 * EARTH_RADIUS_M, rel=1e-9)
     assert fa.series.pos[-1, 2] == pytest.approx(-(5.0 + 4.9))
     assert fa.npe_avg_m is None and "npe" in fa.unavailable and fa.setpoint_rate_hz is None
 

@@ -19,6 +19,7 @@ from roam_mav.analyze.core import (
 )
 from roam_mav.analyze.extract import Streams
 from roam_mav.analyze.reader import ScanReport, Skip
+from roam_mav.frames import EARTH_RADIUS_M
 from roam_mav.harness.synth import ARMED, DISARMED, PX4_OFFBOARD, PX4_POSCTL
 
 T0 = 1_000_000_000_000_000.0  # us since the epoch
@@ -80,7 +81,7 @@ def test_trajectory_from_global_position_is_not_local():
     g = [[T0 + 1e5 * k, AP, 100 * k, 100 * k, 0, 10000, 5000] for k in range(5)]
     traj = trajectory_section(Streams.of(gpi=g), vehicle_section(Streams.of()), T0)
     assert not traj.local_frame and traj.position_source.startswith("GLOBAL_POSITION_INT")
-    assert traj.pos[-1, 0] == pytest.approx(4e-5 * np.pi / 180 * 6378137.0)
+    assert traj.pos[-1, 0] == pytest.approx(4e-5 * np.pi / 180 * EARTH_RADIUS_M)  # frames' sphere
     empty = trajectory_section(Streams.of(), vehicle_section(Streams.of()), T0)
     assert "trajectory" in empty.unavailable and empty.state_rate_hz is None
 

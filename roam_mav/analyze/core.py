@@ -60,8 +60,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from roam_mav import frames, modes
 from roam_mav import metrics as rm_metrics
-from roam_mav import modes
 from roam_mav import telemetry as tm
 
 from .extract import Streams, extract
@@ -88,7 +88,6 @@ STATE_NAMES = {
     8: "FLIGHT_TERMINATION",
 }
 SEVERITY = ["EMERGENCY", "ALERT", "CRITICAL", "ERROR", "WARNING", "NOTICE", "INFO", "DEBUG"]
-EARTH_R = 6378137.0
 DEFAULT_CONVERGE_M = 0.1
 
 
@@ -526,9 +525,9 @@ class TrajectorySection(Section):
 
 
 def trajectory_section(s: Streams, veh: VehicleSection, t0_us: float) -> TrajectorySection:
-    """Positions (LOCAL_POSITION_NED, else local ODOMETRY, else GLOBAL_POSITION_INT flat-earth
-    about the first fix), the time base (the vehicle's clock when it ran over 5 % off the
-    log's), the attitude and the state stream's rate and gaps."""
+    """Positions (LOCAL_POSITION_NED, else local ODOMETRY, else GLOBAL_POSITION_INT about
+    the first fix, roam_mav.frames' projection), the time base (the vehicle's clock when it ran
+    over 5 % off the log's), the attitude and the state stream's rate and gaps."""
     notes: list[str] = []
     unavailable: dict[str, str] = {}
     ap_src = veh.ap_src
@@ -555,13 +554,12 @@ def trajectory_section(s: Streams, veh: VehicleSection, t0_us: float) -> Traject
         srcs, cnt = np.unique(g[:, 1], return_counts=True)
         src = ap_src if (ap_src is not None and ap_src in srcs) else srcs[np.argmax(cnt)]
         g = g[g[:, 1] == src]
-        lat0, lon0 = g[0, 3] * 1e-7, g[0, 4] * 1e-7
-        n_ = np.radians(g[:, 3] * 1e-7 - lat0) * EARTH_R
-        e_ = np.radians(g[:, 4] * 1e-7 - lon0) * EARTH_R * math.cos(math.radians(lat0))
+        lat, lon = g[:, 3] * 1e-7, g[:, 4] * 1e-7
+        n_, e_ = frames.global_to_ne(lat, lon, lat[0], lon[0])
         pos = np.column_stack([n_, e_, -g[:, 6] * 1e-3])
         t_pos_us = g[:, 0]
         boot_ms = g[:, 2]
-        position_source = f"GLOBAL_POSITION_INT from {_src_str(src)} (flat-earth about the first fix)"
+        position_source = f"GLOBAL_POSITION_INT from {_src_str(src)} (about the first fix)"
         notes.append(
             "no LOCAL_POSITION_NED: trajectory from GLOBAL_POSITION_INT; a REF_NED "
             "reference would be in a different frame, so no NPE against it"

@@ -6,11 +6,11 @@ stream without tlog time stamps refused) and decoded with pymavlink's wire forma
 (``roam_mav.analyze.extract.wire_dtype``): no second codec.
 
 What is taken, from the autopilot (the source of the vehicle's HEARTBEAT; analyze's rule:
-system 1 component 1 if it is there, else the commonest vehicle source):
-ATTITUDE (attitude and body rates), LOCAL_POSITION_NED (else GLOBAL_POSITION_INT, flat earth
-about the first fix), an IMU (HIGHRES_IMU, else SCALED_IMU / SCALED_IMU2, else ArduPilot's
-RAW_IMU, which it sends in mG), EXTENDED_SYS_STATE (landed state), the armed flag of
-HEARTBEAT and PARAM_VALUE. The attitude setpoint and thrust command: SET_ATTITUDE_TARGET as
+system 1 component 1 if it is there, else the commonest vehicle source): ATTITUDE (attitude and
+body rates), LOCAL_POSITION_NED (else GLOBAL_POSITION_INT, about the first fix by
+roam_mav.frames' projection, PX4's), an IMU (HIGHRES_IMU, else SCALED_IMU / SCALED_IMU2, else
+ArduPilot's RAW_IMU, which it sends in mG), EXTENDED_SYS_STATE (landed state), the armed flag
+of HEARTBEAT and PARAM_VALUE. The attitude setpoint and thrust command: SET_ATTITUDE_TARGET as
 sent to the vehicle (by the service or any companion; what the autopilot was told), else the
 autopilot's ATTITUDE_TARGET echo; without either, the throttle of VFR_HUD (whole percent: a
 coarse thrust command, but what an ArduCopter ground station logs). Times: the autopilot's
@@ -20,8 +20,6 @@ answering a state belongs to that state's period).
 """
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 
@@ -42,7 +40,6 @@ MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_PX4, MAV_AUTOPILOT_INVALID = 3, 12, 8
 NON_VEHICLE_TYPES = {6, 18, 26, 27, 30, 31}
 FIXED_WING_TYPES = {1, 16, 19, 20, 21, 22, 23, 24, 25}   # fixed wing, VTOL variants (hybrid)
 MULTIROTOR_TYPES = {2, 3, 4, 13, 14, 15}
-EARTH_R = 6378137.0
 ARMED_FLAG = 128  # MAV_MODE_FLAG_SAFETY_ARMED
 
 
@@ -135,12 +132,11 @@ def read_tlog(path) -> FlightLog:
     else:
         g, tg = from_ap(GLOBAL_POSITION_INT)
         if g is not None and len(g):
-            lat0, lon0 = g["lat"][0] * 1e-7, g["lon"][0] * 1e-7
-            n = np.radians(g["lat"] * 1e-7 - lat0) * EARTH_R
-            e = np.radians(g["lon"] * 1e-7 - lon0) * EARTH_R * math.cos(math.radians(lat0))
+            lat, lon = g["lat"] * 1e-7, g["lon"] * 1e-7
+            n, e = frames.global_to_ne(lat, lon, lat[0], lon[0])
             log.set("position", boot_s(g, tg), [n, e, -g["relative_alt"] * 1e-3, g["vx"] * 0.01,
                                                 g["vy"] * 0.01, g["vz"] * 0.01],
-                    "GLOBAL_POSITION_INT (flat earth about the first fix)")
+                    "GLOBAL_POSITION_INT (about the first fix, roam_mav.frames.global_to_ne)")
             log.notes.append("no LOCAL_POSITION_NED: position from GLOBAL_POSITION_INT (cm/s velocity)")
         else:
             log.missing["position"] = "no LOCAL_POSITION_NED or GLOBAL_POSITION_INT in the log"
