@@ -19,7 +19,11 @@ ArduPilot answer at once with ts1 echoed (``RoundTrip``), sent from the service'
 echoes take over once there are any (at 100 ms each way, 0.3 s after the engagement); until
 this existed the first 0.3 s of such a flight were compensated as no delay at all, the observer
 read the loop delay as a disturbance (20 rad/s^2 in 0.16 s) and the vehicle went 1.4 m off
-its path before it recovered (``roam-mav bench --suite faults --realtime``, delay100ms).
+its path before it recovered (``roam-mav bench --suite faults --realtime``, delay100ms). The
+round trip is wall time, the loop delay vehicle time: the two agree on a real vehicle and a
+real-time SITL. Against a lockstep SITL (whose clock runs many times faster, and waits for the
+setpoints) a delay put on the link in wall time is not the loop delay, and the first 0.3 s
+would be compensated for the wall figure; use real time for delay faults, as for loss.
 
 The delay compensated is that figure itself, not rounded to whole periods (the controller
 splits a fraction of a period between two inputs): at 50 ms of one-way delay each way the SITL
