@@ -114,3 +114,21 @@ def test_the_flight_packages_do_not_import_the_harness():
                        text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout.strip().splitlines()[-1]) == []
+
+
+CORE_PATH = """
+import json, sys
+import roam_mav.service.core
+print(json.dumps(sorted(m for m in sys.modules if m in ("roam_mav.service.link", "roam_mav.tlog",
+                                                         "roam_mav.service.sdnotify",
+                                                         "roam_mav.service.service"))))
+"""
+
+
+def test_the_flight_core_has_no_transport():
+    """Issue 11, deliverable 2: the service's logic (roam_mav.service.core) is the same
+    without the link, the tlog and systemd, which only its edge (service.py) imports."""
+    p = subprocess.run([sys.executable, "-c", CORE_PATH], cwd=REPO, capture_output=True,
+                       text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(p.stdout.strip().splitlines()[-1]) == []

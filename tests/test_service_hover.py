@@ -166,8 +166,8 @@ def test_the_service_says_so_by_statustext_and_a_failing_estimate_never_fails_th
     from collections import Counter
     from types import SimpleNamespace
 
+    from roam_mav.service.core import FlightCore
     from roam_mav.service.link import mavlink
-    from roam_mav.service.service import Service
 
     texts, maps = [], []
     est = HoverThrustEstimator(HoverThrustConfig(enabled=True, max_deviation=0.2), H0, G)
@@ -176,12 +176,12 @@ def test_the_service_says_so_by_statustext_and_a_failing_estimate_never_fails_th
                           statustext=lambda text, sev: texts.append((text, sev)))
     track = vertical_flight(est, 0.7, 8.0)
     x = np.zeros(12)
-    Service.hover_step(svc, x, float(track[-1, 0]) + 0.02)
+    FlightCore.hover_step(svc, x, float(track[-1, 0]) + 0.02)
     assert maps == [H0]  # out of bounds: the configured hover thrust in the map
     assert len(texts) == 1 and texts[0][1] == mavlink.MAV_SEVERITY_WARNING and "out of" in texts[0][0]
     assert not est.events
     est.on_state = None  # not callable: the estimate fails, the step goes on with the map
-    Service.hover_step(svc, x, 100.0)
+    FlightCore.hover_step(svc, x, 100.0)
     assert svc.counters["hover_errors"] == 1 and maps[-1] == H0
 
 

@@ -207,7 +207,7 @@ def test_identity_heartbeat_and_stream_requests(running):
         assert all(c.param2 == pytest.approx(20000.0 if c.param1 != ML.MAVLINK_MSG_ID_ATTITUDE_TARGET
                                              else 100000.0) for c in reqs)
         assert all((c.target_system, c.target_component) == (1, 1) for c in reqs)
-        res = r.svc.commands.results
+        res = r.svc.core.commands.results
         assert sorted(res.values()) == [ML.MAV_RESULT_ACCEPTED] * 4
         # MAVLink 2 on the wire
         assert all(m.get_msgbuf()[0] == 0xFD for m in peer.msgs)
@@ -223,9 +223,9 @@ def test_rejected_stream_request_is_reported(running):
     try:
         connect(peer, r.svc)
         t0 = time.monotonic()
-        while len(r.svc.commands.results) < 4 and time.monotonic() - t0 < 4:
+        while len(r.svc.core.commands.results) < 4 and time.monotonic() - t0 < 4:
             peer.pump(0.05)
-        assert list(r.svc.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 4
+        assert list(r.svc.core.commands.results.values()) == [ML.MAV_RESULT_DENIED] * 4
     finally:
         r.stop()
         peer.close()
@@ -240,8 +240,8 @@ def test_manual_engage_fly_and_pilot_override(running):
     neutral = peer.setpoints()[-1]
     assert neutral.type_mask == 0 and neutral.thrust == pytest.approx(0.65 * 9.81 / 12.75, rel=1e-5)
     engage(peer, r.svc)
-    assert r.svc.engage_anchor is not None
-    np.testing.assert_allclose(r.svc.engage_anchor, (0.0, 0.0, 2.0))
+    assert r.svc.core.engage_anchor is not None
+    np.testing.assert_allclose(r.svc.core.engage_anchor, (0.0, 0.0, 2.0))
     for _ in range(30):
         sp = peer.step()
         assert sp is not None and all(np.isfinite(sp.q)) and 0.05 <= sp.thrust <= 0.95
@@ -260,7 +260,7 @@ def test_manual_engage_fly_and_pilot_override(running):
     assert r.svc.phase == "pilot_override"
     peer.pump(0.1)  # the phase changes before its STATUSTEXT goes out
     assert any("pilot switched" in t for t in peer.texts()), peer.texts()
-    assert r.svc.ctrl.plan is None and r.svc.ctrl.k == 0
+    assert r.svc.core.ctrl.plan is None and r.svc.core.ctrl.k == 0
     for _ in range(5):
         assert peer.step(timeout=0.1) is None
     # no auto re-engage was asked for
@@ -319,7 +319,7 @@ def test_stale_state_stops_streaming_and_needs_reengage(running):
     # within the stale window the plan is flown on (coasted), then nothing
     coasted = len(peer.setpoints()) - n
     assert 1 <= coasted <= r.scfg.state.stale_periods, coasted
-    assert r.svc.counters["coasted"] == coasted
+    assert r.svc.core.counters["coasted"] == coasted
     assert tm.FAILSAFE_CODES["stale_state"] in peer.fs()
     # state returns while the autopilot is still in OFFBOARD: silence, never a neutral
     # setpoint (that would keep its offboard-loss failsafe from acting), never control
@@ -336,10 +336,10 @@ def test_stale_state_stops_streaming_and_needs_reengage(running):
         peer.step(timeout=0.05)
         time.sleep(0.01)
     assert r.svc.phase == "priming"
-    assert r.svc.ctrl.k == 0
+    assert r.svc.core.ctrl.k == 0
     prime(peer, 3)
     engage(peer, r.svc)
-    assert peer.step() is not None and r.svc.ctrl.k > 0
+    assert peer.step() is not None and r.svc.core.ctrl.k > 0
     assert any("mission continues" in t for t in peer.texts()), peer.texts()
 
 
@@ -435,7 +435,7 @@ def test_signing_required_drops_unsigned(running, tmp_path):
         # everything the service sent is signed (13-byte trailer, incompat flag 1)
         assert all(m.get_msgbuf()[2] & 1 for m in peer.msgs)
         # the state the controller flew from is the signed autopilot's, never the 30 m fakes
-        np.testing.assert_allclose(r.svc.state.x[:3], (0.0, 0.0, 2.0))
+        np.testing.assert_allclose(r.svc.core.state.x[:3], (0.0, 0.0, 2.0))
         assert len(sps) == 15
     finally:
         r.stop()
@@ -450,11 +450,11 @@ def test_the_deadline_is_the_qps_budget_and_its_fallback_is_counted_once(running
     for _ in range(10):
         sp = peer.step()
         assert sp is not None and np.all(np.isfinite(sp.q))
-    c = r.svc.counters
+    c = r.svc.core.counters
     assert c["deadline_miss"] >= 10 and c["fallback_shift"] >= 9, dict(c)
     # one ledger: the QP was never run (no time left), and the controller's own count of
     # what was flown is the service's
-    st = r.svc.ctrl.mpc.stats
+    st = r.svc.core.ctrl.mpc.stats
     assert st.status_counts.get("time_limit", 0) >= 10
     assert st.fallback_shift == c["fallback_shift"], (st, dict(c))
     codes = [m.value for m in peer.msgs if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == tm.QP_STATUS]
@@ -466,7 +466,7 @@ def test_step_exceptions_and_nan_never_kill_the_link(running):
     peer = r.new_peer()
     bring_to_engaged(peer, r.svc)
     assert peer.step() is not None
-    real_step = r.svc.ctrl.step
+    real_step = r.svc.core.ctrl.step
     calls = {"n": 0}
 
     def broken(t, x, *args):  # fault injection in the controller library
@@ -478,11 +478,11 @@ def test_step_exceptions_and_nan_never_kill_the_link(running):
         out.u[:] = np.nan
         return out
 
-    r.svc.ctrl.step = broken
+    r.svc.core.ctrl.step = broken
     for _ in range(5):
         sp = peer.step(timeout=0.03)  # states keep coming (faster than the stale limit)
         assert sp is None or np.all(np.isfinite(sp.q)) and np.isfinite(sp.thrust)
-    assert r.svc.counters["step_errors"] >= 3 and r.svc.counters["nonfinite_setpoints"] >= 2
+    assert r.svc.core.counters["step_errors"] >= 3 and r.svc.core.counters["nonfinite_setpoints"] >= 2
     assert r.svc.phase == "stale_state"
     assert any("step error" in t for t in peer.texts())
     # the loop is alive: heartbeats go on
@@ -563,7 +563,7 @@ def test_odometry_state_source(running):
         while len(peer.setpoints()) == n0 and time.monotonic() - t0 < (1 if k >= 2 else 0.1):
             peer.pump(0.005)
         assert len(peer.setpoints()) > n0 or k < 2  # the first two seed the gate
-    x = r.svc.state.x
+    x = r.svc.core.state.x
     np.testing.assert_allclose(x[0:3], (2.0, 1.0, 3.0), atol=1e-6)
     np.testing.assert_allclose(x[3:6], frames.ned_to_enu(v_ned), atol=1e-6)
     np.testing.assert_allclose(x[9:12], (0.05, -0.02, 1.0), atol=1e-6)

@@ -106,13 +106,11 @@ def test_config_errors_name_the_key(tmp_path):
         load_service_config(None, {"mission": {"identify": {"thrust_fraction": 0.5}}})
     with pytest.raises(ConfigError, match="mission.kind"):
         load_service_config(None, {"mission": {"kind": "identfy"}})
-    from roam_mav.service.service import Service
+    from roam_mav.service.core import FlightCore, MemoryOutbox
 
-    link = {"connect": "udpin:127.0.0.1:0"}
-    s = load_service_config(None, {"mission": {"kind": "identify", "identify": {"max_tilt_deg": 40.0}},
-                                   "link": link})
+    s = load_service_config(None, {"mission": {"kind": "identify", "identify": {"max_tilt_deg": 40.0}}})
     with pytest.raises(ConfigError, match="mission.identify.max_tilt_deg"):
-        Service(s, load_config("attitude"), log_dir=tmp_path, env={})
+        FlightCore(s, load_config("attitude"), MemoryOutbox())
     # the setpoint clamps must hold the thrust steps (the bridge makes them hold the MPC's
     # range, wider than the steps with the shipped presets: checked here on a builder)
     from roam_mav.service.config import SetpointConfig
@@ -126,47 +124,42 @@ def test_config_errors_name_the_key(tmp_path):
     Manoeuvre(IdentifyConfig(thrust_fraction=0.1), HOVER_N, SetpointBuilder(SetpointConfig(), 12.75, HOVER_N))
 
 
-def test_service_adds_it_to_the_plan_and_tells_the_controller(tmp_path):
-    from roam_mav.service.service import Service
+def test_service_adds_it_to_the_plan_and_tells_the_controller():
+    from roam_mav.service.core import FlightCore, MemoryOutbox
 
-    s = load_service_config(None, {"mission": {"kind": "identify"},
-                                   "link": {"connect": "udpin:127.0.0.1:0"}})
-    svc = Service(s, load_config("attitude"), log_dir=tmp_path, env={})
-    try:
-        x = hover_state()
-        svc.engage(x, 0.0, "start")
-        ctrl = svc.ctrl
-        out = ctrl.step(3.1, x)
-        U0 = out.solution.U.copy()
-        U = svc.excite(out.solution.U, 3.1, x)  # starts; 0.1 s in: the first roll doublet
-        du = U - U0
-        assert svc.manoeuvre.state == RUNNING and svc.counters["identify_setpoints"] == 1
-        assert np.allclose(du[1::4], math.radians(8.0)) and not np.any(du[0::4])
-        assert np.allclose(ctrl.inputs[-1][1] - out.solution.u, du[:4])   # what acted
-        assert np.allclose(ctrl.u_prev, out.solution.u)                    # the MPC's own
-        sp = svc.bridge.setpoint(U, out.x_start)
-        assert all(math.isfinite(v) for v in (*sp.q, *sp.rates_frd, sp.thrust))
-        # the mission is the hold at the engage point
-        pos = ctrl.path.eval(np.array([0.0, 10.0]))[0]
-        np.testing.assert_allclose(pos, [x[:3], x[:3]])
-        # tilted beyond the margin: the plan goes out as planned, and it stays so
-        bad = hover_state(roll=math.radians(30))
-        out = ctrl.step(3.12, bad)
-        assert svc.excite(out.solution.U, 3.12, bad) is out.solution.U
-        assert svc.manoeuvre.state == ABORTED and svc.counters["identify_aborted"] == 1
-        # a later start of the mission (a new flight) flies it again
-        svc.engage(x, 0.0, "continue")
-        assert svc.manoeuvre.state == ABORTED
-        svc.engage(x, 0.0, "start")
-        assert svc.manoeuvre.state == WAITING
-    finally:
-        svc.link.close()
-        svc.tlog.close()
+    s = load_service_config(None, {"mission": {"kind": "identify"}})
+    svc = FlightCore(s, load_config("attitude"), MemoryOutbox())
+    x = hover_state()
+    svc.engage(x, 0.0, "start")
+    ctrl = svc.ctrl
+    out = ctrl.step(3.1, x)
+    U0 = out.solution.U.copy()
+    U = svc.excite(out.solution.U, 3.1, x)  # starts; 0.1 s in: the first roll doublet
+    du = U - U0
+    assert svc.manoeuvre.state == RUNNING and svc.counters["identify_setpoints"] == 1
+    assert np.allclose(du[1::4], math.radians(8.0)) and not np.any(du[0::4])
+    assert np.allclose(ctrl.inputs[-1][1] - out.solution.u, du[:4])   # what acted
+    assert np.allclose(ctrl.u_prev, out.solution.u)                    # the MPC's own
+    sp = svc.bridge.setpoint(U, out.x_start)
+    assert all(math.isfinite(v) for v in (*sp.q, *sp.rates_frd, sp.thrust))
+    # the mission is the hold at the engage point
+    pos = ctrl.path.eval(np.array([0.0, 10.0]))[0]
+    np.testing.assert_allclose(pos, [x[:3], x[:3]])
+    # tilted beyond the margin: the plan goes out as planned, and it stays so
+    bad = hover_state(roll=math.radians(30))
+    out = ctrl.step(3.12, bad)
+    assert svc.excite(out.solution.U, 3.12, bad) is out.solution.U
+    assert svc.manoeuvre.state == ABORTED and svc.counters["identify_aborted"] == 1
+    # a later start of the mission (a new flight) flies it again
+    svc.engage(x, 0.0, "continue")
+    assert svc.manoeuvre.state == ABORTED
+    svc.engage(x, 0.0, "start")
+    assert svc.manoeuvre.state == WAITING
 
 
-def test_torque_preset_refused(tmp_path):
-    from roam_mav.service.service import Service
+def test_torque_preset_refused():
+    from roam_mav.service.core import FlightCore, MemoryOutbox
 
-    s = load_service_config(None, {"mission": {"kind": "identify"}, "link": {"connect": "udpin:127.0.0.1:0"}})
+    s = load_service_config(None, {"mission": {"kind": "identify"}})
     with pytest.raises(ConfigError, match="controller_preset"):
-        Service(s, load_config("tuned"), log_dir=tmp_path, env={})
+        FlightCore(s, load_config("tuned"), MemoryOutbox())

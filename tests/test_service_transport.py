@@ -91,7 +91,7 @@ def flood(tmp_path: Path, n_junk: int = 6000, per_step: int = 30, quiet: bool = 
                     sent += 1
                 if peer.step(pos=HOME) is None:
                     missed += 1
-                if not np.allclose(r.svc.state.x[:3], (0.0, 0.0, 2.0)):  # ENU of HOME
+                if not np.allclose(r.svc.core.state.x[:3], (0.0, 0.0, 2.0)):  # ENU of HOME
                     wrong_state += 1
                 lat += step_us(peer, 0)
                 peer.msgs.clear()  # (the peer scans its messages on every pump)

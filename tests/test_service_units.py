@@ -247,8 +247,8 @@ def test_the_torque_bridge_keys_are_refused_as_removed(key, value):
 
 @pytest.mark.parametrize("preset", ["tuned", "paper"])
 def test_a_torque_preset_is_refused_naming_controller_preset(tmp_path, preset):
-    from roam_mav.service.service import Service
+    from roam_mav.service.core import FlightCore, MemoryOutbox
 
-    scfg = load_service_config(None, {"link": {"connect": "udpin:127.0.0.1:0"}})
+    scfg = load_service_config(None)
     with pytest.raises(ConfigError, match="controller_preset.*mpc.input_model = .torque"):
-        Service(scfg, load_config(preset), log_dir=tmp_path, env={})
+        FlightCore(scfg, load_config(preset), MemoryOutbox())

@@ -1,6 +1,6 @@
 """When the service streams, what it streams, and when it engages: a state machine without
 sockets. Events go in (a heartbeat, a fresh state, a periodic tick, a fault, a reboot), the
-decision comes out; :class:`roam_mav.service.service.Service` carries it out on the link.
+decision comes out; :class:`roam_mav.service.core.FlightCore` carries it out.
 
 Phases (RM_FS codes in :mod:`roam_mav.telemetry`):
 

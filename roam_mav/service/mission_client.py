@@ -1,6 +1,6 @@
 """``mission.kind = "autopilot"``: the autopilot's own mission, read over the mission protocol and
 flown waypoint by waypoint through the reference governor (without sockets: the service moves
-the messages; :class:`roam_mav.service.service.Service` carries it out).
+the messages; :class:`roam_mav.service.core.FlightCore` carries it out).
 
 Reading (mavlink devguide, services/mission; the client's side of a download):
 MISSION_REQUEST_LIST -> MISSION_COUNT -> MISSION_REQUEST_INT per seq -> MISSION_ITEM_INT (a

@@ -1,238 +1,63 @@
-"""The companion service: one loop that receives the vehicle's state over MAVLink, runs the
-controller (observer, warm start, MPC) and streams SET_ATTITUDE_TARGET back.
+"""The companion service's edge: the MAVLink link, the tlog, systemd and the daemon loop around
+the transport-free flight core (:mod:`roam_mav.service.core`).
 
-One receive loop dispatches every message (no type filters). The control step runs as soon as
-the message that completes a fresh state has been parsed; the latency measured and reported
-(RM_STEPUS) is from the moment the bytes of that message were read off the link to the moment
-the setpoint was handed to the link. The periodic work (heartbeat, watchdog, stale-state
-check, command retries, engagement decisions, status lines) runs from the same loop, so the
-heartbeat and the systemd watchdog report the health of the loop that controls.
-
-The phases and the rules of when to stream, engage and stop are decided in
-:mod:`roam_mav.service.engagement` (events in, decisions out); this module carries them out on
-the link (:meth:`Service.announce`).
+The loop only reads, dispatches and sends: every datagram waiting is read and each message
+handed to :meth:`FlightCore.on_message` (the control step runs there, as soon as the message
+that completes a fresh state has been parsed), and every 5 ms the periodic work runs
+(:meth:`FlightCore.tick`: heartbeat, command retries, coasting, engagement decisions; here: the
+systemd watchdog, the tlog's flush, the summary and status lines). Both run in one thread, so
+the heartbeat and the systemd watchdog report the health of the loop that controls.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import logging
-import math
 import os
-import struct
 import time
-from collections import Counter, deque
 from pathlib import Path
 
 import numpy as np
 
-from .. import modes
-from .. import telemetry as tm
 from ..config import RoamConfig
-from ..configio import ConfigError
-from ..controller import Controller
-from ..frames import enu_to_ned
-from ..reference.governor import warm_up as governor_warm_up
 from ..tlog import TlogWriter
-from .autopilot import Autopilot
-from .bridge import SetpointBridge
 from .config import ServiceConfig
-from .delay import DelayEstimator, RoundTrip
-from .engagement import CONTROL, NEUTRAL, Engagement, Phase
-from .gains import AutopilotGains
-from .gains import required as gains_required
-from .hover import HoverThrustEstimator
-from .internals import Internals
-from .link import Link, load_signing_key, mavlink
-from .manoeuvre import ABORTED, REFUSED, Manoeuvre
-from .mission import anchored, make_mission
-from .mission_client import AutopilotMission
+from .core import FlightCore
+from .link import Link, load_signing_key
 from .sdnotify import Notifier
-from .setpoint import NonFiniteSetpoint
-from .state import Reboot, StateInput
-from .stats import Quantiles
-from .targets import YAW_RATE_IGNORE, ReferenceInput, load_trajectory_file
 
 log = logging.getLogger("roam_mav.service")
 
-# what the autopilot's mission needs from the autopilot (mission_client.py)
-MISSION_MESSAGES = frozenset(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK",
-                              "GPS_GLOBAL_ORIGIN", "HOME_POSITION"))
-
-# system_status of our HEARTBEAT per phase (the phases: engagement.Phase)
-MAV_STATE = {Phase.IDLE: mavlink.MAV_STATE_STANDBY, Phase.PRIMING: mavlink.MAV_STATE_STANDBY,
-             Phase.ENGAGED: mavlink.MAV_STATE_ACTIVE, Phase.OVERRIDE: mavlink.MAV_STATE_STANDBY,
-             Phase.STALE: mavlink.MAV_STATE_CRITICAL, Phase.STOPPED: mavlink.MAV_STATE_POWEROFF}
-
-
-class CommandQueue:
-    """COMMAND_LONGs sent one at a time (COMMAND_ACK names only the command), each resent
-    after ``timeout_s`` up to ``retries`` times; results are logged."""
-
-    def __init__(self, link: Link, target: tuple[int, int], timeout_s: float, retries: int):
-        self.link = link
-        self.target = target
-        self.timeout = timeout_s
-        self.retries = retries
-        self.queue: deque = deque()
-        self.inflight = None       # [cmd, params, label, attempts, t_sent, on_result]
-        self.results: dict[str, int | None] = {}
-
-    def push(self, cmd: int, params, label: str, on_result=None) -> None:
-        if self.inflight and self.inflight[2] == label or any(q[2] == label for q in self.queue):
-            return
-        self.queue.append([cmd, tuple(float(p) for p in params) + (0.0,) * (7 - len(params)), label,
-                           0, 0.0, on_result])
-
-    def pending(self, label: str) -> bool:
-        return bool(self.inflight and self.inflight[2] == label) or any(q[2] == label for q in self.queue)
-
-    def _send(self, now: float) -> None:
-        c = self.inflight
-        c[3] += 1
-        c[4] = now
-        self.link.mav.command_long_send(self.target[0], self.target[1], c[0], c[3] - 1, *c[1])
-
-    def tick(self, now: float) -> None:
-        if self.inflight is None:
-            if not self.queue:
-                return
-            self.inflight = self.queue.popleft()
-            self._send(now)
-        elif now - self.inflight[4] >= self.timeout:
-            if self.inflight[3] >= self.retries:
-                label = self.inflight[2]
-                log.warning("command %s: no COMMAND_ACK after %d attempts", label, self.inflight[3])
-                self.results[label] = None
-                cb = self.inflight[5]
-                self.inflight = None
-                if cb:
-                    cb(None)
-                self.tick(now)
-            else:
-                self._send(now)
-
-    def on_ack(self, m, now: float) -> None:
-        c = self.inflight
-        if c is None or m.command != c[0]:
-            return
-        if m.result == mavlink.MAV_RESULT_IN_PROGRESS:
-            c[4] = now
-            return
-        label = c[2]
-        self.results[label] = m.result
-        if m.result == mavlink.MAV_RESULT_ACCEPTED:
-            log.info("command %s: accepted", label)
-        else:
-            log.warning("command %s: rejected (MAV_RESULT %d)", label, m.result)
-        self.inflight = None
-        if c[5]:
-            c[5](m.result)
-        self.tick(now)
-
 
 class Service:
+    """``roam-mav run``: a :class:`FlightCore` on a :class:`Link` (``connect`` overrides
+    ``link.connect``), its tlogs and ``<tlog>.summary.json`` in ``log_dir``."""
+
+    DRAIN_MAX = 256  # datagrams read in one go before the periodic work gets its turn
+
     def __init__(self, scfg: ServiceConfig, cfg: RoamConfig, *, connect: str | None = None,
                  log_dir: str | os.PathLike | None = None, controller: str | None = None,
                  env=None):
         self.scfg = scfg
-        self.cfg = cfg
-        self.which = controller or scfg.controller
-        self.ts = cfg.mpc.ts_s
-        src = scfg.source or None
-        if scfg.state.max_skew_s >= 0.5 * self.ts:
-            raise ConfigError("state.max_skew_s", f"{scfg.state.max_skew_s} s is not under half the "
-                              f"control period ({self.ts} s): a state could pair one period's "
-                              "position with another's attitude", src)
-        self.ap = Autopilot(scfg.autopilot.kind)
-        self.mission = make_mission(scfg, cfg)
-        self._build_controller(cfg)  # refuses a torque preset (bridge.py)
-        # the online hover-thrust estimate in the bridge's thrust map (hover.py), if enabled
-        hc, spc = scfg.hover_thrust, scfg.setpoint
-        self.hover = (HoverThrustEstimator(hc, self.bridge.hover_norm, cfg.vehicle.gravity_m_s2,
-                                           (spc.thrust_min, spc.thrust_max))
-                      if hc.enabled else None)
-        # mission.kind = "identify": the excitation manoeuvre added to the hold (manoeuvre.py)
-        self.manoeuvre = None
-        if scfg.mission.kind == "identify":
-            self.manoeuvre = Manoeuvre(scfg.mission.identify, cfg.vehicle.hover_thrust_n,
-                                       self.bridge.builder, src)
-        self._warm = None  # the QP warm-up generator, created once the state input exists
-        self.state = StateInput(scfg.state, self.ts)
-        # the reference at run time: mission or streamed targets, fence, governor (targets.py)
-        self.refs = ReferenceInput(scfg.reference, (scfg.link.system_id, scfg.link.component_id),
-                                   (scfg.link.autopilot_system, scfg.link.autopilot_component),
-                                   self.ts, scfg.state.max_position_m, cfg.vehicle.gravity_m_s2,
-                                   load_trajectory_file(scfg))
-        governor_warm_up()
-        self.stale_s = scfg.state.stale_periods * self.ts
-        self.eng = Engagement(self.ap.engage_config(scfg.engage), self.stale_s,
-                              scfg.link.heartbeat_timeout_s)
-        self._settle()
-        self._warm = self._warm_up()
-        self.delay = DelayEstimator(self.ts, scfg.delay.window_s)
-        self.rtt = RoundTrip()  # TIMESYNC: the loop delay until the first echo (delay.py)
-        self.next_timesync = 0.0
-        self.delay_compensated_s = 0.0  # the loop delay the last control step compensated
         self.log_dir = Path(log_dir or scfg.logging.log_dir or default_log_dir(env))
-        key = load_signing_key(scfg.signing, scfg.source or None,
-                               Path(scfg.source).parent if scfg.source else None)
+        base = Path(scfg.source).parent if scfg.source else None
+        key = load_signing_key(scfg.signing, scfg.source or None, base)
         self.link = Link(scfg.link, scfg.signing, key, connect, env=env, log_dir=self.log_dir,
-                         base=Path(scfg.source).parent if scfg.source else None)
-        self.target = (scfg.link.autopilot_system, scfg.link.autopilot_component)
-        self.commands = CommandQueue(self.link, self.target, scfg.link.command_timeout_s,
-                                     scfg.link.command_retries)
+                         base=base)
+        try:
+            self.core = FlightCore(scfg, cfg, self.link, controller=controller)
+        except BaseException:
+            self.link.close()  # a config error: the socket goes with it
+            raise
+        self.which = self.core.which
         self.notifier = Notifier(env)
-        self.counters: Counter = Counter()
-        self.t_start = time.perf_counter()
+        self.core.on_status = self.notifier.status
+        self.core.on_new_flight = self._open_tlog
         self.stop_requested = False
-        self.announced = Phase.IDLE
-        self.ap_mode = None
-        self.ap_armed = False
-        self.ap_seen = False
-        self.hb_requested = False
-        self.flown = False
-        self.engage_anchor = None
-        self.consecutive_errors = 0
-        self.step_k = 0
-        self.internals = Internals(self.ts)  # the step's telemetry (internals.py)
-        # the autopilot's own gains against the model (gains.py): asked for at its first
-        # HEARTBEAT; mpc.attitude_loop.from_autopilot takes its attitude P before engaging
-        # and (ArduPilot) what it must know before it flies: GUID_OPTIONS, MOT_THST_HOVER
-        kind = scfg.autopilot.kind
-        self.gains = (AutopilotGains(kind, tuple(cfg.mpc.attitude_loop.attitude_p),
-                                     self.bridge.hover_norm, scfg.autopilot.gain_tolerance,
-                                     read_gains=scfg.autopilot.read_gains)
-                      if scfg.autopilot.read_gains or gains_required(kind) else None)
-        self.kind_block = None  # the autopilot's HEARTBEAT names another kind than ours
-        # mission.kind = "autopilot": the autopilot's mission read, flown, reported
-        # (mission_client.py); no engagement until it is there
-        self.apm = None
-        if scfg.mission.kind == "autopilot":
-            if scfg.reference.input != "mission":
-                raise ConfigError("reference.input", "mission.kind = \"autopilot\" flies the "
-                                  "autopilot's mission: it needs reference.input = \"mission\"", src)
-            self.apm = AutopilotMission(scfg.mission.autopilot, self.target, self.link.mav.send,
-                                        scfg.state.max_position_m, kind == modes.ARDUPILOT,
-                                        (scfg.link.system_id, scfg.link.component_id))
-        self.eng.blocked = self.block_reason()
-        self.gains_pending = None  # attitude P to take once control is not running
-        self.last_latency_us = 0.0
-        # control timing: the last control step (wall, state time s, mission time) and coasting
-        self.last_ctrl_wall = None
-        self.last_ctrl_t = None
-        self.coasted = 0
-        # fixed-size figures: the service runs for hours
-        self.latency = Quantiles()      # wall time, state bytes read -> setpoint written (us)
-        self.latency_cpu = Quantiles()  # the same span in this thread's CPU time (us)
-        self.engaged_setpoints = 0
-        self.engaged_time_s = 0.0
-        self.engaged_since = None
+        self.stopped = False
+        self.t_start = self.core.t_start
         self.next_tick = 0.0
-        self.next_hb = 0.0
-        self.next_rate_check = self.t_start + 5.0
         self.next_status = self.t_start + (scfg.logging.status_every_s or 1e12)
         self.next_summary = self.t_start + scfg.logging.summary_every_s
         self.tlog: TlogWriter | None = None
@@ -241,692 +66,28 @@ class Service:
 
     @property
     def phase(self) -> str:
-        return self.eng.phase.value
-
-    # -- set-up ------------------------------------------------------------------------------
-    def _warm_up(self):
-        """A generator: each ``next`` builds one more yaw bin's QP (a few ms each; the bins
-        nearest the vehicle's yaw first). The service advances it from its periodic work while
-        it is not engaged, so it streams (and can be restarted) within a second instead of
-        after ~1 s of QP builds; a bin still missing when control needs it is built then."""
-        mpc = self.ctrl.mpc
-        if self.cfg.mpc.linearize_yaw != "zero":
-            w = math.radians(self.cfg.mpc.yaw_bin_deg)
-            n = int(math.ceil(math.pi / w))
-            while True:
-                x = self.state.x
-                k0 = mpc.yaw_bin(float(x[11]) if x is not None else 0.0)
-                todo = [k for k in range(-n, n + 1) if k not in mpc._problems]
-                if not todo:
-                    break
-                k = min(todo, key=lambda k: min(abs(k - k0), 2 * n + 1 - abs(k - k0)))
-                mpc.problem_for_yaw(k * w)
-                yield
-
-    def _settle(self) -> None:
-        """A few steps at start-up (one yaw bin: ~20 ms) so that caches and allocations
-        settle and every code path of a step has run once."""
-        x = np.zeros(12)
-        for k in range(5):
-            self.ctrl.step(k * self.ts, x)
-        self.ctrl.coast(5 * self.ts)
-        self.ctrl.step(6 * self.ts, x, 2 * self.ts)
-        self.ctrl.reset()
-
-    def warm_up_step(self) -> None:
-        """One step of :meth:`_warm_up`, outside control only."""
-        if self._warm is None or self.eng.phase == Phase.ENGAGED:
-            if self.eng.phase == Phase.ENGAGED and self._warm is not None:
-                self._warm = None  # its last steps would reset the controller: bins on demand
-                log.info("warm-up cut short by the engagement; %d yaw bins built",
-                         len(self.ctrl.mpc._problems))
-            return
-        try:
-            next(self._warm)
-        except StopIteration:
-            self._warm = None
-            log.info("warm-up done: %d yaw bins, %.2f s after start", len(self.ctrl.mpc._problems),
-                     time.perf_counter() - self.t_start)
+        return self.core.phase
 
     def _open_tlog(self) -> None:
+        """A tlog for this flight (at start, and when the vehicle is armed after a flight)."""
         if self.tlog is not None:
             self.tlog.close()
         self.tlog = TlogWriter(self.log_dir, prefix=f"roam_{self.which}",
                                max_bytes=self.scfg.logging.tlog_max_bytes,
                                flush_interval_s=self.scfg.logging.tlog_flush_s)
         self.tlog_paths.append(str(self.tlog.path))
-        if hasattr(self, "link"):
-            self.link.set_tlog(self.tlog)
+        self.link.set_tlog(self.tlog)
         log.info("tlog: %s", self.tlog.path)
 
-    # -- phases ------------------------------------------------------------------------------
-    def announce(self) -> None:
-        """Carry out what the engagement logic decided: phase changes (log, STATUSTEXT, RM_FS,
-        systemd status) and command requests."""
-        eng = self.eng
-        while eng.transitions:
-            tr = eng.transitions.pop(0)
-            old = self.announced
-            self.announced = tr.phase
-            log.info("phase %s -> %s: %s", old.value, tr.phase.value, tr.why)
-            if old == Phase.ENGAGED and self.engaged_since is not None:
-                self.engaged_time_s += (self.state.t_s or 0.0) - self.engaged_since
-                self.engaged_since = None
-            self.counters[f"phase_{tr.phase.value}"] += 1
-            if tr.phase == Phase.STALE:
-                self.counters["stale_events"] += 1
-            if old == Phase.ENGAGED and tr.phase != Phase.ENGAGED and self.manoeuvre is not None:
-                msg = self.manoeuvre.interrupt(tr.why)
-                if msg:
-                    self.counters["identify_aborted"] += 1
-                    log.warning("%s", msg)
-                    self.statustext(msg, mavlink.MAV_SEVERITY_WARNING)
-            self.statustext(f"roam-mav: {tr.phase.value}: {tr.why}", tr.severity)
-            self.send_fs()
-            self.notifier.status(f"{tr.phase.value}: {tr.why}")
-            if tr.phase != Phase.ENGAGED:
-                self.refs.disengage()
-                self.ctrl.reset()
-                self.delay.reset()
-                self.last_ctrl_wall = None
-                if self.hover is not None:
-                    self.hover.restart()
-        while eng.requests:
-            req = eng.requests.pop(0)
-            if req == "arm" and not self.commands.pending("arm"):
-                self.commands.push(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
-            elif req == "hold":
-                self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, self.ap.hold_mode_params(),
-                                   "set mode hold (failsafe)")
-            elif req == "set_mode":
-                p1, p2 = self.ap.set_mode_params()
-                self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2),
-                                   "set mode " + self.ap.engage_mode_name, self._mode_result)
-
-    def _mode_result(self, result) -> None:
-        """Our mode request was answered: ACCEPTED means the autopilot is in the mode now
-        (PX4 and ArduPilot switch before they answer), so control starts on the next state
-        instead of after the next 1 Hz heartbeat; the heartbeats confirm or overrule it."""
-        if result == mavlink.MAV_RESULT_ACCEPTED:
-            self.eng.on_mode_granted(time.perf_counter())
-
-    def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
-        try:
-            self.link.mav.statustext_send(severity, text[:50].encode())
-        except Exception as e:  # never let a log message break the loop
-            log.debug("statustext: %s", e)
-
-    def send_fs(self) -> None:
-        t_ms = int((self.state.t_s or 0.0) * 1000) & 0xFFFFFFFF
-        self.link.mav.named_value_float_send(t_ms, tm.FAILSAFE.encode(),
-                                             float(tm.FAILSAFE_CODES[self.phase]))
-
-    def engage(self, x: np.ndarray, t_s: float, kind: str) -> None:
-        """Set the controller up for a mission that starts, restarts or continues here."""
-        if kind != "continue" or self.engage_anchor is None:
-            self.engage_anchor = x[:3].copy()
-        # the mission (or the stream's target) through the fence and the governor, which
-        # starts from this state (targets.py)
-        src = (anchored(self.mission, self.engage_anchor) if self.apm is None
-               else self.apm.engage(kind, x, time.perf_counter()))
-        self.ctrl.path = self.refs.engage(src, self.eng.mission_t, x, self.engage_anchor,
-                                          self.eng.mission_time, t_s)
-        self.send_ref_texts()
-        if self.manoeuvre is not None and kind == "start":  # once a flight, never resumed
-            self.manoeuvre.start(self.engage_anchor)
-        self.ctrl.reset(x)
-        self.delay.reset()
-        self.internals.reset()
-        if self.hover is not None:
-            self.hover.restart()
-        self.consecutive_errors = 0
-        self.engaged_since = t_s
-        self.last_ctrl_wall = None
-        n = enu_to_ned(self.engage_anchor)
-        log.info("%s: anchor N%.1f E%.1f D%.1f, mission t = %.2f s", kind, n[0], n[1], n[2],
-                 self.eng.mission_t)
-
-    # -- receive -----------------------------------------------------------------------------
-    def dispatch(self, m, t_rx: float) -> None:
-        mt = m.get_type()
-        if mt in ("SET_POSITION_TARGET_LOCAL_NED", "TRAJECTORY_REPRESENTATION_WAYPOINTS"):
-            # from a planner or the ground station (targets.py decides)
-            self.on_target(m)
-            return
-        self.eng.on_autopilot_message(t_rx)  # the link passes the autopilot's messages only
-        if not self.ap_seen and not self.hb_requested and mt != "HEARTBEAT":
-            # heard before its heartbeat (a restart): ask for one now, not in up to a second
-            self.hb_requested = True
-            self.commands.push(mavlink.MAV_CMD_REQUEST_MESSAGE, (mavlink.MAVLINK_MSG_ID_HEARTBEAT,),
-                               "REQUEST_MESSAGE HEARTBEAT")
-        if mt == "LOCAL_POSITION_NED":
-            if self.state.pairs:
-                self.state.on_local_position(m)
-                self._maybe_step(t_rx)
-        elif mt == "ATTITUDE":
-            if self.state.pairs:
-                self.state.on_attitude(m)
-                self._maybe_step(t_rx)
-        elif mt == "ODOMETRY":
-            if self.state.odometry_too:
-                self.state.on_odometry(m)
-                self._maybe_step(t_rx)
-        elif mt == "HEARTBEAT":
-            self.on_heartbeat(m, t_rx)
-        elif mt == "ATTITUDE_TARGET":
-            self.delay.on_echo(m.time_boot_ms / 1000.0, m.thrust)
-        elif mt == "TIMESYNC":
-            if not self.rtt.on_timesync(m.tc1, m.ts1, time.perf_counter()):
-                self.counters["other_msgs"] += 1
-        elif mt == "COMMAND_ACK":
-            self.commands.on_ack(m, t_rx)
-        elif self.apm is not None and mt in MISSION_MESSAGES:
-            if not self.apm.on_message(m, t_rx):
-                self.counters["other_msgs"] += 1
-        elif mt == "PARAM_VALUE" and self.gains is not None:
-            if not self.gains.on_param_value(m.param_id, m.param_value):
-                self.counters["other_msgs"] += 1
-            elif self.gains.final:
-                self.thrust_check(t_rx)
-        else:
-            self.counters["other_msgs"] += 1
-
-    def on_target(self, m) -> None:
-        path = self.refs.on_target(m, self.state.x, self.state.t_s)
-        if path is not None and self.eng.phase == Phase.ENGAGED:
-            self.ctrl.path = path
-        self.send_ref_texts()
-
-    def send_ref_texts(self) -> None:
-        while self.refs.texts:
-            text, sev = self.refs.texts.pop(0)
-            log.warning("%s", text) if sev <= mavlink.MAV_SEVERITY_WARNING else log.info("%s", text)
-            self.statustext(text, sev)
-
-    def send_target_echo(self, t: float, t_s: float) -> None:
-        """POSITION_TARGET_LOCAL_NED: the active target (after the fence), as autopilots echo it."""
-        e = self.refs.echo(t, t_s)
-        if e is None:
-            return
-        p, v, a, yaw = e
-        self.link.mav.position_target_local_ned_send(
-            int(round(t_s * 1000)) & 0xFFFFFFFF, mavlink.MAV_FRAME_LOCAL_NED, YAW_RATE_IGNORE,
-            *(float(c) for c in p), *(float(c) for c in v), *(float(c) for c in a), float(yaw), 0.0)
-
-    def on_heartbeat(self, m, now: float) -> None:
-        if m.autopilot == mavlink.MAV_AUTOPILOT_INVALID:
-            return  # another component's heartbeat relayed with the autopilot's ids
-        first = not self.ap_seen
-        self.ap_seen = True
-        armed = Autopilot.armed(m.base_mode)
-        in_mode = self.ap.is_engaged_mode(m.custom_mode)
-        mode = self.ap.mode_name(m.custom_mode)
-        if first:
-            log.info("autopilot %d/%d: type %d autopilot %d mode %s %s", *self.target, m.type,
-                     m.autopilot, mode, "armed" if armed else "disarmed")
-            self.request_streams()
-            self.request_gains(now)
-            if self.apm is not None:  # the mission, and the origin its global items need
-                self.apm.start(now)
-                for mid in (mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN, mavlink.MAVLINK_MSG_ID_HOME_POSITION):
-                    self.commands.push(mavlink.MAV_CMD_REQUEST_MESSAGE, (mid,),
-                                       f"REQUEST_MESSAGE {mavlink.mavlink_map[mid].msgname}")
-            if modes.kind_of(m.autopilot) != self.ap.kind:  # its mode numbers mean other modes
-                self.kind_block = (f"autopilot.kind is {self.ap.kind}, the autopilot says "
-                                   f"{modes.kind_of(m.autopilot)}")
-                self.thrust_check(now)
-        if armed and not self.ap_armed:
-            if self.flown:  # a new flight: a new tlog
-                self._open_tlog()
-                self.flown = False
-            log.info("vehicle armed")
-        elif self.ap_armed and not armed:
-            self.flown = True
-            log.info("vehicle disarmed")
-        if mode != self.ap_mode:
-            log.info("autopilot mode %s", mode)
-        self.ap_armed = armed
-        self.ap_mode = mode
-        self.eng.on_heartbeat(now, armed, in_mode, mode)
-        self.announce()
-
-    def request_streams(self) -> None:
-        rate = self.scfg.state.rate_hz or 1.0 / self.ts
-        interval = 1e6 / rate
-        ids = ([mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE]
-               if self.state.pairs else []) + (
-            [mavlink.MAVLINK_MSG_ID_ODOMETRY] if self.state.odometry_too else [])
-        for mid in ids:
-            name = mavlink.mavlink_map[mid].msgname
-            self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, interval),
-                               f"SET_MESSAGE_INTERVAL {name} {rate:.0f} Hz")
-        if self.scfg.delay.mode == "measured" and self.scfg.delay.echo_hz > 0:
-            mid = mavlink.MAVLINK_MSG_ID_ATTITUDE_TARGET  # the loop delay's echo
-            self.commands.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, 1e6 / self.scfg.delay.echo_hz),
-                               f"SET_MESSAGE_INTERVAL ATTITUDE_TARGET {self.scfg.delay.echo_hz:.0f} Hz")
-
-    def request_gains(self, now: float) -> None:
-        """Ask for the autopilot's gains by name (PARAM_REQUEST_READ, one each)."""
-        g = self.gains
-        if g is None or g.t_request is not None:
-            return
-        for name in g.names:
-            self.link.mav.param_request_read_send(*self.target, name.encode(), -1)
-        g.requested(now)
-
-    def gains_due(self, now: float) -> None:
-        """The gains' figures once final: logged, compared with the model (each difference a
-        STATUSTEXT), and with from_autopilot the attitude P taken (now, or once control stops)."""
-        g = self.gains
-        if g is None or not g.due(now, self.scfg.autopilot.params_timeout_s):
-            return
-        g.final = True
-        log.info("%s", g.report())
-        self.take_hover(g.hover_start())
-        self.thrust_check(now)
-        for name, v, ref, what in g.differences():
-            self.counters["gain_differences"] += 1
-            log.warning("autopilot %s = %.4g, %s = %.4g: more than %.0f %% apart", name, v, what,
-                        ref, 100 * g.tolerance)
-            self.statustext(f"roam-mav: {name} {v:.3g} vs model {ref:.3g}"[:50],
-                            mavlink.MAV_SEVERITY_WARNING)
-        if g.missing():
-            self.statustext(f"roam-mav: {len(g.missing())} gains not answered"[:50],
-                            mavlink.MAV_SEVERITY_NOTICE)
-        if self.cfg.mpc.attitude_loop.from_autopilot:
-            p = g.attitude_p()
-            if p is None:
-                log.warning("mpc.attitude_loop.from_autopilot: the autopilot's attitude P did not "
-                            "all come or is implausible; the preset's %s kept",
-                            tuple(self.cfg.mpc.attitude_loop.attitude_p))
-                self.statustext("roam-mav: autopilot gains not taken",
-                                mavlink.MAV_SEVERITY_WARNING)
-            elif p != tuple(self.cfg.mpc.attitude_loop.attitude_p):
-                self.gains_pending = p
-        self.take_gains()
-
-    def block_reason(self) -> str | None:
-        """Why the service must not fly now (the engagement's rule 4), or None: the autopilot
-        is of another kind, reads our thrust otherwise (gains.thrust_block), or (mission.kind
-        = "autopilot") has no usable mission."""
-        return (self.kind_block or (None if self.gains is None else self.gains.thrust_block())
-                or (None if self.apm is None else self.apm.block))
-
-    def thrust_check(self, now: float) -> None:
-        """Fly only while nothing blocks it (:meth:`block_reason`): a change is logged and said
-        in a STATUSTEXT (the mission's own reasons by the mission's texts); a block while
-        engaged stops the stream."""
-        why = self.block_reason()
-        if why == self.eng.blocked:
-            return
-        if why:
-            log.error("not engaging: %s", why)
-            if self.apm is None or why != self.apm.block:
-                self.statustext(f"roam-mav: not engaging: {why}", mavlink.MAV_SEVERITY_CRITICAL)
-        elif self.apm is not None:
-            log.info("engaging allowed (was: %s)", self.eng.blocked)
-        else:
-            log.info("%s: thrust is read as thrust", self.ap.face.thrust_param or "thrust")
-        self.eng.block(now, why)
-        self.announce()
-
-    def take_hover(self, h: float | None) -> None:
-        """The autopilot's hover thrust (ArduPilot MOT_THST_HOVER) as the thrust map's start,
-        unless the config fixes one (setpoint.thrust_model = "hover", hover_thrust.initial)."""
-        sc = self.scfg
-        if h is None or sc.setpoint.thrust_model == "hover" or sc.hover_thrust.initial > 0:
-            return
-        log.info("hover thrust %.4f from %s (the thrust map's was %.4f)", h,
-                 self.ap.face.hover_param, self.bridge.hover_norm)
-        self.bridge.rebase_hover(h)
-        if self.hover is not None:
-            spc = sc.setpoint
-            self.hover = HoverThrustEstimator(sc.hover_thrust, h, self.cfg.vehicle.gravity_m_s2,
-                                              (spc.thrust_min, spc.thrust_max))
-
-    def _build_controller(self, cfg: RoamConfig) -> None:
-        """The controller of ``cfg`` and the bridge from its output to the autopilot's
-        setpoint (bridge.py, without sockets): at start, and when the autopilot's gains are
-        taken."""
-        self.cfg = cfg
-        self.ctrl = Controller(cfg, self.which, self.mission,
-                               max_gap_s=self.scfg.state.stale_periods * self.ts)
-        self.bridge = SetpointBridge(cfg, self.ap.setpoint_config(self.scfg.setpoint), self.ctrl,
-                                     self.scfg.source or None)
-
-    def take_gains(self) -> None:
-        """The autopilot's attitude P into the controller (a new one: its QPs depend on it),
-        while no control runs; else kept for when it stops."""
-        p = self.gains_pending
-        if p is None or self.eng.phase in (Phase.ENGAGED, Phase.PRIMING):
-            return
-        self.gains_pending = None
-        loop = dataclasses.replace(self.cfg.mpc.attitude_loop, attitude_p=p)
-        cfg = dataclasses.replace(self.cfg, mpc=dataclasses.replace(self.cfg.mpc, attitude_loop=loop))
-        hover, base = self.bridge.hover_norm, self.bridge.builder.thrust.hover_norm_configured
-        self._build_controller(cfg)
-        self.bridge.rebase_hover(base)  # the configured or the autopilot's (take_hover)
-        self.bridge.set_hover_norm(hover)
-        self._settle()
-        self._warm = self._warm_up()
-        self.counters["gains_taken"] += 1
-        log.info("mpc.attitude_loop.attitude_p = %s, the autopilot's", p)
-        self.statustext(f"roam-mav: attitude P {p[0]:.3g} {p[1]:.3g} {p[2]:.3g} taken"[:50],
-                        mavlink.MAV_SEVERITY_NOTICE)
-
-    # -- control -----------------------------------------------------------------------------
-    def _maybe_step(self, t_rx: float) -> None:
-        got = self.state.take(t_rx)
-        if got is None:
-            return
-        x, t_s = got
-        pos = self.state.position_ned()
-        act = self.eng.on_state(t_rx, t_s, float(math.sqrt(x[3] ** 2 + x[4] ** 2 + x[5] ** 2)),
-                                None if pos is None else -pos[2])
-        kind = self.eng.engage_kind
-        if kind is not None:
-            self.engage(x, t_s, kind)
-        self.announce()
-        if act == NEUTRAL:
-            self.send_setpoint(self.bridge.neutral(float(x[11])), t_rx, None, t_s)
-            self.last_ctrl_wall = t_rx
-            self.coasted = 0
-            return
-        if act != CONTROL:
-            return
-        if self.hover is not None:
-            self.hover_step(x, t_s)
-        k_before = self.ctrl.k
-        try:
-            self.control_step(x, t_s, t_rx)
-            self.consecutive_errors = 0
-        except Exception as e:  # the link must not die silently
-            if self.ctrl.k != k_before:  # the step returned, but its input was never sent
-                self.ctrl.retract()
-            self.consecutive_errors += 1
-            bad = isinstance(e, NonFiniteSetpoint)
-            kind = "non-finite setpoint" if bad else type(e).__name__
-            self.counters["step_errors"] += 1
-            if bad:
-                self.counters["nonfinite_setpoints"] += 1
-            if self.counters["step_errors"] <= 5:
-                log.exception("control step failed (%s); no setpoint this step", kind)
-            else:
-                log.error("control step failed (%s): %s", kind, e)
-            self.statustext(f"roam-mav: step error {kind}"[:50], mavlink.MAV_SEVERITY_ERROR)
-            if self.consecutive_errors >= self.scfg.engage.max_consecutive_errors:
-                self.eng.fault(t_rx, f"{self.consecutive_errors} step errors, setpoints stopped")
-                self.announce()
-
-    def hover_step(self, x: np.ndarray, t_s: float) -> None:
-        """The hover-thrust estimate from this state (before the step: its setpoint uses it)."""
-        hv = self.hover
-        try:
-            hv.on_state(t_s, float(x[5]), float(x[9]), float(x[10]))
-        except Exception as e:  # never fails a step: the map keeps what it has
-            self.counters["hover_errors"] += 1
-            log.debug("hover estimate: %s", e)
-        self.bridge.set_hover_norm(hv.used)
-        while hv.events:
-            text, warn = hv.events.pop(0)
-            (log.warning if warn else log.info)("%s", text)
-            self.statustext(text, mavlink.MAV_SEVERITY_WARNING if warn else mavlink.MAV_SEVERITY_INFO)
-
-    def hover_lead_s(self) -> float:
-        """From a state's sample time to the thrust of its setpoint in effect at the rotors:
-        the loop delay (measured, else the configured one and a period) and the rotors' lag."""
-        loop = self.delay.loop_s
-        if loop is None:
-            loop = self.delay_s() + self.ts
-        return loop + self.ctrl.input_model.rotor_lag_s
-
-    def control_step(self, x: np.ndarray, t_s: float, t_rx: float) -> None:
-        ctrl = self.ctrl
-        t = self.eng.mission_t
-        spc = self.scfg.setpoint
-        delay_s = self.delay_s()
-        self.delay_compensated_s = delay_s
-        # the deadline is the step's budget: the QP gets what is left of it, and one that runs
-        # out gives the MPC's fallback (counted by its source, the same as the controller's)
-        out = ctrl.step(t, x, delay_s, t_rx + spc.deadline_s)
-        sol = out.solution
-        source = sol.source
-        U = sol.U
-        if time.perf_counter() - t_rx > spc.deadline_s:
-            self.counters["deadline_miss"] += 1  # over even so (sent all the same: the freshest)
-        if self.manoeuvre is not None:
-            U = self.excite(U, t, x)
-        sp = self.bridge.setpoint(U, out.x_start)
-        self.send_setpoint(sp, t_rx, t_s)
-        self.send_target_echo(t, t_s)
-        self.delay.on_sent(t_s, sp.thrust)
-        if self.hover is not None:
-            self.hover.on_setpoint(t_s + self.hover_lead_s(), sp.thrust)
-        self.last_ctrl_wall = t_rx
-        self.last_ctrl_t = t
-        self.coasted = 0
-        if sp.clamped:
-            self.counters["clamped"] += 1
-        if source != "qp":
-            self.counters[source] += 1
-        self.engaged_setpoints += 1
-        self.step_k += 1
-        if self.step_k % self.scfg.logging.telemetry_every == 0:
-            link = self.link
-            link.begin_batch()
-            try:
-                self.send_internals(out, source, x, t, t_s)
-            except (OverflowError, ValueError, struct.error) as e:  # never fails a step
-                self.counters["telemetry_errors"] += 1
-                log.debug("internals: %s", e)
-            finally:
-                link.end_batch()
-
-    def excite(self, U: np.ndarray, t: float, x: np.ndarray) -> np.ndarray:
-        """The identification manoeuvre's doublet at mission time ``t`` added to the whole plan
-        (the feed-forward rates, differences of the plan, stay the plan's), and the controller
-        told; its start, end, refusal or abort said in a STATUSTEXT."""
-        du, msg = self.manoeuvre.step(t, x)
-        if msg:
-            bad = self.manoeuvre.state in (REFUSED, ABORTED)
-            if bad:
-                self.counters[f"identify_{self.manoeuvre.state}"] += 1
-            log.log(logging.WARNING if bad else logging.INFO, "%s", msg)
-            self.statustext(msg, mavlink.MAV_SEVERITY_WARNING if bad else mavlink.MAV_SEVERITY_NOTICE)
-        if du is None:
-            return U
-        self.counters["identify_setpoints"] += 1
-        self.ctrl.excite(du)
-        return U + np.tile(du, len(U) // len(du))
-
-    def delay_s(self) -> float:
-        """The loop delay to compensate: measured (ATTITUDE_TARGET echoes; before the first
-        echo of an engagement the link's TIMESYNC round trip), else the fixed one."""
-        d = self.scfg.delay
-        if d.mode == "fixed":
-            return d.fixed_s
-        if self.delay.loop_s is not None:
-            return self.delay.delay_s
-        rtt = self.rtt.rtt_s
-        return rtt if rtt is not None else d.fixed_s
-
-    def coast(self, now: float) -> None:
-        """The state due has not come (1.5 periods and more since the last step): engaged, the
-        plan's input for that period (rule 2 of the engagement: a gap shorter than the stale
-        window is flown through on the plan, not held); priming outside the mode, the neutral
-        setpoint again (the stream must not stall: in lockstep nothing moves without it).
-        Within the stale window only."""
-        ph = self.eng.phase
-        last = self.last_ctrl_wall
-        if last is None or now - last < (1.5 + self.coasted) * self.ts:
-            return
-        self.coasted += 1
-        x = self.state.x
-        if x is None:
-            return
-        if ph == Phase.PRIMING:
-            if not self.eng.in_mode:
-                self.send_setpoint(self.bridge.neutral(float(x[11])), now, None,
-                                   self.state.t_s + self.coasted * self.ts)
-                self.counters["coasted_neutral"] += 1
-            return
-        if self.ctrl.plan is None:
-            return
-        if self.ctrl.coast(self.last_ctrl_t + self.coasted * self.ts, self.delay_s()) is None:
-            return
-        try:
-            sp = self.bridge.setpoint(self.ctrl.plan[4 * self.coasted:], x)
-        except NonFiniteSetpoint:
-            return
-        t_period = self.state.t_s + self.coasted * self.ts
-        self.send_setpoint(sp, now, None, t_period)
-        if self.hover is not None:
-            self.hover.on_setpoint(t_period + self.hover_lead_s(), sp.thrust)
-        self.counters["coasted"] += 1
-
-    def send_setpoint(self, sp, t_rx: float, t_s, t_period: float | None = None) -> None:
-        """``t_period``: the autopilot time (s) of the period the setpoint is for (the state's,
-        or a coasted period's), sent as time_boot_ms: PX4 and ArduPilot ignore it, and the
-        lockstep SITL counts one period per period named, so that a late state's answer after
-        a coasted one does not put the loop a period behind."""
-        if t_period is None:
-            t_period = t_s if t_s is not None else self.state.t_s
-        t_boot = int(round((t_period or 0.0) * 1000)) & 0xFFFFFFFF
-        link = self.link
-        fast = link.fast
-        if fast is not None:  # unsigned: the frame built directly, as pymavlink packs it
-            link.send_frame(fast.set_attitude_target(t_boot, self.target[0], self.target[1],
-                                                     sp.type_mask, sp.q, *sp.rates_frd, sp.thrust))
-        else:
-            link.mav.set_attitude_target_send(t_boot, self.target[0], self.target[1], sp.type_mask,
-                                              sp.q, sp.rates_frd[0], sp.rates_frd[1],
-                                              sp.rates_frd[2], sp.thrust)
-        lat = (time.perf_counter() - t_rx) * 1e6
-        self.last_latency_us = lat
-        if t_s is not None:
-            self.latency.add(lat)
-            self.latency_cpu.add((time.thread_time() - self.link.last_rx_cpu) * 1e6)
-        self.counters["setpoints"] += 1
-
-    def send_internals(self, out, source: str, x: np.ndarray, t: float, t_s: float) -> None:
-        """The step's internals telemetry (internals.py), on this link."""
-        link = self.link
-        fast = link.fast
-        if fast is not None:  # unsigned link: frames built directly (a tenth of the cost)
-            def nv(ms, name, value):
-                link.send_frame(fast.named_value_float(ms, name, value))
-
-            def dv(name, us, a, b, c):
-                link.send_frame(fast.debug_vect(name, us, a, b, c))
-        else:
-            nv = link.mav.named_value_float_send
-            dv = link.mav.debug_vect_send
-        self.internals.send(out, source, x, t, t_s, latency_us=self.last_latency_us,
-                            phase=self.phase, loop_delay_s=self.delay.loop_s, path=self.ctrl.path,
-                            nv=nv, dv=dv, hover=self.hover)
-
-    # -- periodic ----------------------------------------------------------------------------
-    def tick(self, now: float) -> None:
-        if now >= self.next_hb:
-            self.next_hb = now + 1.0
-            self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         MAV_STATE[self.eng.phase])
-            if self.eng.phase != Phase.ENGAGED:
-                self.send_fs()
-        self.notifier.watchdog()
-        dc = self.scfg.delay
-        if dc.mode == "measured" and dc.timesync_hz > 0 and now >= self.next_timesync:
-            self.next_timesync = now + 1.0 / dc.timesync_hz
-            self.link.mav.timesync_send(0, self.rtt.request(time.perf_counter()))
-        self.commands.tick(now)
-        self.gains_due(now)
-        self.take_gains()
-        self.warm_up_step()
-        eng = self.eng
-        if eng.phase == Phase.ENGAGED:
-            loop = self.delay.loop_s
-            if self.scfg.delay.mode == "measured" and loop is not None and loop > self.scfg.delay.max_s:
-                self.counters["delay_failsafes"] += 1
-                eng.fault(now, f"loop delay {loop * 1000:.0f} ms > {self.scfg.delay.max_s * 1000:.0f} ms")
-            else:
-                self.coast(now)
-        elif eng.phase == Phase.PRIMING:
-            self.coast(now)
-        eng.on_tick(now)
-        self.announce()
-        if self.apm is not None:
-            self.mission_tick(now)
-        if eng.phase == Phase.ENGAGED:
-            path = self.refs.on_tick(self.state.t_s)
-            if path is not None:
-                self.ctrl.path = path
-            self.send_ref_texts()
-        if now >= self.next_rate_check:
-            self.next_rate_check = now + 5.0
-            rate = self.state.rate_hz()
-            if rate is not None and rate < 0.8 / self.ts:
-                self.counters["slow_state_rate"] += 1
-                log.warning("state rate %.1f Hz in vehicle time, below the control rate %.0f Hz: "
-                            "states are lost or the stream is slow", rate, 1 / self.ts)
-                self.statustext(f"roam-mav: state {rate:.0f} Hz < {1 / self.ts:.0f} Hz",
-                                mavlink.MAV_SEVERITY_WARNING)
-        if self.tlog is not None:
-            self.tlog.flush_if_due()
-        if now >= self.next_summary:
-            self.next_summary = now + self.scfg.logging.summary_every_s
-            self.write_summary()
-        if now >= self.next_status:
-            self.next_status = now + self.scfg.logging.status_every_s
-            log.info(self.status_line())
-
-    def mission_tick(self, now: float) -> None:
-        """mission.kind = "autopilot": the read's timeouts and re-reads, the block while there
-        is no mission, the waypoint reached (engaged), MISSION_CURRENT, the texts."""
-        apm = self.apm
-        engaged = self.eng.phase == Phase.ENGAGED
-        apm.tick(now, engaged)
-        self.thrust_check(now)  # a mission read, refused or lost changes the block
-        if engaged and self.state.x is not None:
-            src = apm.on_state(self.state.x, self.state.t_s, now)
-            if src is not None:
-                path = self.refs.follow(src, self.state.t_s)
-                if path is not None:
-                    self.ctrl.path = path
-        apm.current_due(now)
-        while apm.texts:
-            text, sev = apm.texts.pop(0)
-            (log.warning if sev <= mavlink.MAV_SEVERITY_WARNING else log.info)("%s", text)
-            self.statustext(text, sev)
-
-    def status_line(self) -> str:
-        lat = list(self.latency.recent)
-        lat_s = (f"latency med {np.median(lat):.0f} us p99 {np.percentile(lat, 99):.0f} us"
-                 if lat else "latency -")
-        c = self.link.counters
-        loop = self.delay.loop_s
-        sc = self.state.counters
-        return (f"status {self.phase} mode {self.ap_mode} {'armed' if self.ap_armed else 'disarmed'} "
-                f"setpoints {self.counters['setpoints']} {lat_s} npe {self.internals.last_npe:.3f} m "
-                f"delay {'-' if loop is None else f'{loop * 1000:.0f} ms'} "
-                f"{'' if self.hover is None else f'hover {self.hover.used:.3f} '}"
-                f"coasted {self.counters['coasted']} foreign {c['foreign']} "
-                f"bad {c['bad_data']} unsigned {c['unsigned_dropped']} "
-                f"rejected {sc['implausible'] + sc['gated']} "
-                f"fallbacks {self.counters['fallback_shift'] + self.counters['fallback_unconstrained']} "
-                f"deadline {self.counters['deadline_miss']} errors {self.counters['step_errors']}")
-
-    # -- main loop ---------------------------------------------------------------------------
-    DRAIN_MAX = 256  # datagrams read in one go before the periodic work gets its turn
-
+    # -- the loop ----------------------------------------------------------------------------
     def run(self, max_wall_s: float | None = None) -> int:
-        self.notifier.ready(f"link {self.link.url}, waiting for autopilot")
+        core, link = self.core, self.link
+        self.notifier.ready(f"link {link.url}, waiting for autopilot")
         log.info("roam-mav %s on %s as %d/%d, autopilot %d/%d (%s), log dir %s", self.which,
-                 self.link.url, self.scfg.link.system_id, self.scfg.link.component_id, *self.target,
-                 self.ap.kind, self.log_dir)
+                 link.url, self.scfg.link.system_id, self.scfg.link.component_id, *core.target,
+                 core.ap.kind, self.log_dir)
         gc.collect()
         gc.freeze()  # startup objects out of the collector's way: shorter pauses in flight
-        link = self.link
         t_end = None if max_wall_s is None else time.perf_counter() + max_wall_s
         self.t_cpu0 = time.process_time()
         self.t_wall0 = time.perf_counter()
@@ -940,16 +101,7 @@ class Service:
                 while got is not None:
                     msgs, t_rx = got
                     for m in msgs:
-                        try:
-                            self.dispatch(m, t_rx)
-                        except Reboot as e:
-                            self.counters["reboots"] += 1
-                            self.state.reset()
-                            self.eng.on_reboot(t_rx, str(e))
-                            self.announce()
-                        except Exception:
-                            self.counters["dispatch_errors"] += 1
-                            log.exception("handling %s failed", m.get_type())
+                        core.on_message(m, t_rx)
                     drained += 1
                     if drained >= self.DRAIN_MAX or self.stop_requested:
                         break
@@ -957,11 +109,7 @@ class Service:
                     now = time.perf_counter()
                 if now >= self.next_tick:
                     self.next_tick = now + 0.005
-                    try:
-                        self.tick(now)
-                    except Exception:
-                        self.counters["tick_errors"] += 1
-                        log.exception("periodic work failed")
+                    self.tick(now)
                 if t_end is not None and now > t_end:
                     break
                 if got is None:
@@ -970,24 +118,54 @@ class Service:
             self.shutdown()
         return 0
 
-    def shutdown(self) -> None:
-        if self.eng.phase == Phase.STOPPED:
-            return
-        self.eng.stop(time.perf_counter())
-        self.announce()
-        self.notifier.stopping()
+    def tick(self, now: float) -> None:
+        self.notifier.watchdog()
         try:
-            self.link.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-                                         mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-                                         mavlink.MAV_STATE_POWEROFF)
+            self.core.tick(now)
         except Exception:
-            pass
+            self.core.counters["tick_errors"] += 1
+            log.exception("periodic work failed")
+        if self.tlog is not None:
+            self.tlog.flush_if_due()
+        if now >= self.next_summary:
+            self.next_summary = now + self.scfg.logging.summary_every_s
+            self.write_summary()
+        if now >= self.next_status:
+            self.next_status = now + self.scfg.logging.status_every_s
+            log.info(self.status_line())
+
+    def shutdown(self) -> None:
+        if self.stopped:
+            return
+        self.stopped = True
+        self.core.stop(time.perf_counter())
+        self.notifier.stopping()
         log.info(self.status_line())
         if self.tlog is not None:
             self.tlog.close()
         self.write_summary()
         log.info("stopped; tlogs: %s", ", ".join(self.tlog_paths))
         self.link.close()
+
+    # -- reports -----------------------------------------------------------------------------
+    def status_line(self) -> str:
+        core = self.core
+        n = core.counters
+        lat = list(core.latency.recent)
+        lat_s = (f"latency med {np.median(lat):.0f} us p99 {np.percentile(lat, 99):.0f} us"
+                 if lat else "latency -")
+        c = self.link.counters
+        loop = core.delay.loop_s
+        sc = core.state.counters
+        return (f"status {core.phase} mode {core.ap_mode} {'armed' if core.ap_armed else 'disarmed'} "
+                f"setpoints {n['setpoints']} {lat_s} npe {core.internals.last_npe:.3f} m "
+                f"delay {'-' if loop is None else f'{loop * 1000:.0f} ms'} "
+                f"{'' if core.hover is None else f'hover {core.hover.used:.3f} '}"
+                f"coasted {n['coasted']} foreign {c['foreign']} "
+                f"bad {c['bad_data']} unsigned {c['unsigned_dropped']} "
+                f"rejected {sc['implausible'] + sc['gated']} "
+                f"fallbacks {n['fallback_shift'] + n['fallback_unconstrained']} "
+                f"deadline {n['deadline_miss']} errors {n['step_errors']}")
 
     def write_summary(self) -> None:
         """``<tlog>.summary.json`` beside the current tlog, replaced atomically: written as
@@ -999,36 +177,19 @@ class Service:
             tmp.write_text(json.dumps(self.summary(), indent=1))
             os.replace(tmp, p)
         except OSError as e:
-            self.counters["summary_errors"] += 1
+            self.core.counters["summary_errors"] += 1
             log.warning("summary: %s", e)
 
     def summary(self) -> dict:
+        """The core's ledger, with this process's CPU and wall time, the link's counters and
+        the tlogs."""
         wall = time.perf_counter() - getattr(self, "t_wall0", self.t_start)
         cpu = time.process_time() - getattr(self, "t_cpu0", 0.0)
-        loop = self.delay.loop_s if self.delay.loop_s is not None else self.delay.last_loop_s
-        return {
-            "controller": self.which,
-            "phase": self.phase,
-            "tlogs": self.tlog_paths,
-            "setpoints": self.counters["setpoints"],
-            "engaged_setpoints": self.engaged_setpoints,
-            "engaged_s": self.engaged_time_s,
-            "loop_latency_us": self.latency.summary(),
-            "loop_latency_cpu_us": self.latency_cpu.summary(),
-            "loop_delay_ms": None if loop is None else loop * 1000.0,
-            # the link's round trip (TIMESYNC), compensated until an engagement's first echo
-            "timesync_rtt_ms": None if self.rtt.rtt_s is None else self.rtt.rtt_s * 1000.0,
-            "timesync_answers": self.rtt.answers, "timesync_unmatched": self.rtt.unmatched,
-            # what the last control step compensated (the figure lives past the stop's reset)
-            "delay_compensated_periods": round(self.delay_compensated_s / self.ts, 3),
-            "cpu_s": cpu, "wall_s": wall, "cpu_fraction": cpu / wall if wall > 0 else None,
-            "counters": dict(self.counters), "link": dict(self.link.counters),
-            "state": dict(self.state.counters),
-            "controller_gaps": {"gaps": self.ctrl.gaps, "resyncs": self.ctrl.resyncs},
-            "hover_thrust": None if self.hover is None else self.hover.summary(),
-            "reference": self.refs.summary(),
-            "mission": None if self.apm is None else self.apm.summary(),
-        }
+        s = self.core.summary()
+        s.update({"tlogs": self.tlog_paths, "cpu_s": cpu, "wall_s": wall,
+                  "cpu_fraction": cpu / wall if wall > 0 else None,
+                  "link": dict(self.link.counters)})
+        return s
 
 
 def default_log_dir(env=None) -> str:

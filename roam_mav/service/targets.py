@@ -1,8 +1,8 @@
 """Position targets at run time: SET_POSITION_TARGET_LOCAL_NED (and trajectories) in, the
-reference the MPC flies out (without sockets; :class:`roam_mav.service.service.Service`
-carries it out on the link).
+reference the MPC flies out (without sockets; :class:`roam_mav.service.core.FlightCore`
+carries it out).
 
-Decoding (:func:`decode`, PX4's semantics, /work/shared/MAVLINK_NOTES.md "Position targets"):
+Decoding (:func:`decode`, PX4's semantics, as PX4 reads SET_POSITION_TARGET_LOCAL_NED in OFFBOARD):
 
 * addressed to our own system *and* component; a broadcast (0) is refused: it reaches the
   autopilot as well, which would fly it itself;
