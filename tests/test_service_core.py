@@ -145,6 +145,9 @@ def test_a_short_gap_is_flown_on_the_plan_and_a_long_one_stops_and_asks_for_the_
         core.tick(v.now())
     assert core.phase == "stale_state"
     msgs = out.messages()
+    req = mode_requests(msgs)
+    hold = modes.HOLD[modes.PX4]
+    assert req and (req[0].param2, req[0].param3) == (hold.main, hold.sub)
     n_sp = len(setpoints(msgs))
     assert n_sp <= core.scfg.state.stale_periods  # the coasting ends with the window
     # states again while the autopilot is still in OFFBOARD: silence (rule 1), however good
@@ -219,3 +222,29 @@ def test_the_stop_says_so_and_ends_the_stream(engaged):
     assert not setpoints(out.messages())
     assert np.isfinite(core.summary()["engaged_s"])
 
+
+def test_the_hold_goes_ahead_of_unanswered_commands_and_cancels_the_engage_request():
+    """The failsafe's hold must not wait behind commands the autopilot does not answer (each
+    resent command_retries times a command_timeout_s apart), nor be followed by our own
+    request for the offboard mode sent again."""
+    from roam_mav.service.commands import CommandQueue
+
+    out = MemoryOutbox()
+    q = CommandQueue(out, (1, 1), timeout_s=1.0, retries=6)
+    q.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (32, 2e4), "interval")
+    q.push(mavlink.MAV_CMD_DO_SET_MODE, (1, 6, 0), "set mode OFFBOARD")
+    q.tick(0.0)
+    q.tick(1.0)  # the interval resent: no answer
+    q.push(mavlink.MAV_CMD_DO_SET_MODE, (1, 4, 3), "set mode hold (failsafe)", urgent=True)
+    q.cancel("set mode OFFBOARD")
+    q.tick(1.005)
+    sent = [(m.command, m.confirmation) for m in out.messages(new_only=False)]
+    assert sent == [(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0), (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1),
+                    (mavlink.MAV_CMD_DO_SET_MODE, 0)]
+    assert out.messages(new_only=False)[-1].param2 == 4
+    ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)
+    q.on_ack(ack, 1.1)  # the hold accepted: the interval resumes, its attempts kept
+    assert q.results["set mode hold (failsafe)"] == mavlink.MAV_RESULT_ACCEPTED
+    m = out.messages()[-1]
+    assert (m.command, m.confirmation) == (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 2)
+    assert not q.pending("set mode OFFBOARD")

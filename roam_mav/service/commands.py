@@ -26,11 +26,34 @@ class CommandQueue:
         self.inflight = None       # [cmd, params, label, attempts, t_sent, on_result]
         self.results: dict[str, int | None] = {}
 
-    def push(self, cmd: int, params, label: str, on_result=None) -> None:
-        if self.inflight and self.inflight[2] == label or any(q[2] == label for q in self.queue):
+    def push(self, cmd: int, params, label: str, on_result=None, urgent: bool = False) -> None:
+        """Queue a command (once: one already queued or in flight under ``label`` is kept).
+        ``urgent`` (the failsafe's hold): sent at the next tick, ahead of every other, the one
+        in flight put back to resume after it; else it could wait behind commands the autopilot
+        never answers (a SET_MESSAGE_INTERVAL it does not know: 6 attempts a second each)."""
+        if self.inflight and self.inflight[2] == label:
             return
-        self.queue.append([cmd, tuple(float(p) for p in params) + (0.0,) * (7 - len(params)), label,
-                           0, 0.0, on_result])
+        queued = [q for q in self.queue if q[2] == label]
+        if queued and not urgent:
+            return
+        for q in queued:
+            self.queue.remove(q)
+        item = [cmd, tuple(float(p) for p in params) + (0.0,) * (7 - len(params)), label, 0, 0.0,
+                on_result]
+        if not urgent:
+            self.queue.append(item)
+            return
+        if self.inflight is not None:
+            self.queue.appendleft(self.inflight)  # its attempts so far kept
+            self.inflight = None
+        self.queue.appendleft(item)
+
+    def cancel(self, label: str) -> None:
+        """Drop a queued or in-flight command (its answer, if it comes, is ignored)."""
+        for q in [q for q in self.queue if q[2] == label]:
+            self.queue.remove(q)
+        if self.inflight is not None and self.inflight[2] == label:
+            self.inflight = None
 
     def pending(self, label: str) -> bool:
         return bool(self.inflight and self.inflight[2] == label) or any(q[2] == label for q in self.queue)

@@ -260,9 +260,10 @@ class FlightCore:
             req = eng.requests.pop(0)
             if req == "arm" and not self.commands.pending("arm"):
                 self.commands.push(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,), "arm")
-            elif req == "hold":
+            elif req == "hold":  # at once, and the engage request (if any) never resent
+                self.commands.cancel("set mode " + self.ap.engage_mode_name)
                 self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, self.ap.hold_mode_params(),
-                                   "set mode hold (failsafe)")
+                                   "set mode hold (failsafe)", urgent=True)
             elif req == "set_mode":
                 p1, p2 = self.ap.set_mode_params()
                 self.commands.push(mavlink.MAV_CMD_DO_SET_MODE, (p1, p2),
