@@ -1,7 +1,7 @@
 """SITL flights over real UDP (roam_mav.harness.demo.fly: roam-sitl and roam-mav as processes)
 on an airframe whose hover throttle is off the controller's config, with and without the
-online hover-thrust estimate (roam_mav.service.hover): the figures of the README's "Hover
-thrust" and the helpers of tests/test_service_e2e.py.
+online hover-thrust estimate (roam_mav.service.hover): the figures of docs/benchmarks.md's
+"Hover thrust 30 % off the config" and the helpers of tests/test_service_e2e.py.
 
     PYTHONPATH=. python tests/hover_flights.py [--out DIR]
 

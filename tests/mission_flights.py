@@ -2,8 +2,8 @@
 roam-mav run (``mission.kind = "autopilot"``) as processes over loopback UDP, this process the
 ground station (roam_mav.harness.demo.Flight) that uploads a 5-waypoint mission to the SITL with
 pymavlink's mission protocol (tests/mission_gcs.py), arms and takes off; the service reads the
-mission from the autopilot, engages OFFBOARD and flies it. The figures of the README's
-"References at run time" (the mission kind):
+mission from the autopilot, engages OFFBOARD and flies it. The figures of docs/benchmarks.md's
+"The autopilot's mission" (what it flies: docs/references.md):
 
     PYTHONPATH=. python tests/mission_flights.py [--out DIR]
 

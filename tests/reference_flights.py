@@ -1,6 +1,7 @@
 """SITL flights over real UDP (roam_mav.harness.demo.Flight: roam-sitl and roam-mav as
 processes) for the reference governor and the position-target input (issue 13): the figures
-of the README's "References at run time" and the helpers of tests/test_reference_e2e.py.
+of docs/benchmarks.md's "Engaging in motion: the governor" and the helpers of
+tests/test_reference_e2e.py.
 
     PYTHONPATH=. python tests/reference_flights.py [--out DIR]
 

@@ -1,6 +1,7 @@
 """The cost of a reference message in the service's receive path, without sockets: a
 TRAJECTORY_REPRESENTATION_WAYPOINTS (5 points) decoded, spliced, governed and the MPC's horizon
-evaluated, against a SET_POSITION_TARGET_LOCAL_NED (README "References at run time").
+evaluated, against a SET_POSITION_TARGET_LOCAL_NED (docs/references.md; the figures:
+docs/benchmarks.md, "The streamed figure-eight").
 
     PYTHONPATH=. python tests/trajectory_timing.py
 """
