@@ -133,12 +133,14 @@ def test_reproduce_without_extras(wheel_env):
 
 
 def test_demo_flies_without_extras(wheel_env):
-    """SITL and `roam-mav run` as processes of the wheel's install; no torch, no matplotlib."""
+    """SITL and `roam-mav run` as processes of the wheel's install; no torch, no matplotlib.
+    Without --out the run goes under the current directory, not into site-packages."""
     bin_, work, env, _ = wheel_env
     _run([bin_ / "roam-mav", "demo", "--controller", "roam", "--duration", "4", "--no-in-process",
-          "--out", str(work / "demo"), "--json", str(work / "demo.json")], work, env, timeout=400)
+          "--json", str(work / "demo.json")], work, env, timeout=400)
     r = json.loads((work / "demo.json").read_text())["controllers"]["roam"]
     assert r["engaged_samples"] > 100 and r["npe_avg_m"] < 0.5, r
+    assert Path(r["service_log"]).resolve().is_relative_to((work / "out" / "demo").resolve())
     log = Path(r["service_log"]).read_text()
     assert "roam-mav roam on " in log
 

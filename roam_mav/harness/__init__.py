@@ -13,3 +13,18 @@
 * :mod:`.closedloop`: the controller flying the SITL's vehicle in process, without sockets;
 * :mod:`.sitlcheck`: the identification manoeuvre checked against altered SITL airframes.
 """
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+
+def run_dir(kind: str, given: str | Path | None = None) -> Path:
+    """Where a harness command writes its run: ``given``, else ``out/<kind>/<UTC time>`` under
+    the current directory (as ``roam-mav reproduce`` writes ``out/reproduce-<preset>``), never
+    inside the installed package: from a wheel that is site-packages, often not writable.
+    Absolute: the processes a run starts work in another directory."""
+    if given:
+        return Path(given).resolve()
+    return (Path("out") / kind / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())).resolve()

@@ -33,6 +33,7 @@ from pymavlink import mavutil
 
 from roam_mav import modes
 from roam_mav.configio import config_path  # noqa: E402
+from roam_mav.harness import run_dir
 from roam_mav.harness.sitlproc import Client
 
 ROOT = Path(__file__).resolve().parent.parent.parent
@@ -401,8 +402,7 @@ def main(argv=None) -> int:
     if not args.duration > 0:
         print("roam-mav demo: --duration must be > 0", file=sys.stderr)
         return 2
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    out = Path(args.out) if args.out else ROOT / "out" / "demo" / stamp
+    out = run_dir("demo", args.out)
     out.mkdir(parents=True, exist_ok=True)
     if args.reference == "stream":
         from roam_mav.harness.streamdemo import run

@@ -51,8 +51,8 @@ import numpy as np
 
 from roam_mav import frames
 from roam_mav import telemetry as tm
+from roam_mav.harness import run_dir
 
-ROOT = Path(__file__).resolve().parent.parent.parent
 DEFAULT_SERVICE_CONFIG = "service_demo"  # a preset (package data)
 COMPANION_LINK = 0  # the SITL's first --link is the service's (demo.Flight.start)
 
@@ -545,8 +545,7 @@ def main_from_args(a: argparse.Namespace, ap: argparse.ArgumentParser) -> int:
     duration = a.duration
     if not (duration > 0 and math.isfinite(duration)):
         ap.error(f"--duration must be > 0, got {duration}")
-    stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-    out = Path(a.out) if a.out else ROOT / "out" / "faultbench" / stamp
+    out = run_dir("faultbench", a.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"roam-mav bench --suite faults: {', '.join(faults)} x {', '.join(controllers)}, "
           f"{duration:g} s of flight each, seed {a.seed}; run dir {out}", flush=True)

@@ -36,7 +36,8 @@ import os
 import time
 from pathlib import Path
 
-from roam_mav.harness.demo import ROOT, fly
+from roam_mav.harness import run_dir
+from roam_mav.harness.demo import fly
 
 
 def paced_step(cfg, controller: str, steps: int = 500) -> dict:
@@ -172,7 +173,7 @@ def main(argv=None) -> int:
                     help="only section 5: RSS over a lockstep flight of HOURS sim hours")
     ap.add_argument("--json")
     args = ap.parse_args(argv)
-    out = ROOT / "out" / "bench" / time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
+    out = run_dir("bench")
     if args.soak is not None:
         r = soak_figures(out / "soak", args.soak, args.controller)
         print(f"soak: {r['sim_h']:.2f} h of sim time in {r['wall_s']:.0f} s wall; RSS growth after "

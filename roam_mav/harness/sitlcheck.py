@@ -181,15 +181,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", help="run directory (default out/sitlcheck/<UTC time>)")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args(argv)
-    from roam_mav.harness.demo import ROOT
+    from roam_mav.harness import run_dir
     from sitl.airframe import VARIANTS
 
     bad = [a for a in args.airframes if a not in VARIANTS]
     if bad:
         print(f"sitlcheck: unknown airframe {bad[0]!r} (known: {', '.join(VARIANTS)})", file=sys.stderr)
         return 2
-    out = Path(args.out) if args.out else ROOT / "out" / "sitlcheck" / time.strftime(
-        "%Y%m%dT%H%M%SZ", time.gmtime())
+    out = run_dir("sitlcheck", args.out)
     out.mkdir(parents=True, exist_ok=True)
     results = []
     for name in args.airframes:
