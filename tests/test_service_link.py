@@ -17,14 +17,15 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from roam_mav import modes
 from roam_mav import telemetry as tm
 from roam_mav.harness.demo import free_udp_port
 from roam_mav.service.config import load_service_config
 from roam_mav.service.service import Service
 
 ML = mavutil.mavlink
-POSCTL = 3 << 16
-OFFBOARD = 6 << 16
+POSCTL = modes.by_name(modes.PX4, "POSCTL").custom_mode
+OFFBOARD = modes.by_name(modes.PX4, "OFFBOARD").custom_mode
 KEY = bytes(range(32))
 
 

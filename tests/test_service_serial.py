@@ -23,11 +23,12 @@ from pathlib import Path
 import pytest
 from pymavlink import mavutil
 
+from roam_mav import modes
 from roam_mav.service.endpoint import check_connect
 
 ML = mavutil.mavlink
 ROOT = Path(__file__).resolve().parent.parent
-POSCTL = 3 << 16
+POSCTL = modes.by_name(modes.PX4, "POSCTL").custom_mode
 
 
 def test_pyserial_is_installed():

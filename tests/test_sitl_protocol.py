@@ -11,13 +11,15 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+from roam_mav import modes
 from roam_mav.frames import quat_from_euler
 from roam_mav.harness.sitlproc import ROOT, Client, SitlProcess
 from sitl.config import LinkFaultConfig
 from sitl.link import Link
 
 HOVER = 0.65 * 9.81 / 12.75
-POSCTL, OFFBOARD, HOLD, LAND = 3 << 16, 6 << 16, (4 << 16) | (3 << 24), (4 << 16) | (6 << 24)
+POSCTL, OFFBOARD, HOLD, LAND = (modes.by_name(modes.PX4, n).custom_mode
+                              for n in ("POSCTL", "OFFBOARD", "AUTO.LOITER", "AUTO.LAND"))
 ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
 
 
