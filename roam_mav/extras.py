@@ -9,7 +9,8 @@ module        extra     needed by
 ============= ========= ==============================================================
 torch         train     the policy warm start (a policy_checkpoint, or a backend that
                         takes the policy's plan: OSQP), ``roam-mav train``
-matplotlib    plots     ``reproduce``'s figures, ``analyze --out`` (its figures)
+matplotlib    plots     ``reproduce``'s figures, ``analyze --out`` (its figures),
+                        ``identify --plots``
 filterpy      kf        the Kalman-filter observer (``observer = "kf"``)
 ray           campaign  ``roam-mav sweep`` and ``tune`` on Ray (``sweep --serial``
                         runs without it)
