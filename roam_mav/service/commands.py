@@ -31,13 +31,9 @@ class CommandQueue:
         ``urgent`` (the failsafe's hold): sent at the next tick, ahead of every other, the one
         in flight put back to resume after it; else it could wait behind commands the autopilot
         never answers (a SET_MESSAGE_INTERVAL it does not know: 6 attempts a second each)."""
-        if self.inflight and self.inflight[2] == label:
+        if self.inflight and self.inflight[2] == label or not urgent and self.pending(label):
             return
-        queued = [q for q in self.queue if q[2] == label]
-        if queued and not urgent:
-            return
-        for q in queued:
-            self.queue.remove(q)
+        self.cancel(label)  # urgent: a queued copy moves to the front
         item = [cmd, tuple(float(p) for p in params) + (0.0,) * (7 - len(params)), label, 0, 0.0,
                 on_result]
         if not urgent:
