@@ -248,3 +248,37 @@ def test_the_hold_goes_ahead_of_unanswered_commands_and_cancels_the_engage_reque
     m = out.messages()[-1]
     assert (m.command, m.confirmation) == (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 2)
     assert not q.pending("set mode OFFBOARD")
+
+
+
+def test_a_sustained_stream_of_junk_between_good_states_never_reaches_the_controller(engaged):
+    """Four seconds in which every other period's state is forged (a 50 m jump, a NaN, a roll
+    of 3 rad, in turn) and a junk twin comes beside each good state: the controller steps on
+    the good states only, each answered with one finite setpoint near hover, and the vehicle
+    stays engaged on its path."""
+    core, v, out = engaged
+    out.messages()
+    k0 = core.ctrl.k
+    bad = [(-52.0, 0.0), (float("nan"), 0.0), (-2.0, 3.0)]
+    for n in range(200):
+        ms = int(round(v.t_s * 1000))
+        if n % 2:
+            z, roll = bad[(n // 2) % 3]
+            v.mav.local_position_ned_send(ms, 0.0, 0.0, z, 0.0, 0.0, 0.0)
+            v.mav.attitude_send(ms, roll, 0.0, 0.0, 0.0, 0.0, 0.0)
+            v.deliver()
+            core.tick(v.now())
+            v.t_s += core.ts
+        else:
+            v.state(advance=False)
+            v.mav.local_position_ned_send(ms + 5, 0.0, 0.0, -52.0, 0.0, 0.0, 0.0)  # its twin
+            v.mav.attitude_send(ms + 5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            v.deliver()
+            v.t_s += core.ts
+    sps = setpoints(out.messages())
+    assert core.phase == "engaged"
+    assert core.ctrl.k - k0 == 100 and len(sps) == 100
+    hover = core.bridge.hover_norm
+    assert all(math.isfinite(m.thrust) and abs(m.thrust - hover) < 0.05 for m in sps)
+    assert core.state.counters["implausible"] + core.state.counters["gated"] >= 100
+    assert core.internals.last_npe < 0.05
