@@ -19,16 +19,20 @@ from roam_mav import mavsign, mavwire
 from roam_mav.mavwire import split_frames
 
 from .config import LinkFaultConfig
+from .mission import HANDLED as MISSION_MESSAGES
 
-# what the autopilot acts on (sitl.server.Server.dispatch): HEARTBEAT, PARAM_REQUEST_READ,
-# PARAM_REQUEST_LIST, PARAM_SET, COMMAND_INT, COMMAND_LONG, SET_ATTITUDE_TARGET, the mission
-# protocol (MISSION_ITEM 39, _REQUEST 40, _REQUEST_LIST 43, _COUNT 44, _CLEAR_ALL 45, _ACK 47,
-# _REQUEST_INT 51, _ITEM_INT 73: sitl/mission.py) and what it forwards (server.FORWARDED:
-# SET_POSITION_TARGET_LOCAL_NED 84, TRAJECTORY_REPRESENTATION_WAYPOINTS 332, STATUSTEXT 253,
-# MISSION_CURRENT 42, MISSION_ITEM_REACHED 46); any other frame of a well-formed datagram is
-# counted ("ignored") and not decoded
-HANDLED_IDS = frozenset((0, 20, 21, 23, 75, 76, 82, 84, 332, 39, 40, 43, 44, 45, 47, 51, 73, 253,
-                         42, 46, 111))  # 111: TIMESYNC, answered (server.py)
+# what another component sends that goes on to every other link, as PX4's `mavlink start ... -f`
+# forwarding does (PX4 forwards everything not addressed to it; these are what a ground
+# station shows of a companion, and a planner's or ground station's target for it)
+FORWARDED = ("SET_POSITION_TARGET_LOCAL_NED", "TRAJECTORY_REPRESENTATION_WAYPOINTS", "STATUSTEXT",
+             "MISSION_CURRENT", "MISSION_ITEM_REACHED")
+# what the autopilot acts on itself (sitl.server.Server.dispatch; TIMESYNC answered)
+DISPATCHED = ("HEARTBEAT", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PARAM_SET", "COMMAND_INT",
+              "COMMAND_LONG", "SET_ATTITUDE_TARGET", "TIMESYNC")
+# every message decoded: those, the mission protocol (sitl/mission.py) and the forwarded ones;
+# any other frame of a well-formed datagram is counted ("ignored") and not decoded
+HANDLED_IDS = frozenset(getattr(mavutil.mavlink, "MAVLINK_MSG_ID_" + name)
+                        for name in (*DISPATCHED, *MISSION_MESSAGES, *FORWARDED))
 
 
 class _FaultyWriter:

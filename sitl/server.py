@@ -26,7 +26,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from . import params
 from . import telemetry as tm
 from .config import SitlConfig, check_fault_links
-from .link import Link
+from .link import FORWARDED, Link
 from .mission import HANDLED as MISSION_MESSAGES
 from .mission import MissionStore
 from .vehicle import ACCEPTED, DENIED, FAILED, UNSUPPORTED, make_vehicle
@@ -36,11 +36,6 @@ SEVERITY_NAMES = {0: "EMERGENCY", 1: "ALERT", 2: "CRITICAL", 3: "ERROR", 4: "WAR
                   6: "INFO", 7: "DEBUG"}
 CMD_TAKEOFF, CMD_LAND, CMD_DO_SET_MODE, CMD_ARM = 22, 21, 176, 400
 CMD_SET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE, CMD_REQUEST_CAPABILITIES = 511, 512, 520
-# what another component sends that goes on to every other link, as PX4's `mavlink start ... -f`
-# forwarding does (PX4 forwards everything not addressed to it; these are what a ground
-# station shows of a companion, and a planner's or ground station's target for it)
-FORWARDED = ("SET_POSITION_TARGET_LOCAL_NED", "TRAJECTORY_REPRESENTATION_WAYPOINTS", "STATUSTEXT",
-             "MISSION_CURRENT", "MISSION_ITEM_REACHED")
 
 
 def signing_key(cfg: SitlConfig) -> bytes | None:
