@@ -45,9 +45,12 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import StrEnum
 
+from pymavlink.dialects.v20 import common as mavlink
+
 from .config import EngageConfig
 
-SEV_CRITICAL, SEV_WARNING, SEV_INFO = 2, 4, 6
+SEV_CRITICAL, SEV_WARNING, SEV_INFO = (mavlink.MAV_SEVERITY_CRITICAL, mavlink.MAV_SEVERITY_WARNING,
+                                      mavlink.MAV_SEVERITY_INFO)
 
 
 class Phase(StrEnum):

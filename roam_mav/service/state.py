@@ -37,13 +37,14 @@ import math
 from collections import Counter, deque
 
 import numpy as np
+from pymavlink.dialects.v20 import common as _m
 
 from .. import frames
 from .config import StateConfig
 
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_FRD = 12
-MAV_FRAME_LOCAL_FRD = 20
+MAV_FRAME_LOCAL_NED = _m.MAV_FRAME_LOCAL_NED
+MAV_FRAME_BODY_FRD = _m.MAV_FRAME_BODY_FRD
+MAV_FRAME_LOCAL_FRD = _m.MAV_FRAME_LOCAL_FRD
 BUFFER = 8          # messages of each kind waiting for a partner
 ANGLE_MARGIN_RAD = 0.3
 

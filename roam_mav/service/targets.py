@@ -44,6 +44,7 @@ from collections import Counter
 from dataclasses import dataclass
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink_common
 
 from ..configio import ConfigError
 from ..frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, frd_to_flu, ned_to_enu, rot_zyx
@@ -61,11 +62,19 @@ from ..reference.trajectory import (
 )
 from .config import ReferenceConfig, ServiceConfig, parse_source
 
-MAV_FRAME_LOCAL_NED = 1
-MAV_FRAME_BODY_NED = 8
-IGNORE_POS, IGNORE_VEL, IGNORE_ACC = (1, 2, 4), (8, 16, 32), (64, 128, 256)
-FORCE_SET, YAW_IGNORE, YAW_RATE_IGNORE = 512, 1024, 2048
-SEV_WARNING, SEV_INFO = 4, 6
+_m = mavlink_common
+MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_NED = _m.MAV_FRAME_LOCAL_NED, _m.MAV_FRAME_BODY_NED
+# POSITION_TARGET_TYPEMASK: the bits that ignore each axis of a group
+IGNORE_POS = (_m.POSITION_TARGET_TYPEMASK_X_IGNORE, _m.POSITION_TARGET_TYPEMASK_Y_IGNORE,
+              _m.POSITION_TARGET_TYPEMASK_Z_IGNORE)
+IGNORE_VEL = (_m.POSITION_TARGET_TYPEMASK_VX_IGNORE, _m.POSITION_TARGET_TYPEMASK_VY_IGNORE,
+              _m.POSITION_TARGET_TYPEMASK_VZ_IGNORE)
+IGNORE_ACC = (_m.POSITION_TARGET_TYPEMASK_AX_IGNORE, _m.POSITION_TARGET_TYPEMASK_AY_IGNORE,
+              _m.POSITION_TARGET_TYPEMASK_AZ_IGNORE)
+FORCE_SET = _m.POSITION_TARGET_TYPEMASK_FORCE_SET
+YAW_IGNORE = _m.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+YAW_RATE_IGNORE = _m.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+SEV_WARNING, SEV_INFO = _m.MAV_SEVERITY_WARNING, _m.MAV_SEVERITY_INFO
 # TRAJECTORY_REPRESENTATION_WAYPOINTS: a point's command (MAV_CMD_NAV_WAYPOINT, or none given:
 # 0 / UINT16_MAX as PX4's avoidance interface sent), and the time_usec above which it is Unix time
 TRAJ_COMMANDS = (0, 16, 65535)
