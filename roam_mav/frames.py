@@ -26,6 +26,15 @@ def ned_to_enu(v) -> np.ndarray:
     return np.array([v[1], v[0], -v[2]])
 
 
+def ned_rows_to_enu(v) -> np.ndarray:
+    """(N, 3) NED rows -> ENU rows (NaN stays NaN); the same swap undoes it."""
+    v = np.asarray(v, float)
+    return np.column_stack([v[:, 1], v[:, 0], -v[:, 2]])
+
+
+enu_rows_to_ned = ned_rows_to_enu  # the same swap
+
+
 enu_to_ned = ned_to_enu  # the map is its own inverse
 
 

@@ -36,7 +36,7 @@ import time
 import numpy as np
 from pymavlink import mavutil
 
-from roam_mav.frames import enu_to_ned, euler_enu_to_ned, ned_to_enu
+from roam_mav.frames import enu_rows_to_ned, enu_to_ned, euler_enu_to_ned, ned_to_enu
 from roam_mav.service.config import load_service_config
 from roam_mav.service.mission import anchored, make_mission
 
@@ -48,9 +48,7 @@ def send_trajectory(conn, path, t_vehicle: float, t_path: float, dt: float, fiel
     """One TRAJECTORY_REPRESENTATION_WAYPOINTS: 5 points of ``path`` from its time ``t_path``
     (vehicle time ``t_vehicle``, the message's time_usec), ``dt`` apart; NED rows sent."""
     p, v, a, yaw = path.eval(t_path + dt * np.arange(5))
-    pn = np.array([enu_to_ned(r) for r in p])
-    vn = np.array([enu_to_ned(r) for r in v])
-    an = np.array([enu_to_ned(r) for r in a])
+    pn, vn, an = (enu_rows_to_ned(rows) for rows in (p, v, a))
     if fields == "p":
         vn[:] = an[:] = np.nan
     yn = [euler_enu_to_ned(0.0, 0.0, float(y))[2] for y in yaw]

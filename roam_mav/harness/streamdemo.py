@@ -148,7 +148,7 @@ def path_error(tlog, duration_s: float, anchor_ned=None, t0_s: float | None = No
     from pymavlink import mavutil
 
     from roam_mav import telemetry as tm
-    from roam_mav.frames import enu_to_ned
+    from roam_mav.frames import enu_rows_to_ned, ned_to_enu
     from roam_mav.service.config import load_service_config
     from roam_mav.service.mission import anchored, make_mission
 
@@ -167,12 +167,12 @@ def path_error(tlog, duration_s: float, anchor_ned=None, t0_s: float | None = No
     scfg = load_service_config("service_demo")
     scfg = dataclasses.replace(scfg, mission=dataclasses.replace(scfg.mission, kind="figure8"))
     path = anchored(make_mission(scfg, scfg.controller_config()),
-                    np.array([anchor_ned[1], anchor_ned[0], -anchor_ned[2]]))
+                    ned_to_enu(anchor_ned))
     P = np.array(pos)
     P = P[(P[:, 0] >= t_eng + settle_s) & (P[:, 0] <= t_eng + duration_s)]
     if not len(P):
         return None
-    want = np.array([enu_to_ned(p) for p in path.eval(P[:, 0] - t0_s)[0]])
+    want = enu_rows_to_ned(path.eval(P[:, 0] - t0_s)[0])
     return float(np.mean(np.linalg.norm(P[:, 1:] - want, axis=1)))
 
 

@@ -51,17 +51,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..frames import ned_rows_to_enu, wrap_pi
 from ..paths import Path
-
-
-def ned_rows_to_enu(v) -> np.ndarray:
-    """(N, 3) NED rows -> ENU rows (NaN stays NaN)."""
-    v = np.asarray(v, float)
-    return np.column_stack([v[:, 1], v[:, 0], -v[:, 2]])
-
-
-def _wrap(a):
-    return (np.asarray(a, float) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @dataclass
@@ -233,7 +224,7 @@ class TrajectoryPath(Path):
         given = np.isfinite(traj.yaw)
         idx = np.maximum.accumulate(np.where(given, np.arange(n), -1))
         filled = np.where(idx >= 0, traj.yaw[np.maximum(idx, 0)], float(base_yaw))
-        unw = filled[0] + np.concatenate([[0.0], np.cumsum(_wrap(np.diff(filled)))])
+        unw = filled[0] + np.concatenate([[0.0], np.cumsum(wrap_pi(np.diff(filled)))])
         self.yaw_knots = unw
         # per segment: linear, or the cubic Hermite where both ends give a yaw and its rate
         rate_ok = given & np.isfinite(traj.yaw_rate)

@@ -52,7 +52,7 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink import mavutil
 
-from ..frames import euler_ned_to_enu, global_to_ned, ned_to_enu, ned_to_global
+from ..frames import enu_to_ned, euler_ned_to_enu, global_to_ned, ned_to_enu, ned_to_global, wrap_pi
 from ..paths import HoverPath
 
 ML = mavutil.mavlink
@@ -152,7 +152,9 @@ def to_waypoints(items: list, origin: Origin, default_radius_m: float, max_posit
                                                                             float(m.z))
             if not all(math.isfinite(c) for c in (x, y, z)):
                 raise MissionRefused(f"mission item {seq} position not finite")
-            pos = (x, y, z) if frame == ML.MAV_FRAME_LOCAL_NED else (y, x, -z)
+            if frame != ML.MAV_FRAME_LOCAL_NED:
+                x, y, z = (float(c) for c in enu_to_ned((x, y, z)))
+            pos = (x, y, z)
         else:
             raise MissionRefused(f"mission item {seq} frame {frame} unsupported")
         if max(abs(c) for c in pos) > max_position_m:
@@ -410,7 +412,7 @@ class AutopilotMission:
             yaw_ok = True
             if math.isfinite(wp.yaw_ned):
                 want = euler_ned_to_enu(0.0, 0.0, wp.yaw_ned)[2]
-                err = (float(x[11]) - want + math.pi) % (2 * math.pi) - math.pi
+                err = wrap_pi(float(x[11]) - want)
                 yaw_ok = abs(err) <= math.radians(self.cfg.yaw_tolerance_deg)
             if d > wp.radius_m or not yaw_ok:
                 return None

@@ -47,7 +47,16 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink_common
 
 from ..configio import ConfigError
-from ..frames import enu_to_ned, euler_enu_to_ned, euler_ned_to_enu, frd_to_flu, ned_to_enu, rot_zyx
+from ..frames import (
+    enu_to_ned,
+    euler_enu_to_ned,
+    euler_ned_to_enu,
+    frd_to_flu,
+    ned_rows_to_enu,
+    ned_to_enu,
+    rot_zyx,
+    wrap_pi,
+)
 from ..paths import HoverPath, Path, acceleration_of_attitude
 from ..reference.fence import Fence, FencedPath
 from ..reference.governor import GovernedPath, GovernorLimits
@@ -56,7 +65,6 @@ from ..reference.trajectory import (
     TrajectoryFileError,
     TrajectoryPath,
     load_csv,
-    ned_rows_to_enu,
     splice,
     trim,
 )
@@ -217,7 +225,7 @@ def decode_trajectory(m, sources, max_position_m: float, dt_s: float,
         if np.any(np.abs(pos[i]) > max_position_m):
             raise Refused("too_far", f"trajectory point {i} beyond state.max_position_m")
     t = int(m.time_usec) / 1e6 + dt_s * np.arange(n)
-    yaw_enu = (math.pi / 2 - yaw + math.pi) % (2 * math.pi) - math.pi  # NaN stays NaN
+    yaw_enu = wrap_pi(math.pi / 2 - yaw)  # NaN stays NaN
     return Trajectory(t, ned_rows_to_enu(pos), ned_rows_to_enu(vel), ned_rows_to_enu(acc),
                       yaw_enu, -yaw_rate)
 
