@@ -55,7 +55,7 @@ from .hover import HoverThrustEstimator
 from .internals import Internals
 from .manoeuvre import ABORTED, REFUSED, Manoeuvre
 from .mission import anchored, make_mission
-from .mission_client import AutopilotMission
+from .mission_client import MISSION_MESSAGES, AutopilotMission
 from .setpoint import NonFiniteSetpoint
 from .state import Reboot, StateInput
 from .stats import Quantiles
@@ -63,10 +63,6 @@ from .targets import YAW_RATE_IGNORE, ReferenceInput, load_trajectory_file
 
 mavlink = mavutil.mavlink
 log = logging.getLogger("roam_mav.service")
-
-# what the autopilot's mission needs from the autopilot (mission_client.py)
-MISSION_MESSAGES = frozenset(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK",
-                              "GPS_GLOBAL_ORIGIN", "HOME_POSITION"))
 
 # system_status of our HEARTBEAT per phase (the phases: engagement.Phase)
 MAV_STATE = {Phase.IDLE: mavlink.MAV_STATE_STANDBY, Phase.PRIMING: mavlink.MAV_STATE_STANDBY,

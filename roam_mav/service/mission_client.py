@@ -54,8 +54,10 @@ from pymavlink import mavutil
 
 from ..frames import enu_to_ned, euler_ned_to_enu, global_to_ned, ned_to_enu, ned_to_global, wrap_pi
 from ..paths import HoverPath
+from .config import MissionAutopilotConfig
 
 ML = mavutil.mavlink
+_DEFAULTS = MissionAutopilotConfig()  # [mission.autopilot]'s defaults, for Download alone
 MISSION = ML.MAV_MISSION_TYPE_MISSION
 CMD_WAYPOINT = ML.MAV_CMD_NAV_WAYPOINT
 GLOBAL_AMSL = (ML.MAV_FRAME_GLOBAL, ML.MAV_FRAME_GLOBAL_INT)
@@ -63,6 +65,9 @@ GLOBAL_RELATIVE = (ML.MAV_FRAME_GLOBAL_RELATIVE_ALT, ML.MAV_FRAME_GLOBAL_RELATIV
 LOCAL = (ML.MAV_FRAME_LOCAL_NED, ML.MAV_FRAME_LOCAL_ENU)
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = (ML.MAV_SEVERITY_CRITICAL, ML.MAV_SEVERITY_WARNING,
                                                   ML.MAV_SEVERITY_NOTICE, ML.MAV_SEVERITY_INFO)
+# what the mission read needs from the autopilot (Download, Origin: AutopilotMission.on_message)
+MISSION_MESSAGES = frozenset(("MISSION_COUNT", "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK",
+                              "GPS_GLOBAL_ORIGIN", "HOME_POSITION"))
 # MISSION_CURRENT.mission_state
 NO_MISSION, NOT_STARTED, ACTIVE, COMPLETE = (ML.MISSION_STATE_NO_MISSION, ML.MISSION_STATE_NOT_STARTED,
                                              ML.MISSION_STATE_ACTIVE, ML.MISSION_STATE_COMPLETE)
@@ -175,8 +180,10 @@ class Download:
 
     MAX_ITEMS = 1000  # a longer list is refused unread (PX4 stores 2000, ArduPilot ~700)
 
-    def __init__(self, target: tuple[int, int], send, list_timeout_s: float = 1.5,
-                 item_timeout_s: float = 0.25, retries: int = 5, own: tuple[int, int] | None = None):
+    def __init__(self, target: tuple[int, int], send,
+                 list_timeout_s: float = _DEFAULTS.list_timeout_s,
+                 item_timeout_s: float = _DEFAULTS.item_timeout_s, retries: int = _DEFAULTS.retries,
+                 own: tuple[int, int] | None = None):
         self.target = target
         self.own = own  # our ids: replies addressed to another component (a ground station's
         # read of the same mission) are not ours; None: not checked
@@ -190,12 +197,10 @@ class Download:
         self.error: str | None = None
         self.t_sent = 0.0
         self.tries = 0
-        self.requests = 0  # every request sent (the tests count them)
 
     def _ask(self, now: float) -> None:
         self.t_sent = now
         self.tries += 1
-        self.requests += 1
         if self.count is None:
             self.send(ML.MAVLink_mission_request_list_message(*self.target, MISSION))
         else:
@@ -291,7 +296,7 @@ class AutopilotMission:
         self.started = False              # engaged on it at least once
         self.reached: list[int] = []      # the seqs reported, in order
         self.next_current = 0.0
-        self.counters = {"reads": 0, "read_failures": 0, "reached": 0}
+        self.counters = {"reads": 0, "read_failures": 0}
 
     # -- reading -----------------------------------------------------------------------------
     def _say(self, outcome: str, severity: int, then: str | None = None) -> None:
@@ -420,7 +425,6 @@ class AutopilotMission:
         if t_s - self.arrived_t < wp.hold_s:
             return None
         self.reached.append(wp.seq)
-        self.counters["reached"] += 1
         self.send(ML.MAVLink_mission_item_reached_message(wp.seq))
         self.arrived_t = None
         if self.index + 1 >= len(self.waypoints):
