@@ -230,18 +230,19 @@ def test_the_hold_goes_ahead_of_unanswered_commands_and_cancels_the_engage_reque
     from roam_mav.service.commands import CommandQueue
 
     out = MemoryOutbox()
+    offboard, hold = modes.ENGAGE[modes.PX4], modes.HOLD[modes.PX4]
     q = CommandQueue(out, (1, 1), timeout_s=1.0, retries=6)
     q.push(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (32, 2e4), "interval")
-    q.push(mavlink.MAV_CMD_DO_SET_MODE, (1, 6, 0), "set mode OFFBOARD")
+    q.push(mavlink.MAV_CMD_DO_SET_MODE, offboard.set_mode_params(), "set mode OFFBOARD")
     q.tick(0.0)
     q.tick(1.0)  # the interval resent: no answer
-    q.push(mavlink.MAV_CMD_DO_SET_MODE, (1, 4, 3), "set mode hold (failsafe)", urgent=True)
+    q.push(mavlink.MAV_CMD_DO_SET_MODE, hold.set_mode_params(), "set mode hold (failsafe)", urgent=True)
     q.cancel("set mode OFFBOARD")
     q.tick(1.005)
     sent = [(m.command, m.confirmation) for m in out.messages(new_only=False)]
     assert sent == [(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0), (mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 1),
                     (mavlink.MAV_CMD_DO_SET_MODE, 0)]
-    assert out.messages(new_only=False)[-1].param2 == 4
+    assert out.messages(new_only=False)[-1].param2 == hold.main
     ack = mavlink.MAVLink_command_ack_message(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_RESULT_ACCEPTED)
     q.on_ack(ack, 1.1)  # the hold accepted: the interval resumes, its attempts kept
     assert q.results["set mode hold (failsafe)"] == mavlink.MAV_RESULT_ACCEPTED

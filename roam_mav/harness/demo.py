@@ -34,9 +34,8 @@ from pymavlink import mavutil
 from roam_mav import modes
 from roam_mav.configio import config_path  # noqa: E402
 from roam_mav.harness import run_dir
-from roam_mav.harness.sitlproc import Client
+from roam_mav.harness.sitlproc import ROOT, Client
 
-ROOT = Path(__file__).resolve().parent.parent.parent
 mavlink = mavutil.mavlink
 
 
