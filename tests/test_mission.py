@@ -157,6 +157,53 @@ def test_lost_replies_are_asked_for_again():
     assert 3.0 + 0.75 <= t < 3.0 + 0.75 + 0.2, t
 
 
+
+class LossyPipe(Pipe):
+    """Sustained faults both ways: each message lost with probability ``loss``, and an
+    answer that gets through sometimes twice, sometimes swapped with the next one."""
+
+    def __init__(self, store, rng, loss):
+        super().__init__(store)
+        self.rng, self.loss = rng, loss
+
+    def send(self, msg):
+        if self.rng.random() < self.loss:
+            return  # lost on its way to the autopilot
+        m = self._wire(msg, self.gcs)
+        self.sent.append(m)
+        for r in self.store.handle(0, m, 0.0):
+            if self.rng.random() < self.loss:
+                continue
+            w = self._wire(r, self.ap)
+            self.to_service.append(w)
+            if self.rng.random() < 0.1:
+                self.to_service.append(w)  # duplicated
+            if len(self.to_service) > 1 and self.rng.random() < 0.1:
+                self.to_service[-1], self.to_service[-2] = self.to_service[-2], self.to_service[-1]
+
+
+@pytest.mark.parametrize("loss", [0.2, 0.4])
+def test_a_read_under_sustained_loss_duplicates_and_reordering_is_exact_or_fails_cleanly(loss):
+    """Over 40 seeds: the read either gives back exactly the mission, or ends with its error
+    (retries used up); never a wrong, short or reordered list."""
+    items = waypoint_items([(ORIGIN[0] + 1e-5 * k, ORIGIN[1] - 2e-5 * k, 3.0 + k) for k in range(8)])
+    want = [(k, it.x, it.y, it.z) for k, it in enumerate(items)]
+    outcomes = {"exact": 0, "error": 0}
+    for seed in range(40):
+        pipe = LossyPipe(store_with(items), np.random.default_rng(seed), loss)
+        d = Download((1, 1), pipe.send)
+        run_download(pipe, d, t_end=60.0)
+        assert d.done, seed
+        if d.error is None:
+            assert [(m.seq, m.x, m.y, m.z) for m in d.items] == want, seed
+            outcomes["exact"] += 1
+        else:
+            assert d.error.startswith("mission read timeout"), (seed, d.error)
+            outcomes["error"] += 1
+    print(f"loss {loss}: {outcomes}")
+    assert outcomes["exact"] >= 20  # retries carry most reads through
+
+
 def test_an_autopilot_that_never_answers_times_the_read_out():
     pipe = Pipe(None)
     d = Download((1, 1), pipe.send)
