@@ -283,3 +283,13 @@ def test_a_sustained_stream_of_junk_between_good_states_never_reaches_the_contro
     assert all(math.isfinite(m.thrust) and abs(m.thrust - hover) < 0.05 for m in sps)
     assert core.state.counters["implausible"] + core.state.counters["gated"] >= 100
     assert core.internals.last_npe < 0.05
+
+
+def test_with_no_echo_and_no_timesync_answer_the_configured_delay_is_compensated(engaged):
+    """An autopilot that answers neither ATTITUDE_TARGET echoes nor TIMESYNC, for seconds on
+    end: the step compensates delay.fixed_s, never an estimate from nothing."""
+    core, v, out = engaged
+    v.fly(100)
+    sent = [m for m in out.messages(new_only=False) if m.get_type() == "TIMESYNC"]
+    assert sent and core.rtt.rtt_s is None and core.delay.loop_s is None
+    assert core.delay_s() == core.scfg.delay.fixed_s == core.delay_compensated_s

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from roam_mav.service.delay import DelayEstimator, as_float32
@@ -96,3 +97,35 @@ def test_the_round_trip_counts_only_answers_to_our_own_requests():
     for k in range(RoundTrip.PENDING + 3):          # bounded: old requests are forgotten
         rt.request(30.0 + k)
     assert len(rt.pending) == RoundTrip.PENDING
+
+
+def test_the_round_trip_under_a_sustained_stream_of_forged_and_replayed_answers():
+    """Ten minutes at 2 Hz in which every request's true answer (0.1 s, a third of them lost)
+    comes among five forged ones: replays of earlier answers, ts1 never asked, a time from the
+    future. The figure stays the true round trip, each forgery is counted, none is a sample."""
+    from roam_mav.service.delay import RoundTrip
+
+    rng = np.random.default_rng(3)
+    rt = RoundTrip()
+    answered, forged, lost = [], 0, 0
+    for k in range(1200):
+        now = 100.0 + 0.5 * k
+        ts1 = rt.request(now)
+        for _ in range(5):
+            kind = rng.integers(3)
+            if kind == 0 and answered:
+                fake = int(rng.choice(answered))                    # a replay
+            elif kind == 1:
+                fake = ts1 + int(rng.integers(1, 10**6))            # never asked
+            else:
+                fake = int((now + 5.0) * 1e9)                       # a time from the future
+            assert not rt.on_timesync(77, fake, now + 0.01)
+            forged += 1
+        if rng.random() < 1 / 3:
+            lost += 1
+            continue
+        assert rt.on_timesync(77, ts1, now + 0.1)
+        answered.append(ts1)
+    assert rt.rtt_s == pytest.approx(0.1)
+    assert rt.unmatched == forged and rt.answers == 1200 - lost
+    assert len(rt.pending) <= RoundTrip.PENDING
