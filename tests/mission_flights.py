@@ -22,14 +22,13 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-from mission_gcs import ML, upload, waypoint_items
+from mission_gcs import ML, ORIGIN, upload, waypoint_items
 
 from roam_mav import telemetry as tm
 from roam_mav.frames import ned_to_global
 from roam_mav.harness.demo import Flight
 from roam_mav.harness.faultbench import limits_from_config, saturation, setpoints_from_tlog
 
-ORIGIN = (47.397742, 8.545594, 488.0)   # the SITL's defaults (autopilot.home_*): origin and home
 # NED (m) of the five waypoints, relative altitude = -down; item 2 holds 1 s, item 3 turns to 90 deg
 MISSION_NED = [(3.0, 0.0, -3.0), (3.0, 3.0, -3.0), (0.0, 3.0, -4.0), (0.0, 0.0, -3.0), (1.5, 1.5, -2.5)]
 HOLD_S = [0.0, 0.0, 1.0, 0.0, 0.0]

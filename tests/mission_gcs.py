@@ -11,6 +11,11 @@ import time
 # the MAVLink 2 module itself, whoever imported pymavlink.mavutil first (MAVLINK20)
 from pymavlink.dialects.v20 import common as ML
 
+from sitl.config import AutopilotConfig
+
+_HOME = AutopilotConfig()
+ORIGIN = (_HOME.home_lat_deg, _HOME.home_lon_deg, _HOME.home_alt_m)  # the SITL's origin and home
+
 GLOBAL = (ML.MAV_FRAME_GLOBAL, ML.MAV_FRAME_GLOBAL_INT, ML.MAV_FRAME_GLOBAL_RELATIVE_ALT,
           ML.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 

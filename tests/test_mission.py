@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from mission_gcs import ML, waypoint_items
+from mission_gcs import ML, ORIGIN, waypoint_items
 
 from roam_mav.frames import EARTH_RADIUS_M, global_to_ned, ned_to_global
 from roam_mav.service.config import MissionAutopilotConfig
@@ -23,8 +23,6 @@ from roam_mav.service.mission_client import (
     to_waypoints,
 )
 from sitl.mission import MissionStore
-
-ORIGIN = (47.397742, 8.545594, 488.0)
 
 
 def haversine_m(lat1, lon1, lat2, lon2, r=EARTH_RADIUS_M):

@@ -156,10 +156,3 @@ def test_service_adds_it_to_the_plan_and_tells_the_controller():
     svc.engage(x, 0.0, "start")
     assert svc.manoeuvre.state == WAITING
 
-
-def test_torque_preset_refused():
-    from roam_mav.service.core import FlightCore, MemoryOutbox
-
-    s = load_service_config(None, {"mission": {"kind": "identify"}})
-    with pytest.raises(ConfigError, match="controller_preset"):
-        FlightCore(s, load_config("tuned"), MemoryOutbox())

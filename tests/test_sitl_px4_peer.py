@@ -12,7 +12,7 @@ import math
 import time
 
 import pytest
-from mission_gcs import download, upload, waypoint_items
+from mission_gcs import ORIGIN, download, upload, waypoint_items
 from pymavlink import mavutil
 from test_sitl_protocol import ACCEPTED, TEMPORARILY_REJECTED, stream
 
@@ -20,7 +20,6 @@ from roam_mav.frames import global_to_ned
 from roam_mav.harness.sitlproc import Client
 
 ML = mavutil.mavlink
-ORIGIN = (47.397742, 8.545594, 488.0)  # sitl config defaults: autopilot.home_*
 
 
 @pytest.fixture

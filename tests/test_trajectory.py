@@ -10,6 +10,8 @@ import math
 
 import numpy as np
 import pytest
+import test_targets
+from test_targets import AP, OWN, SOURCES
 
 from roam_mav.configio import ConfigError
 from roam_mav.reference.governor import GovernedPath
@@ -25,8 +27,6 @@ from roam_mav.service.config import ReferenceConfig, load_service_config
 from roam_mav.service.link import mavlink
 from roam_mav.service.targets import ReferenceInput, Refused, decode_trajectory, load_trajectory_file
 
-OWN, AP = (1, 191), (1, 1)
-SOURCES = [(255, None), (1, None)]
 NAN = math.nan
 RNG = np.random.default_rng(7)
 
@@ -288,10 +288,8 @@ def make(**over) -> ReferenceInput:
 
 
 def engaged(ri, t_s=100.0, traj_file=None):
-    x = np.zeros(12)
-    x[2] = 2.0
     ri.traj_file = traj_file
-    return ri.engage(None, 0.0, x, x[:3].copy(), lambda ts: ts - t_s, t_s), x
+    return test_targets.engaged(ri, t_s=t_s)
 
 
 def circle_chunk(t0, n=5, dt=0.2, r=1.0, w=0.5):
